@@ -1,0 +1,354 @@
+"""Offline closed-loop formation flight (SPEC §6), in process, with no I/O.
+
+The leader flies a scripted polyline with the agent's path-following guidance; the
+followers run the agent's consensus law (``paper`` or ``distributed`` mode) and the
+track-layer conversion (21); all vehicles fly the simulator's dynamics (eq. 1-3). The
+same cores run later behind Zenoh and MAVLink; here they are wired together directly.
+
+Time: the control loop runs at ``1 / dt_control``; the dynamics integrate each control
+period in ``substeps`` RK4 steps with the commands held.
+
+Spacing error of follower i (what fig. 21 and the metrics use) is measured against the
+formation the leader asks for, not against the smoothed reference::
+
+    e_i = | r_i - r_0 - d_FR R(leader) s_i |        (d_FR of the leader's segment)
+
+and the tracking error against the smoothed reference delta_i(t) the law tracks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from agent import estimator, guidance
+from agent.formation import (
+    REF_DIM,
+    SpacingLimits,
+    SpacingProfile,
+    make_reference,
+    shape_offsets,
+)
+from agent.frames import AngleJet, frame_jet, rotate
+from agent.law import MODES, LawGains, local_law, paper_law
+from agent.topology import Topology
+from agent.track import SingularityGuard, hold_gain, kinematic_jet, track_command
+from sim_vehicle import dynamics
+from sim_vehicle.dynamics import AirframeParams, Fleet
+
+FloatArray = npt.NDArray[np.float64]
+
+PAPER_TABLE1 = np.array(
+    [
+        # x, y, z (m), v_g (m/s), gamma (rad), chi (rad)
+        [50.0, 50.0, 150.0, 100.0, 0.0, 0.0],  # UAV0, leader
+        [30.0, 40.0, 130.0, 80.0, 0.0, 0.2],  # UAV1
+        [60.0, 20.0, 130.0, 90.0, 0.01, 0.3],  # UAV2
+        [50.0, 30.0, 140.0, 110.0, -0.02, 0.15],  # UAV3
+        [10.0, 50.0, 110.0, 100.0, 0.05, -0.2],  # UAV4
+    ]
+)
+"""The paper's table 1: initial states of the leader UAV0 and followers UAV1-4."""
+
+
+def scripted_path() -> tuple[FloatArray, FloatArray]:
+    """The offline flight's leader path and its safety radius per segment.
+
+    Four segments with turns of 20-25 degrees and climbs/descents; the safety radii
+    200 / 50 / 150 / 150 m give d_FR = R / 2 = 100 -> 25 -> 75 -> 75 m.
+    """
+    start = PAPER_TABLE1[0, :3]
+    legs = [  # (length m, course deg, flight-path angle deg)
+        (2200.0, 0.0, 0.0),
+        (2400.0, 20.0, 2.0),
+        (2400.0, -4.0, 0.0),
+        (2000.0, 15.0, -2.0),
+    ]
+    pts = [start]
+    for length, course, fpa in legs:
+        c, g = math.radians(course), math.radians(fpa)
+        step = length * np.array(
+            [math.cos(g) * math.cos(c), math.cos(g) * math.sin(c), math.sin(g)]
+        )
+        pts.append(pts[-1] + step)
+    return np.array(pts), np.array([200.0, 50.0, 150.0, 150.0])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OfflineScenario:
+    """Everything one offline flight needs; defaults are the paper's scenario."""
+
+    initial: FloatArray = field(default_factory=lambda: PAPER_TABLE1.copy())
+    """(1 + N, 6) initial states, leader first: [x, y, z, v_g, gamma, chi]."""
+    path: FloatArray = field(default_factory=lambda: scripted_path()[0])
+    """(P, 3) leader path in G, m."""
+    safety_radii: FloatArray = field(default_factory=lambda: scripted_path()[1])
+    """(P - 1,) safety radius R per segment, m; d_FR = R / 2 (SPEC §4)."""
+    topology: Topology = field(default_factory=Topology.paper)
+    shape: str = "diamond"
+    gains: LawGains = field(default_factory=LawGains)
+    estimator: estimator.EstimatorGains = field(default_factory=estimator.EstimatorGains)
+    airframe: AirframeParams = field(default_factory=AirframeParams)
+    guidance: guidance.GuidanceParams = field(default_factory=guidance.GuidanceParams)
+    spacing: SpacingLimits = field(default_factory=SpacingLimits)
+    guard: SingularityGuard = field(default_factory=SingularityGuard)
+    r_safe_m: float = 50.0
+    """Smallest safety radius r_safe; radii are clipped to [r_safe, R'_safe]."""
+    r_safe_max_m: float = 200.0
+    """Largest safety radius R'_safe."""
+    dt_control: float = 0.02
+    """Control period, s (50 Hz)."""
+    substeps: int = 2
+    """RK4 steps of the dynamics per control period."""
+    hold_compensation: bool = True
+    """Divide (21) by the held-command gain (:func:`agent.track.hold_gain`) instead of C."""
+    extra_time_s: float = 5.0
+    """Flight time after the leader reaches the path's end, s."""
+
+    def __post_init__(self) -> None:
+        n = self.topology.size
+        if self.initial.shape != (n + 1, 6):
+            raise ValueError(f"initial states must be ({n + 1}, 6) for {n} followers")
+        if self.safety_radii.shape != (self.path.shape[0] - 1,):
+            raise ValueError("one safety radius per path segment")
+        if not (self.dt_control > 0 and self.substeps >= 1):
+            raise ValueError("dt_control must be > 0 and substeps >= 1")
+
+
+def perturbed_initial(rng: np.random.Generator, base: FloatArray = PAPER_TABLE1) -> FloatArray:
+    """Table-1 states with seeded perturbations of the followers (leader unchanged).
+
+    Position +-15 m per axis, speed +-10 m/s, gamma +-0.03 rad, chi +-0.1 rad.
+    """
+    out = base.copy()
+    n = base.shape[0] - 1
+    out[1:, :3] += rng.uniform(-15.0, 15.0, size=(n, 3))
+    out[1:, 3] += rng.uniform(-10.0, 10.0, size=n)
+    out[1:, 4] += rng.uniform(-0.03, 0.03, size=n)
+    out[1:, 5] += rng.uniform(-0.1, 0.1, size=n)
+    return out
+
+
+@dataclass(frozen=True)
+class FlightLog:
+    """The recorded flight, sampled at the control rate (T samples)."""
+
+    mode: str
+    t: FloatArray
+    """(T,) time, s."""
+    x: FloatArray
+    """(T, 1 + N, 6) states, leader first."""
+    vc: FloatArray
+    """(T, 1 + N, 3) commands [v_g^c, gamma^c, chi^c] in force over the next period."""
+    spacing_error: FloatArray
+    """(T, N) distance to the slot the leader asks for, m."""
+    tracking_error: FloatArray
+    """(T, N) distance to the smoothed reference slot the law tracks, m."""
+    spacing: FloatArray
+    """(T, N) distance from each follower to the leader, m."""
+    d_target: FloatArray
+    """(T,) d_FR of the leader's segment, m."""
+    d_ref: FloatArray
+    """(T,) smoothed reference spacing in force, m."""
+    slots: FloatArray
+    """(N, 3) unit slots in O_r."""
+    saturation: dict[str, int]
+    """Follower command saturations counted per channel over the flight."""
+    spacing_changes: tuple[float, ...]
+    """Times at which the leader asked for a new d_FR, s (the first is 0)."""
+
+
+def leader_reference(
+    x0: FloatArray,
+    vc0: FloatArray,
+    cmd_rate: FloatArray,
+    fleet: Fleet,
+    spacing: tuple[float, float, float],
+    hold_s: float = 0.0,
+) -> FloatArray:
+    """rho of the leader from its own state, command and command rate (the leader's view).
+
+    V' from eq. (3) (its mean over the hold period ``hold_s`` when > 0, see
+    :func:`agent.track.hold_gain`); V'' = C (V^c' - V'), its derivative; then v, a, j by
+    :func:`agent.track.kinematic_jet`.
+    """
+    xs = x0[None, :]
+    vcc = dynamics.clip_command(vc0[None, :], fleet)
+    held = replace(fleet, c=hold_gain(fleet, hold_s))
+    vdot = dynamics.track_rates(xs, vcc, held)
+    vddot = fleet.c * (cmd_rate[None, :] - vdot)  # d/dt of eq. (3)
+    if abs(vdot[0, 2]) >= fleet.chi_rate_max[0] - 1e-12:
+        vddot[0, 2] = 0.0  # turn-rate limited: chi_dot is constant
+    v, a, j = kinematic_jet(xs[:, 3:], vdot, vddot)
+    return make_reference(x0[:3], v[0], a[0], j[0], spacing)
+
+
+def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
+    """Fly the scenario in one law mode; deterministic."""
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
+    sc = scenario
+    n = sc.topology.size
+    slots = shape_offsets(sc.shape, n)
+    fleet_all = Fleet.uniform(n + 1, sc.airframe)
+    fleet_lead = Fleet.uniform(1, sc.airframe)
+    fleet_f = Fleet.uniform(n, sc.airframe)
+    path = guidance.Polyline.of(sc.path)
+    radii = np.clip(sc.safety_radii, sc.r_safe_m, sc.r_safe_max_m)
+    dt = sc.dt_control
+    h = dt / sc.substeps
+    gain = hold_gain(fleet_f, dt if sc.hold_compensation else 0.0)
+
+    x = sc.initial.astype(np.float64).copy()
+    gstate = guidance.start(path, x[0, :3], x[0, 3:], 0.0)
+    d_goal = float(radii[path.segment_at(gstate.progress_m)] / 2.0)
+    profile = SpacingProfile.constant(d_goal, 0.0)
+    changes = [0.0]
+    est = np.zeros((n, REF_DIM))
+    est[:, :3] = x[1:, :3]
+    est[:, 3:6] = dynamics.velocity(x[1:])
+    est[:, 12] = d_goal
+
+    t_end_limit = path.length / sc.guidance.cruise_speed_m_s * 3.0 + 60.0
+    rec_t, rec_x, rec_vc = [], [], []
+    rec_err, rec_trk, rec_sp, rec_dt, rec_dr = [], [], [], [], []
+    sat = np.zeros(3, dtype=np.int64)
+    t = 0.0
+    t_finish: float | None = None
+    while True:
+        # Leader: guidance and spacing schedule (the leader agent's job).
+        vc_lead, vc_lead_rate, gstate = guidance.command(gstate, x[0, :3], t, sc.guidance)
+        seg_goal = float(radii[path.segment_at(gstate.progress_m)] / 2.0)
+        if seg_goal != d_goal:
+            d_goal = seg_goal
+            profile = profile.retarget(t, d_goal, sc.spacing)
+            changes.append(t)
+        spacing = profile.evaluate(t)
+        rho = leader_reference(
+            x[0], vc_lead, vc_lead_rate, fleet_lead, spacing, dt if sc.hold_compensation else 0.0
+        )
+
+        # Followers: consensus law (13) and track conversion (21).
+        r_f, v_f = x[1:, :3], dynamics.velocity(x[1:])
+        if mode == "paper":
+            out = paper_law(r_f, v_f, rho, slots, sc.topology, sc.gains)
+        else:
+            est = estimator.correct(est, est, sc.topology.A, sc.topology.K, rho, sc.estimator, dt)
+            out = local_law(r_f, v_f, est, slots, sc.gains)
+            est = estimator.predict(est, dt)
+        cmd = track_command(x[1:, 3:], out.u, fleet_f, sc.guard, gain=gain)
+        sat += cmd.saturated.sum(axis=0)
+
+        vc = np.vstack((vc_lead[None, :], cmd.vc))
+        # Record.
+        rel = r_f - x[0, :3]
+        R = _leader_frame(x[0])
+        rec_t.append(t)
+        rec_x.append(x.copy())
+        rec_vc.append(vc)
+        rec_err.append(
+            np.linalg.norm(rel - d_goal * rotate(np.broadcast_to(R, (n, 3, 3)), slots), axis=1)
+        )
+        rec_trk.append(np.linalg.norm(rel - out.offsets.delta, axis=1))
+        rec_sp.append(np.linalg.norm(rel, axis=1))
+        rec_dt.append(d_goal)
+        rec_dr.append(spacing[0])
+
+        if t_finish is None and guidance.finished(gstate):
+            t_finish = t
+        if (t_finish is not None and t >= t_finish + sc.extra_time_s) or t > t_end_limit:
+            break
+        for _ in range(sc.substeps):
+            x = dynamics.step(x, vc, fleet_all, h)
+        t = round(t + dt, 9)
+
+    return FlightLog(
+        mode=mode,
+        t=np.array(rec_t),
+        x=np.array(rec_x),
+        vc=np.array(rec_vc),
+        spacing_error=np.array(rec_err),
+        tracking_error=np.array(rec_trk),
+        spacing=np.array(rec_sp),
+        d_target=np.array(rec_dt),
+        d_ref=np.array(rec_dr),
+        slots=slots,
+        saturation={"speed": int(sat[0]), "gamma": int(sat[1]), "course": int(sat[2])},
+        spacing_changes=tuple(changes),
+    )
+
+
+def _leader_frame(x0: FloatArray) -> FloatArray:
+    z = np.zeros(1)
+    angles = AngleJet(np.array([x0[4]]), z, z, np.array([x0[5]]), z, z)
+    R: FloatArray = frame_jet(angles).R[0]
+    return R
+
+
+@dataclass(frozen=True)
+class PhaseMetrics:
+    """Convergence within one spacing phase (from one d_FR change to the next)."""
+
+    start_s: float
+    end_s: float
+    d_fr_m: float
+    converge_time_s: float | None
+    """Time after the phase start after which every follower stays below the threshold
+    until the phase ends; None if that never happens."""
+
+
+def converge_phases(log: FlightLog, threshold_m: float = 1.0) -> list[PhaseMetrics]:
+    """Split the flight at spacing changes and find each phase's convergence time."""
+    bounds = [*log.spacing_changes, float(log.t[-1]) + 1e-9]
+    out = []
+    worst = log.spacing_error.max(axis=1)
+    for k in range(len(bounds) - 1):
+        lo, hi = bounds[k], bounds[k + 1]
+        idx = np.flatnonzero((log.t >= lo) & (log.t < hi))
+        above = np.flatnonzero(worst[idx] >= threshold_m)
+        if above.size == 0:
+            ct: float | None = 0.0
+        elif above[-1] == idx.size - 1:
+            ct = None
+        else:
+            ct = float(log.t[idx[above[-1] + 1]] - lo)
+        out.append(PhaseMetrics(lo, hi, float(log.d_target[idx[0]]), ct))
+    return out
+
+
+def metrics(log: FlightLog, threshold_m: float = 1.0) -> dict[str, object]:
+    """The figures of formation.json for one mode."""
+    phases = converge_phases(log, threshold_m)
+    steady = np.zeros(log.t.shape, dtype=bool)
+    for ph in phases:
+        if ph.converge_time_s is not None:
+            steady |= (log.t >= ph.start_s + ph.converge_time_s) & (log.t < ph.end_s)
+    errs = log.spacing_error[steady]
+    pos = log.x[:, :, :3]
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    dist = np.linalg.norm(diff, axis=-1)
+    iu = np.triu_indices(pos.shape[1], 1)
+    conv = [ph.converge_time_s for ph in phases]
+    return {
+        "converge_time_s": None if any(c is None for c in conv) else max(c or 0.0 for c in conv),
+        "steady_rms_spacing_error_m": float(np.sqrt(np.mean(errs**2))) if errs.size else None,
+        "max_spacing_error_after_converge_m": float(errs.max()) if errs.size else None,
+        "min_separation_m": float(dist[:, iu[0], iu[1]].min()),
+        "saturation_counts": dict(log.saturation),
+        "phases": [
+            {
+                "start_s": ph.start_s,
+                "d_fr_m": ph.d_fr_m,
+                "converge_time_s": ph.converge_time_s,
+            }
+            for ph in phases
+        ],
+        "duration_s": float(log.t[-1]),
+        "steps": int(log.t.size),
+        "rms_tracking_error_steady_m": float(np.sqrt(np.mean(log.tracking_error[steady] ** 2)))
+        if steady.any()
+        else None,
+    }

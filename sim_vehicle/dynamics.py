@@ -1,0 +1,221 @@
+"""Track-layer vehicle dynamics, SPEC §3 (paper eq. 1-3), vectorised over vehicles.
+
+Pure numpy: no clocks, no I/O, no global state. Many vehicles are stepped at once.
+
+State of vehicle i, one row of an ``(N, 6)`` float array ``x``::
+
+    x[i] = [r_x, r_y, r_z, v_g, gamma, chi]
+
+- ``r`` position in the ground frame G (East-North-Up, metres);
+- ``v_g`` ground speed (m/s, > 0);
+- ``gamma`` flight-path angle (rad, + climbing);
+- ``chi`` course (rad) from +X (east) towards +Y (north), kept in (-pi, pi].
+
+Command of vehicle i, one row of an ``(N, 3)`` array ``vc = [v_g^c, gamma^c, chi^c]``.
+
+Equations::
+
+    r_dot = v = v_g [cos(gamma) cos(chi), cos(gamma) sin(chi), sin(gamma)]   (1), (2)
+    v_g_dot   = c1 (v_g^c - v_g)                                              (3)
+    gamma_dot = c2 (gamma^c - gamma)
+    chi_dot   = c3 wrap(chi^c - chi)      shortest signed course error
+
+Limits of a fixed-wing airframe (per vehicle): commands are clipped to the speed band
+``[v_min, v_max]`` and to ``|gamma^c| <= gamma_max`` (so the state stays inside them
+when it starts inside), and the turn rate ``|chi_dot|`` is clipped to ``chi_rate_max``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+STATE_DIM = 6
+COMMAND_DIM = 3
+
+
+def wrap_angle(angle: FloatArray | float) -> FloatArray:
+    """Wrap angles (rad) to (-pi, pi]."""
+    a = np.asarray(angle, dtype=np.float64)
+    wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    return np.asarray(wrapped, dtype=np.float64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AirframeParams:
+    """The simulated airframe of one vehicle: time constants and fixed-wing limits."""
+
+    c1_per_s: float = 10.0
+    """Speed loop bandwidth c1 of eq. (3), 1/s."""
+    c2_per_s: float = 10.0
+    """Flight-path-angle loop bandwidth c2 of eq. (3), 1/s."""
+    c3_per_s: float = 10.0
+    """Course loop bandwidth c3 of eq. (3), 1/s."""
+    v_min_m_s: float = 40.0
+    """Lowest ground speed the airframe holds (stall margin), m/s."""
+    v_max_m_s: float = 160.0
+    """Highest ground speed, m/s."""
+    gamma_max_rad: float = math.radians(30.0)
+    """Largest |flight-path angle|, rad; must be below 90 degrees."""
+    chi_rate_max_rad_s: float = 0.6
+    """Largest |turn rate| |chi_dot|, rad/s (0.6 rad/s at 100 m/s is a 6 g turn)."""
+
+    def __post_init__(self) -> None:
+        values = [
+            self.c1_per_s,
+            self.c2_per_s,
+            self.c3_per_s,
+            self.v_min_m_s,
+            self.v_max_m_s,
+            self.gamma_max_rad,
+            self.chi_rate_max_rad_s,
+        ]
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"airframe parameters must be finite: {self}")
+        if min(self.c1_per_s, self.c2_per_s, self.c3_per_s) <= 0.0:
+            raise ValueError("time constants c1..c3 must be > 0")
+        if not 0.0 < self.v_min_m_s < self.v_max_m_s:
+            raise ValueError(
+                f"speed band must satisfy 0 < v_min < v_max, got "
+                f"[{self.v_min_m_s}, {self.v_max_m_s}]"
+            )
+        if not 0.0 < self.gamma_max_rad < math.pi / 2:
+            raise ValueError(f"gamma_max must be in (0, pi/2), got {self.gamma_max_rad}")
+        if self.chi_rate_max_rad_s <= 0.0:
+            raise ValueError("chi_rate_max must be > 0")
+
+
+@dataclass(frozen=True)
+class Fleet:
+    """Per-vehicle parameters of N vehicles as arrays, for vectorised stepping."""
+
+    c: FloatArray
+    """(N, 3) time constants [c1, c2, c3], 1/s."""
+    v_min: FloatArray
+    """(N,) lowest speed, m/s."""
+    v_max: FloatArray
+    """(N,) highest speed, m/s."""
+    gamma_max: FloatArray
+    """(N,) largest |gamma|, rad."""
+    chi_rate_max: FloatArray
+    """(N,) largest |chi_dot|, rad/s."""
+
+    @classmethod
+    def of(cls, airframes: Sequence[AirframeParams]) -> Fleet:
+        """Stack the parameters of several airframes (vehicle order is kept)."""
+        if len(airframes) == 0:
+            raise ValueError("a fleet needs at least one vehicle")
+        return cls(
+            c=np.array([[a.c1_per_s, a.c2_per_s, a.c3_per_s] for a in airframes]),
+            v_min=np.array([a.v_min_m_s for a in airframes]),
+            v_max=np.array([a.v_max_m_s for a in airframes]),
+            gamma_max=np.array([a.gamma_max_rad for a in airframes]),
+            chi_rate_max=np.array([a.chi_rate_max_rad_s for a in airframes]),
+        )
+
+    @classmethod
+    def uniform(cls, n: int, airframe: AirframeParams | None = None) -> Fleet:
+        """N identical vehicles."""
+        return cls.of([airframe or AirframeParams()] * n)
+
+    @property
+    def size(self) -> int:
+        return int(self.c.shape[0])
+
+
+def velocity(x: FloatArray) -> FloatArray:
+    """Ground-frame velocity (N, 3) of states (N, 6), eq. (2)."""
+    v_g, gamma, chi = x[:, 3], x[:, 4], x[:, 5]
+    cg = np.cos(gamma)
+    return np.stack((v_g * cg * np.cos(chi), v_g * cg * np.sin(chi), v_g * np.sin(gamma)), axis=1)
+
+
+def clip_command(vc: FloatArray, fleet: Fleet) -> FloatArray:
+    """Clip commands to the speed band and flight-path limit; wrap the course command."""
+    out = np.empty_like(vc)
+    out[:, 0] = np.clip(vc[:, 0], fleet.v_min, fleet.v_max)
+    out[:, 1] = np.clip(vc[:, 1], -fleet.gamma_max, fleet.gamma_max)
+    out[:, 2] = wrap_angle(vc[:, 2])
+    return out
+
+
+def track_rates(x: FloatArray, vc: FloatArray, fleet: Fleet) -> FloatArray:
+    """Track-layer rates [v_g_dot, gamma_dot, chi_dot] (N, 3), eq. (3) with the turn-rate clip.
+
+    ``vc`` must already be clipped (see :func:`clip_command`).
+    """
+    rates = np.empty((x.shape[0], 3))
+    rates[:, 0] = fleet.c[:, 0] * (vc[:, 0] - x[:, 3])
+    rates[:, 1] = fleet.c[:, 1] * (vc[:, 1] - x[:, 4])
+    chi_rate = fleet.c[:, 2] * wrap_angle(vc[:, 2] - x[:, 5])
+    rates[:, 2] = np.clip(chi_rate, -fleet.chi_rate_max, fleet.chi_rate_max)
+    return rates
+
+
+def derivative(x: FloatArray, vc: FloatArray, fleet: Fleet) -> FloatArray:
+    """State derivative (N, 6) for clipped commands ``vc``, eq. (1)-(3)."""
+    dx = np.empty_like(x)
+    dx[:, :3] = velocity(x)
+    dx[:, 3:] = track_rates(x, vc, fleet)
+    return dx
+
+
+def acceleration(x: FloatArray, vc: FloatArray, fleet: Fleet) -> FloatArray:
+    """Ground-frame acceleration (N, 3) ``v_dot = W V_dot`` (eq. 18) at states ``x``."""
+    vdot = track_rates(x, clip_command(vc, fleet), fleet)
+    v_g, gamma, chi = x[:, 3], x[:, 4], x[:, 5]
+    cg, sg, cc, sc = np.cos(gamma), np.sin(gamma), np.cos(chi), np.sin(chi)
+    a = np.empty((x.shape[0], 3))
+    a[:, 0] = cg * cc * vdot[:, 0] - v_g * sg * cc * vdot[:, 1] - v_g * cg * sc * vdot[:, 2]
+    a[:, 1] = cg * sc * vdot[:, 0] - v_g * sg * sc * vdot[:, 1] + v_g * cg * cc * vdot[:, 2]
+    a[:, 2] = sg * vdot[:, 0] + v_g * cg * vdot[:, 1]
+    return a
+
+
+def validate(x: FloatArray, vc: FloatArray, fleet: Fleet) -> None:
+    """Raise ``ValueError`` unless states and commands fit the fleet and are finite."""
+    n = fleet.size
+    if x.shape != (n, STATE_DIM):
+        raise ValueError(f"state must have shape ({n}, {STATE_DIM}), got {x.shape}")
+    if vc.shape != (n, COMMAND_DIM):
+        raise ValueError(f"command must have shape ({n}, {COMMAND_DIM}), got {vc.shape}")
+    if not (np.isfinite(x).all() and np.isfinite(vc).all()):
+        bad = sorted(
+            set(np.flatnonzero(~np.isfinite(x).all(axis=1)))
+            | set(np.flatnonzero(~np.isfinite(vc).all(axis=1)))
+        )
+        raise ValueError(f"non-finite state or command for vehicles {bad}")
+
+
+def step(x: FloatArray, vc: FloatArray, fleet: Fleet, dt: float) -> FloatArray:
+    """Advance all vehicles by ``dt`` seconds with classic RK4, commands held (ZOH).
+
+    Deterministic: the same inputs give the same bits. Returns a new state array; the
+    course is wrapped to (-pi, pi] after the step.
+    """
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be finite and > 0, got {dt}")
+    validate(x, vc, fleet)
+    u = clip_command(vc, fleet)
+    k1 = derivative(x, u, fleet)
+    k2 = derivative(x + 0.5 * dt * k1, u, fleet)
+    k3 = derivative(x + 0.5 * dt * k2, u, fleet)
+    k4 = derivative(x + dt * k3, u, fleet)
+    out = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    out[:, 5] = wrap_angle(out[:, 5])
+    return out
+
+
+def simulate(x0: FloatArray, vc: FloatArray, fleet: Fleet, dt: float, steps: int) -> FloatArray:
+    """Fly constant commands for ``steps`` steps; returns the states (steps + 1, N, 6)."""
+    out = np.empty((steps + 1, *x0.shape))
+    out[0] = x0
+    for k in range(steps):
+        out[k + 1] = step(out[k], vc, fleet, dt)
+    return out
