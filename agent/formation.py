@@ -131,13 +131,17 @@ def offsets_jet(rho: FloatArray, slots: FloatArray) -> OffsetJet:
     ``rho`` is (REF_DIM,) for one leader reference shared by all followers, or
     (M, REF_DIM) with one (estimated) reference per follower; ``slots`` is (M, 3).
     """
-    m = slots.shape[0]
-    ref = np.broadcast_to(rho, (m, REF_DIM)) if rho.ndim == 1 else rho
-    frame = frame_jet(angles_from_kinematics(ref[:, V_], ref[:, A_], ref[:, J_]))
+    if rho.ndim == 1:  # one frame for everybody: compute it once
+        ref = rho[None, :]
+        frame = frame_jet(angles_from_kinematics(ref[:, V_], ref[:, A_], ref[:, J_]))
+        Rs, Rds, Rdds = slots @ frame.R[0].T, slots @ frame.R_dot[0].T, slots @ frame.R_ddot[0].T
+    else:
+        ref = rho
+        frame = frame_jet(angles_from_kinematics(ref[:, V_], ref[:, A_], ref[:, J_]))
+        Rs = rotate(frame.R, slots)
+        Rds = rotate(frame.R_dot, slots)
+        Rdds = rotate(frame.R_ddot, slots)
     d, dd, ddd = ref[:, D_, None], ref[:, DD_, None], ref[:, DDD_, None]
-    Rs = rotate(frame.R, slots)
-    Rds = rotate(frame.R_dot, slots)
-    Rdds = rotate(frame.R_ddot, slots)
     return OffsetJet(d * Rs, dd * Rs + d * Rds, ddd * Rs + 2.0 * dd * Rds + d * Rdds)
 
 

@@ -1,0 +1,73 @@
+"""``swarm-agent``: the onboard companion agent's command line.
+
+Subcommands so far:
+
+- ``swarm-agent topology FILE``: validate a topology file (JSON ``{"A": [[...]], "K": [...]}``)
+  and print who hears whom; exit 2 with the reason when it is not usable;
+- ``swarm-agent bench``: cost of the control step (law + conversion) per follower count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from agent.topology import Topology, TopologyError, follower_name
+
+
+def _topology(args: argparse.Namespace) -> int:
+    try:
+        data = json.loads(Path(args.file).read_text())
+        topo = Topology.from_mapping(data)
+    except (OSError, json.JSONDecodeError) as exc:
+        print(f"swarm-agent topology: cannot read {args.file}: {exc}", file=sys.stderr)
+        return 2
+    except TopologyError as exc:
+        print(f"swarm-agent topology: {args.file}: {exc}", file=sys.stderr)
+        return 2
+    print(f"{topo.size} followers; the leader (UAV0) reaches all of them")
+    for i in range(topo.size):
+        heard = [follower_name(j) for j in topo.hears(i)]
+        if topo.K[i] > 0:
+            heard.insert(0, "UAV0")
+        print(f"  {follower_name(i)} hears {', '.join(heard)}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from agent import bench
+
+    rows = bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
+    bench.print_rows(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"control": rows}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarm-agent", description="swarmlink onboard agent")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("topology", help="validate a topology file and show who hears whom")
+    p.add_argument("file", help="JSON file with keys A (N x N) and K (N or N x N)")
+    p.set_defaults(func=_topology)
+    add_bench_arguments(sub.add_parser("bench", help="cost of the control step"))
+    return parser
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the control benchmark (shared with ``swarm-gcs bench control``)."""
+    p.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500], help="follower counts")
+    p.add_argument("--repeats", type=int, default=300, help="timed repetitions per cell")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random swarms")
+    p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    p.set_defaults(func=_bench)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    code: int = args.func(args)
+    return code

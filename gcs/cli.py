@@ -1,0 +1,46 @@
+"""``swarm-gcs``: the ground station's command line.
+
+- ``swarm-gcs formation --out DIR [--mode paper|distributed|both] [--seed N]``
+- ``swarm-gcs bench control [--sizes ...] [--json FILE]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from gcs import formation_run
+
+
+def _bench_control(args: argparse.Namespace) -> int:
+    from agent import bench as agent_bench
+    from gcs import bench_control
+
+    rows = agent_bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
+    rows += bench_control.dynamics_rows(args.sizes, seed=args.seed, repeats=args.repeats)
+    agent_bench.print_rows(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"control": rows}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from agent.cli import add_bench_arguments
+
+    parser = argparse.ArgumentParser(prog="swarm-gcs", description="swarmlink ground station")
+    sub = parser.add_subparsers(dest="command", required=True)
+    formation_run.register(sub)
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
+    p = bench.add_parser("control", help="control law + conversion and dynamics step cost")
+    add_bench_arguments(p)
+    p.set_defaults(func=_bench_control)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    code: int = args.func(args)
+    return code

@@ -1,0 +1,94 @@
+"""The command lines, run as real subprocesses."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.formation_run import CSV_COLUMNS
+
+
+def run(*args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def test_formation_writes_json_csv_and_plots(tmp_path: Path) -> None:
+    out = tmp_path / "flight"
+    res = run("gcs", "formation", "--out", str(out), "--mode", "paper", "--seed", "0")
+    assert res.returncode == 0, res.stderr
+    assert "flying paper mode" in res.stderr  # progress
+    report = json.loads((out / "formation.json").read_text())
+    assert report["schema"] == "swarmlink.formation/1"
+    m = report["modes"]["paper"]
+    for key in (
+        "converge_time_s",
+        "steady_rms_spacing_error_m",
+        "max_spacing_error_after_converge_m",
+        "min_separation_m",
+        "saturation_counts",
+    ):
+        assert key in m
+    assert m["converge_time_s"] < 10.0
+    assert set(m["saturation_counts"]) == {"speed", "gamma", "course"}
+    for name in report["files"]["plots"]:
+        png = out / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert {
+        "fig19_positions_paper.png",
+        "fig20_commands_paper.png",
+        "fig21_spacing_paper.png",
+    } <= set(report["files"]["plots"])
+    with (out / "trajectory.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert tuple(rows[0]) == CSV_COLUMNS
+    assert len(rows) - 1 == 5 * m["steps"]
+    assert {r[2] for r in rows[1:]} == {"0", "1", "2", "3", "4"}
+    assert str(out / "formation.json") in res.stdout
+
+
+def test_formation_rejects_a_bad_mode(tmp_path: Path) -> None:
+    res = run("gcs", "formation", "--out", str(tmp_path), "--mode", "nonsense")
+    assert res.returncode == 2
+    assert "invalid choice" in res.stderr
+    assert not (tmp_path / "formation.json").exists()
+
+
+def test_agent_topology_accepts_the_paper_and_names_unreachable(tmp_path: Path) -> None:
+    good = tmp_path / "good.json"
+    good.write_text(
+        json.dumps(
+            {"A": [[0, 0, 0, 1], [1, 0, 0, 1], [1, 0, 0, 1], [0, 1, 1, 0]], "K": [1, 0, 0, 0]}
+        )
+    )
+    res = run("agent", "topology", str(good))
+    assert res.returncode == 0, res.stderr
+    assert "UAV1 hears UAV0, UAV4" in res.stdout
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"A": [[0, 0, 0], [0, 0, 1], [0, 1, 0]], "K": [1, 0, 0]}))
+    res = run("agent", "topology", str(bad))
+    assert res.returncode == 2
+    assert "UAV2, UAV3" in res.stderr
+    junk = tmp_path / "junk.json"
+    junk.write_text("{not json")
+    res = run("agent", "topology", str(junk))
+    assert res.returncode == 2 and "cannot read" in res.stderr
+
+
+@pytest.mark.parametrize("prog", [("agent", "bench"), ("gcs", "bench", "control")])
+def test_benchmarks_print_a_table_and_json(prog: tuple[str, ...], tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    res = run(*prog, "--sizes", "5", "50", "--repeats", "5", "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "median us/step" in res.stdout
+    rows = json.loads(out.read_text())["control"]
+    assert {r["followers"] for r in rows} == {5, 50}
+    assert all(r["median_us_per_step"] > 0 for r in rows)
+    if "gcs" in prog:
+        assert any(r["what"] == "dynamics RK4 step" for r in rows)
