@@ -1,0 +1,648 @@
+"""The MAVLink side of one simulated autopilot: receive dispatch, commands, telemetry.
+
+Adapter between the wire (pymavlink message objects from :mod:`sim_vehicle.endpoint`)
+and the pure :class:`~sim_vehicle.personality.Autopilot`. Conversions at this edge:
+
+- MAVLink LOCAL_NED (north, east, down) <-> G (east, north, up);
+- geodetic <-> G with pymap3d around the home point;
+- heading psi = pi/2 - chi; pitch = gamma (no angle of attack); bank from the turn rate,
+  ``phi = atan(v cos(gamma) (-chi_dot) / g)`` (right turn, chi decreasing, is positive).
+
+Receive loop habits (STYLE.md): a dispatch table by message type that also names the
+types ignored on purpose; a handler that raises is logged and the loop goes on; unknown
+types and bad frames are logged once per kind; messages for other systems are ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle.dynamics import Fleet, FloatArray, clip_command, track_rates, velocity
+from sim_vehicle.endpoint import Endpoint
+from sim_vehicle.personality import (
+    STANDARD_GRAVITY_M_S2,
+    Autopilot,
+    Cmd,
+    Command,
+    Frame,
+    MavResult,
+    Setpoint,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
+MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
+
+CMD_GET_HOME_POSITION = 410
+CMD_GET_MESSAGE_INTERVAL = 510
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_PROTOCOL_VERSION = 519
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+MSG_HEARTBEAT = 0
+MSG_SYS_STATUS = 1
+MSG_SYSTEM_TIME = 2
+MSG_GPS_RAW_INT = 24
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_VFR_HUD = 74
+MSG_AUTOPILOT_VERSION = 148
+MSG_HOME_POSITION = 242
+MSG_EXTENDED_SYS_STATE = 245
+
+PX4_DEFAULT_RATES_HZ: dict[int, float] = {
+    MSG_SYS_STATUS: 1.0,
+    MSG_SYSTEM_TIME: 1.0,
+    MSG_GPS_RAW_INT: 5.0,
+    MSG_ATTITUDE: 20.0,
+    MSG_LOCAL_POSITION_NED: 50.0,
+    MSG_GLOBAL_POSITION_INT: 50.0,
+    MSG_VFR_HUD: 4.0,
+    MSG_HOME_POSITION: 0.5,
+    MSG_EXTENDED_SYS_STATE: 1.0,
+}
+"""Streams of the PX4 personality at boot (PX4 streams without being asked)."""
+
+ARDUPILOT_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_EXTENDED_SYS_STATE),  # EXTENDED_STATUS
+    6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),  # POSITION
+    10: (MSG_ATTITUDE,),  # EXTRA1
+    11: (MSG_VFR_HUD,),  # EXTRA2
+    12: (MSG_SYSTEM_TIME, MSG_HOME_POSITION),  # EXTRA3
+}
+"""REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids) of the ArduPilot personality; 0 = all."""
+
+SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 32768 | 2097152
+"""SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control,
+motor outputs, AHRS."""
+
+
+class FleetView:
+    """Telemetry inputs of all vehicles at one instant, row per vehicle.
+
+    The derived quantities are computed on first use only, for all vehicles at once
+    (vectorised), since most steps send no message that needs them.
+    """
+
+    def __init__(self, *, time_s: float, unix_time_s: float, x: FloatArray, vc: FloatArray,
+                 fleet: Fleet, home: Home) -> None:
+        self.time_s = time_s
+        """Simulated time since boot, s."""
+        self.unix_time_s = unix_time_s
+        """Wall-clock epoch of the simulated instant, s."""
+        self._x, self._vc, self._fleet, self._home = x, vc, fleet, home
+
+    @cached_property
+    def x(self) -> list[list[float]]:
+        """States [e, n, u, v_g, gamma, chi] (G, m, m/s, rad)."""
+        return self._x.tolist()  # type: ignore[no-any-return]
+
+    @cached_property
+    def vel_enu(self) -> list[list[float]]:
+        """Velocity in G (eq. 2), m/s."""
+        return velocity(self._x).tolist()  # type: ignore[no-any-return]
+
+    @cached_property
+    def rates(self) -> list[list[float]]:
+        """[v_g_dot, gamma_dot, chi_dot] of the commands in force (eq. 3)."""
+        rates = track_rates(self._x, clip_command(self._vc, self._fleet), self._fleet)
+        return rates.tolist()  # type: ignore[no-any-return]
+
+    @cached_property
+    def geodetic(self) -> list[list[float]]:
+        """[lat_deg, lon_deg, alt_m AMSL]."""
+        return geodetic_of(self._x, self._home).tolist()  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Home:
+    """The geodetic origin of G."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    def enu(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+        e, n, u = pymap3d.geodetic2enu(lat_deg, lon_deg, alt_m, self.lat_deg, self.lon_deg,
+                                       self.alt_m)
+        return float(e), float(n), float(u)
+
+
+def geodetic_of(x: FloatArray, home: Home) -> FloatArray:
+    """(N, 3) [lat, lon, alt AMSL] of the positions in G (vectorised pymap3d)."""
+    lat, lon, alt = pymap3d.enu2geodetic(x[:, 0], x[:, 1], x[:, 2], home.lat_deg,
+                                         home.lon_deg, home.alt_m)
+    return np.stack((np.asarray(lat), np.asarray(lon), np.asarray(alt)), axis=1)
+
+
+def _ned_to_enu(n: float, e: float, d: float) -> tuple[float, float, float]:
+    return e, n, -d
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class OnceLog:
+    """Log each kind of event once (then only count it)."""
+
+    def __init__(self, prefix: str) -> None:
+        self.prefix = prefix
+        self.counts: dict[str, int] = {}
+
+    def __call__(self, kind: str, text: str, level: int = logging.WARNING, *,
+                 exc_info: bool = False) -> None:
+        n = self.counts.get(kind, 0)
+        self.counts[kind] = n + 1
+        if n == 0:
+            log.log(level, "%s: %s (logged once)", self.prefix, text, exc_info=exc_info)
+
+
+class VehicleLink:
+    """One vehicle's autopilot on the wire: owns nothing but its endpoint's traffic."""
+
+    IGNORED = frozenset({
+        "COMMAND_ACK", "MISSION_ACK", "MISSION_COUNT", "PARAM_VALUE", "SYSTEM_TIME",
+        "RADIO_STATUS", "STATUSTEXT", "PING", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE",
+        "GPS_RTCM_DATA", "GPS_INJECT_DATA", "AUTOPILOT_VERSION", "FILE_TRANSFER_PROTOCOL",
+        "LOG_REQUEST_LIST", "ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+        "VFR_HUD", "GPS_RAW_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION",
+        "POSITION_TARGET_LOCAL_NED", "ODOMETRY", "COMPONENT_METADATA",
+    })
+    """Message types a ground station or companion sends that this autopilot ignores."""
+
+    def __init__(self, *, index: int, sysid: int, autopilot: Autopilot, endpoint: Endpoint,
+                 home: Home, max_rate_hz: float) -> None:
+        self.index = index
+        self.sysid = sysid
+        self.ap = autopilot
+        self.endpoint = endpoint
+        self.home = home
+        self.max_rate_hz = max_rate_hz
+        self.once = OnceLog(f"vehicle {sysid}")
+        self.handled = 0
+        self.bad_frames = 0
+        self.other_system = 0
+        self.handler_errors = 0
+        self._view: FleetView | None = None
+        self._out: list[mav.MAVLink_message] = []
+        self._pending_extra: list[mav.MAVLink_message] = []
+        self._intervals: dict[int, float] = {}
+        self._next_due: dict[int, float] = {}
+        self._next_heartbeat = 0.0
+        self._earliest = 0.0
+        self._builder_table = self._builders()
+        if autopilot.personality.streams_by_default:
+            for msg_id, hz in PX4_DEFAULT_RATES_HZ.items():
+                self._set_interval(msg_id, 1.0 / hz, 0.0)
+        self._handlers: dict[str, Callable[[mav.MAVLink_message, float], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "TIMESYNC": self._on_timesync,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+        }
+
+    # -- receive ------------------------------------------------------------
+
+    def receive(self, now_s: float) -> None:
+        """Handle every frame the endpoint has received."""
+        for msg in self.endpoint.take():
+            self._dispatch(msg, now_s)
+
+    def _dispatch(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.bad_frames += 1
+            reason = str(getattr(msg, "reason", ""))
+            self.once("bad:" + " ".join(reason.split()[:2]), f"bad frame dropped: {reason}",
+                      logging.INFO)
+            return
+        handler = self._handlers.get(kind)
+        if handler is None:
+            if kind.startswith("UNKNOWN_"):  # an id outside the dialect: one kind for all
+                self.once("unknown-id", f"ignoring message ids outside the dialect ({kind})")
+            elif kind not in self.IGNORED:
+                self.once("unhandled:" + kind, f"ignoring unhandled message type {kind}")
+            return
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.sysid):
+            self.other_system += 1
+            return
+        try:
+            handler(msg, now_s)
+            self.handled += 1
+        except Exception:  # a handler bug must not stop the vehicle
+            self.handler_errors += 1
+            self.once("error:" + kind, f"handler of {kind} raised on {msg}", logging.ERROR,
+                      exc_info=True)
+
+    def _on_heartbeat(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if msg.get_srcSystem() != self.sysid and msg.autopilot == MAV_AUTOPILOT_INVALID:
+            self.ap.companion_heartbeat(now_s)
+
+    def _ack(self, msg: mav.MAVLink_message, command: int, result: int) -> None:
+        self._out.append(mav.MAVLink_command_ack_message(
+            command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _for_autopilot(self, msg: mav.MAVLink_message) -> bool:
+        return int(getattr(msg, "target_component", 0)) in (0, 1)
+
+    def _on_command_long(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if not self._for_autopilot(msg):
+            return
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+             msg.param7)
+        target = None
+        if msg.command == Cmd.DO_REPOSITION and _finite(p[4], p[5]):  # lat/lon deg, alt AMSL
+            alt = p[6] if math.isfinite(p[6]) else math.nan
+            target = self._target_enu(p[4], p[5], alt, Frame.GLOBAL)
+        self._command(msg, Command(command=msg.command, params=p, target_enu_m=target), now_s)
+
+    def _on_command_int(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if not self._for_autopilot(msg):
+            return
+        lat, lon = msg.x / 1e7, msg.y / 1e7
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, msg.z)
+        target = None
+        if msg.command == Cmd.DO_REPOSITION:
+            target = self._target_enu(lat, lon, msg.z, msg.frame)
+        self._command(msg, Command(command=msg.command, params=p, frame=msg.frame,
+                                   target_enu_m=target), now_s)
+
+    def _target_enu(self, lat: float, lon: float, alt: float,
+                    frame: int) -> tuple[float, float, float] | None:
+        if not (_finite(lat, lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            return None
+        if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
+                     MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):  # flat earth
+            alt_amsl = self.home.alt_m + alt
+        elif frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
+            alt_amsl = alt
+        else:
+            return None
+        e, n, u = self.home.enu(lat, lon, alt_amsl if math.isfinite(alt_amsl) else
+                                self.home.alt_m)
+        return e, n, (u if math.isfinite(alt_amsl) else math.nan)
+
+    def _command(self, msg: mav.MAVLink_message, cmd: Command, now_s: float) -> None:
+        local = {
+            CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
+            CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
+            CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+            CMD_GET_HOME_POSITION: self._cmd_home,
+        }.get(cmd.command)
+        if local is not None:
+            result = local(cmd, now_s)
+        else:
+            result = self.ap.command(cmd, now_s)
+        if result is not MavResult.ACCEPTED:
+            self.once("cmd:unsupported" if result is MavResult.UNSUPPORTED else
+                      f"cmd:{cmd.command}:{int(result)}",
+                      f"command {cmd.command} params {cmd.params} -> {result.name}",
+                      logging.INFO)
+        self._ack(msg, cmd.command, result)
+        self._flush_extra()
+
+    def _cmd_set_interval(self, cmd: Command, now_s: float) -> MavResult:
+        msg_id, interval_us = cmd.params[0], cmd.params[1]
+        if not _finite(msg_id, interval_us) or int(msg_id) not in self._builder_table:
+            return MavResult.DENIED
+        if int(msg_id) == MSG_HEARTBEAT:
+            return MavResult.ACCEPTED  # the heartbeat stays at 1 Hz
+        if interval_us == -1:
+            self._set_interval(int(msg_id), 0.0, now_s)
+        elif interval_us == 0:
+            hz = PX4_DEFAULT_RATES_HZ.get(int(msg_id), 0.0) \
+                if self.ap.personality.streams_by_default else 0.0
+            self._set_interval(int(msg_id), 1.0 / hz if hz > 0 else 0.0, now_s)
+        elif interval_us > 0:
+            self._set_interval(int(msg_id), interval_us * 1e-6, now_s)
+        else:
+            return MavResult.DENIED
+        return MavResult.ACCEPTED
+
+    def _cmd_get_interval(self, cmd: Command, now_s: float) -> MavResult:
+        msg_id = cmd.params[0]
+        if not math.isfinite(msg_id) or not 0 <= msg_id < 2**24:
+            return MavResult.DENIED
+        interval = self._intervals.get(int(msg_id), 0.0)
+        self._extra(mav.MAVLink_message_interval_message(
+            int(msg_id), int(interval * 1e6) if interval > 0 else -1))
+        return MavResult.ACCEPTED
+
+    def _cmd_request_message(self, cmd: Command, now_s: float) -> MavResult:
+        msg_id = cmd.params[0]
+        if not math.isfinite(msg_id):
+            return MavResult.DENIED
+        build = self._builder_table.get(int(msg_id))
+        if build is None or self._view is None:
+            return MavResult.DENIED
+        self._extra(build())
+        return MavResult.ACCEPTED
+
+    def _cmd_capabilities(self, cmd: Command, now_s: float) -> MavResult:
+        self._extra(self._autopilot_version())
+        return MavResult.ACCEPTED
+
+    def _cmd_home(self, cmd: Command, now_s: float) -> MavResult:
+        self._extra(self._home_position())
+        return MavResult.ACCEPTED
+
+    def _extra(self, msg: mav.MAVLink_message) -> None:
+        """A message that must follow the COMMAND_ACK (MAVLink request semantics)."""
+        self._pending_extra.append(msg)
+
+    def _flush_extra(self) -> None:
+        self._out.extend(self._pending_extra)
+        self._pending_extra = []
+
+    def _on_set_mode(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        result = self.ap.set_mode_custom(int(msg.custom_mode), now_s)
+        self._ack(msg, 176, result)  # ArduPilot acknowledges SET_MODE as DO_SET_MODE
+
+    # -- parameters ---------------------------------------------------------
+
+    def _param_value(self, name: str) -> mav.MAVLink_message:
+        names = self.ap.param_names
+        return mav.MAVLink_param_value_message(
+            name.encode(), float(self.ap.values[name]), MAV_PARAM_TYPE_REAL32, len(names),
+            names.index(name))
+
+    def _on_param_request_list(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        self._out.extend(self._param_value(n) for n in self.ap.param_names)
+
+    def _on_param_request_read(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        names = self.ap.param_names
+        if msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self._out.append(self._param_value(names[msg.param_index]))
+            return
+        name = _param_name(msg.param_id)
+        if name in self.ap.values:
+            self._out.append(self._param_value(name))
+
+    def _on_param_set(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        name = _param_name(msg.param_id)
+        if name not in self.ap.values:
+            self.once("param-unknown", f"PARAM_SET of unknown parameter {name!r}")
+            return
+        if not self.ap.set_param(name, float(msg.param_value)):
+            self.once("param-refused:" + name, f"PARAM_SET {name}={msg.param_value} refused")
+        self._out.append(self._param_value(name))  # the value in force, set or not
+
+    # -- guidance -----------------------------------------------------------
+
+    def _on_setpoint_local(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        frame, mask = msg.coordinate_frame, msg.type_mask
+        if frame not in (Frame.LOCAL_NED, Frame.LOCAL_OFFSET_NED, Frame.BODY_NED,
+                         Frame.BODY_OFFSET_NED, Frame.BODY_FRD):
+            self.once(f"sp-frame:{frame}", f"setpoint frame {frame} not supported")
+            return
+        s = self._view.x[self.index] if self._view is not None else None
+        rot = frame in (Frame.BODY_OFFSET_NED, Frame.BODY_FRD)
+        psi = (math.pi / 2 - s[5]) if (rot and s is not None) else 0.0
+
+        def vec(a: float, b: float, c: float) -> tuple[float, float, float]:
+            if rot:  # body forward/right -> north/east by the heading
+                a, b = a * math.cos(psi) - b * math.sin(psi), a * math.sin(psi) + b * math.cos(psi)
+            return _ned_to_enu(a, b, c)
+
+        pos = None
+        if not mask & 0b111:
+            pos = vec(msg.x, msg.y, msg.z)
+            if frame in (Frame.LOCAL_OFFSET_NED, Frame.BODY_OFFSET_NED, Frame.BODY_FRD) \
+                    and s is not None:
+                pos = (pos[0] + s[0], pos[1] + s[1], pos[2] + s[2])
+        vel = None if mask & 0b111000 == 0b111000 else vec(msg.vx, msg.vy, msg.vz)
+        acc = None if mask & 0b111000000 == 0b111000000 else vec(msg.afx, msg.afy, msg.afz)
+        if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
+                                         acceleration_enu_m_s2=acc), now_s):
+            self.once("sp-bad", f"setpoint ignored (non-finite or empty): {msg}")
+
+    def _on_setpoint_global(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        mask = msg.type_mask
+        pos = None
+        if not mask & 0b111:
+            pos = self._target_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt,
+                                   msg.coordinate_frame)
+            if pos is None:
+                self.once("spg-frame", f"global setpoint frame {msg.coordinate_frame} refused")
+                return
+        vel = None if mask & 0b111000 == 0b111000 else _ned_to_enu(msg.vx, msg.vy, msg.vz)
+        acc = None if mask & 0b111000000 == 0b111000000 else \
+            _ned_to_enu(msg.afx, msg.afy, msg.afz)
+        if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
+                                         acceleration_enu_m_s2=acc), now_s):
+            self.once("spg-bad", "global setpoint ignored (non-finite or empty)")
+
+    # -- streams ------------------------------------------------------------
+
+    def _set_interval(self, msg_id: int, interval_s: float, now_s: float) -> None:
+        if interval_s <= 0.0:
+            self._intervals.pop(msg_id, None)
+            self._next_due.pop(msg_id, None)
+            self._update_earliest()
+            return
+        interval_s = max(interval_s, 1.0 / self.max_rate_hz)
+        self._intervals[msg_id] = interval_s
+        self._next_due[msg_id] = now_s
+        self._update_earliest()
+
+    def _on_request_data_stream(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        stream, rate, start = msg.req_stream_id, msg.req_message_rate, msg.start_stop
+        groups = ARDUPILOT_STREAM_GROUPS.values() if stream == 0 else \
+            [ARDUPILOT_STREAM_GROUPS.get(stream, ())]
+        for group in groups:
+            for msg_id in group:
+                self._set_interval(msg_id, 1.0 / rate if (start and rate > 0) else 0.0, now_s)
+
+    def _on_timesync(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if msg.tc1 == 0:  # a request: answer with our (simulated) time in ns
+            self._out.append(mav.MAVLink_timesync_message(int(now_s * 1e9), msg.ts1))
+
+    def _on_mission_request_list(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        # No missions: an empty list, so QGroundControl / MAVProxy do not wait.
+        self._out.append(mav.MAVLink_mission_count_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)))
+
+    # -- telemetry ----------------------------------------------------------
+
+    def _builders(self) -> dict[int, Callable[[], mav.MAVLink_message]]:
+        return {
+            MSG_HEARTBEAT: self._heartbeat,
+            MSG_SYS_STATUS: self._sys_status,
+            MSG_SYSTEM_TIME: self._system_time,
+            MSG_GPS_RAW_INT: self._gps_raw,
+            MSG_ATTITUDE: self._attitude,
+            MSG_LOCAL_POSITION_NED: self._local_position,
+            MSG_GLOBAL_POSITION_INT: self._global_position,
+            MSG_VFR_HUD: self._vfr_hud,
+            MSG_AUTOPILOT_VERSION: self._autopilot_version,
+            MSG_HOME_POSITION: self._home_position,
+            MSG_EXTENDED_SYS_STATE: self._extended_sys_state,
+        }
+
+    def stagger(self, rng: np.random.Generator) -> None:
+        """Spread the first send times over one interval, so vehicles do not all send in
+        the same step."""
+        self._next_heartbeat = float(rng.uniform(0.0, 1.0))
+        for msg_id, interval in self._intervals.items():
+            self._next_due[msg_id] = float(rng.uniform(0.0, interval))
+        self._update_earliest()
+
+    def next_due(self) -> float:
+        """Earliest simulated time at which this vehicle has something to send."""
+        return self._earliest
+
+    def _update_earliest(self) -> None:
+        self._earliest = min(self._next_due.values(), default=self._next_heartbeat)
+        self._earliest = min(self._earliest, self._next_heartbeat)
+
+    def emit(self, view: FleetView) -> None:
+        """Queue the messages due at ``view.time_s`` plus status texts; then send all."""
+        self._view = view
+        now = view.time_s
+        builders = self._builder_table
+        if now >= self._next_heartbeat:
+            self._out.append(self._heartbeat())
+            self._next_heartbeat = max(self._next_heartbeat + 1.0, now + 0.5)
+        for msg_id, due in self._next_due.items():
+            if now >= due:
+                self._out.append(builders[msg_id]())
+                interval = self._intervals[msg_id]
+                self._next_due[msg_id] = max(due + interval, now + 0.5 * interval)
+        self._update_earliest()
+        self.flush()
+
+    def set_view(self, view: FleetView) -> None:
+        self._view = view
+
+    def flush(self) -> None:
+        """Send queued messages and the autopilot's status texts."""
+        for severity, text in self.ap.texts:
+            self._out.append(mav.MAVLink_statustext_message(int(severity), text.encode()))
+        self.ap.texts.clear()
+        if self._out:
+            self.endpoint.send(self._out)
+            self._out = []
+
+    # message builders (need self._view)
+
+    def _v(self) -> tuple[FleetView, int]:
+        assert self._view is not None
+        return self._view, self.index
+
+    def _heartbeat(self) -> mav.MAVLink_message:
+        ap = self.ap
+        return mav.MAVLink_heartbeat_message(
+            ap.personality.vehicle_type, ap.personality.autopilot, ap.base_mode, ap.custom_mode,
+            MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY, 3)
+
+    def _sys_status(self) -> mav.MAVLink_message:
+        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 200, 12600, 500, 100,
+                                              0, 0, 0, 0, 0, 0)
+
+    def _system_time(self) -> mav.MAVLink_message:
+        view, _ = self._v()
+        return mav.MAVLink_system_time_message(int(view.unix_time_s * 1e6),
+                                               int(view.time_s * 1000) & 0xFFFFFFFF)
+
+    def _gps_raw(self) -> mav.MAVLink_message:
+        view, i = self._v()
+        lat, lon, alt = view.geodetic[i]
+        x = view.x[i]
+        v = view.vel_enu[i]
+        cog = (math.degrees(math.pi / 2 - x[5]) % 360.0) * 100
+        return mav.MAVLink_gps_raw_int_message(
+            int(view.time_s * 1e6), 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 80, 120,
+            int(math.hypot(v[0], v[1]) * 100), int(cog) % 36000, 12)
+
+    def _attitude_angles(self) -> tuple[float, float, float, float, float]:
+        view, i = self._v()
+        x, r = view.x[i], view.rates[i]
+        chi_dot = r[2] if self.ap.airborne else 0.0
+        # coordinated turn: tan(phi) = v cos(gamma) psi_dot / g, psi_dot = -chi_dot
+        roll = math.atan(x[3] * math.cos(x[4]) * (-chi_dot) / STANDARD_GRAVITY_M_S2)
+        yaw = math.remainder(math.pi / 2 - x[5], 2 * math.pi)
+        return roll, x[4], yaw, r[1] if self.ap.airborne else 0.0, -chi_dot
+
+    def _attitude(self) -> mav.MAVLink_message:
+        view, _ = self._v()
+        roll, pitch, yaw, pitch_rate, yaw_rate = self._attitude_angles()
+        return mav.MAVLink_attitude_message(int(view.time_s * 1000) & 0xFFFFFFFF, roll, pitch,
+                                            yaw, 0.0, pitch_rate, yaw_rate)
+
+    def _local_position(self) -> mav.MAVLink_message:
+        view, i = self._v()
+        x, v = view.x[i], view.vel_enu[i]
+        return mav.MAVLink_local_position_ned_message(
+            int(view.time_s * 1000) & 0xFFFFFFFF, x[1], x[0], -x[2], v[1], v[0], -v[2])
+
+    def _global_position(self) -> mav.MAVLink_message:
+        view, i = self._v()
+        lat, lon, alt = view.geodetic[i]
+        x, v = view.x[i], view.vel_enu[i]
+        hdg = int((math.degrees(math.pi / 2 - x[5]) % 360.0) * 100) % 36000
+        return mav.MAVLink_global_position_int_message(
+            int(view.time_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7),
+            int(alt * 1000), int(x[2] * 1000), int(v[1] * 100), int(v[0] * 100),
+            int(-v[2] * 100), hdg)
+
+    def _vfr_hud(self) -> mav.MAVLink_message:
+        view, i = self._v()
+        lat, lon, alt = view.geodetic[i]
+        x, v = view.x[i], view.vel_enu[i]
+        hdg = int(math.degrees(math.pi / 2 - x[5]) % 360.0)
+        return mav.MAVLink_vfr_hud_message(x[3], x[3], hdg, 60 if self.ap.armed else 0,
+                                           alt, v[2])
+
+    def _extended_sys_state(self) -> mav.MAVLink_message:
+        return mav.MAVLink_extended_sys_state_message(0, int(self.ap.landed_state))
+
+    def _home_position(self) -> mav.MAVLink_message:
+        h = self.home
+        view = self._view
+        t = int(view.time_s * 1e6) if view is not None else 0
+        return mav.MAVLink_home_position_message(
+            int(h.lat_deg * 1e7), int(h.lon_deg * 1e7), int(h.alt_m * 1000), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t)
+
+    def _autopilot_version(self) -> mav.MAVLink_message:
+        caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+        uid = 0x5357_4100_0000_0000 | self.sysid
+        return mav.MAVLink_autopilot_version_message(
+            caps, self.ap.personality.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            0, 0, uid)
+
+
+def _param_name(raw: bytes | str) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0]

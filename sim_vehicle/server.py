@@ -1,0 +1,190 @@
+"""The simulator process: N vehicles stepped together, one MAVLink endpoint each.
+
+One thread, one selector: the server waits on all endpoints' sockets until the next
+dynamics step is due on the simulated clock, hands readable sockets to their endpoint,
+lets each vehicle's :class:`~sim_vehicle.link.VehicleLink` handle the frames, and at each
+step asks every autopilot for its track command, integrates all vehicles at once with
+:func:`sim_vehicle.dynamics.step` (eq. 1-3, RK4) and sends the telemetry that is due.
+
+Simulated time runs ``speedup`` times faster than the wall clock (``inf``: as fast as
+the CPU allows); all times in messages are simulated. When the process falls behind by
+more than ``max_lag_s`` of wall time, the clock is re-anchored instead of racing to
+catch up (counted in :attr:`Server.overruns`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import selectors
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim_vehicle.dynamics import AirframeParams, Fleet, step
+from sim_vehicle.endpoint import Endpoint, EndpointUrl
+from sim_vehicle.link import FleetView, Home, VehicleLink
+from sim_vehicle.personality import Autopilot, SimError, TrackState, VehicleConfig, personality
+from sim_vehicle.scenario import VehicleInit
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HOME = Home(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+"""PX4 SITL's default home (Zurich)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServerConfig:
+    """Everything the simulator process needs besides the vehicles' initial states."""
+
+    url: EndpointUrl
+    """Endpoint of vehicle 0; vehicle i uses port + i and system id i + 1."""
+    personality: str = "px4"
+    """``px4`` or ``ardupilot-plane``."""
+    home: Home = DEFAULT_HOME
+    """Geodetic origin of G (default: PX4 SITL's Zurich home)."""
+    speedup: float = 1.0
+    """Simulated seconds per wall second; ``math.inf`` runs as fast as possible."""
+    rate_hz: float = 100.0
+    """Dynamics step rate (simulated), Hz; also the highest telemetry rate."""
+    seed: int = 0
+    """Seed of the simulator's random source (telemetry phase offsets only: the
+    dynamics and autopilots are deterministic)."""
+    max_lag_s: float = 1.0
+    """Wall-time lag after which the clock is re-anchored rather than caught up."""
+
+    def __post_init__(self) -> None:
+        if not (self.speedup > 0 and not math.isnan(self.speedup)):
+            raise SimError(f"speedup must be > 0, got {self.speedup}")
+        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
+            raise SimError(f"rate must be within [1, 2000] Hz, got {self.rate_hz}")
+
+
+class Server:
+    """N simulated autopilots in one process."""
+
+    def __init__(self, config: ServerConfig, inits: Sequence[VehicleInit]) -> None:
+        if not inits:
+            raise SimError("no vehicles to simulate")
+        self.config = config
+        self.dt = 1.0 / config.rate_hz
+        self.time_s = 0.0
+        self.ticks = 0
+        self.overruns = 0
+        self.x = np.array([[*v.position_enu_m, v.speed_m_s, v.gamma_rad, v.chi_rad]
+                           for v in inits], dtype=np.float64)
+        self.vc = self.x[:, 3:].copy()
+        self.autopilots = [
+            Autopilot(
+                VehicleConfig(sysid=i + 1, airframe=v.airframe, cruise_m_s=v.cruise_m_s,
+                              home_alt_m=config.home.alt_m, param_overrides=v.params),
+                personality(config.personality),
+                TrackState(e_m=v.position_enu_m[0], n_m=v.position_enu_m[1],
+                           u_m=v.position_enu_m[2], v_m_s=v.speed_m_s, gamma_rad=v.gamma_rad,
+                           chi_rad=v.chi_rad),
+                airborne=v.airborne,
+            )
+            for i, v in enumerate(inits)
+        ]
+        self._airframes: tuple[AirframeParams, ...] = tuple(a.airframe for a in self.autopilots)
+        self.fleet = Fleet.of(self._airframes)
+        self.selector = selectors.DefaultSelector()
+        self.endpoints: list[Endpoint] = []
+        try:
+            for i in range(len(inits)):
+                ep = Endpoint(config.url.for_vehicle(i), sysid=i + 1)
+                ep.attach(self.selector)
+                self.endpoints.append(ep)
+        except Exception:
+            self.close()
+            raise
+        rng = np.random.default_rng(config.seed)
+        self.links = [
+            VehicleLink(index=i, sysid=i + 1, autopilot=ap, endpoint=ep, home=config.home,
+                        max_rate_hz=config.rate_hz)
+            for i, (ap, ep) in enumerate(zip(self.autopilots, self.endpoints, strict=True))
+        ]
+        for link in self.links:
+            link.stagger(rng)
+        self._wall_epoch = time.time()
+        self.view = self._view()
+        for link in self.links:
+            link.set_view(self.view)
+
+    # -- one dynamics step --------------------------------------------------
+
+    def _view(self) -> FleetView:
+        return FleetView(time_s=self.time_s, unix_time_s=self._wall_epoch + self.time_s,
+                         x=self.x, vc=self.vc, fleet=self.fleet, home=self.config.home)
+
+    def tick(self) -> None:
+        """Commands from every autopilot, one RK4 step of all vehicles, due telemetry."""
+        now = self.time_s
+        rows = self.x.tolist()
+        vc = np.empty((len(rows), 3))
+        for i, (ap, r) in enumerate(zip(self.autopilots, rows, strict=True)):
+            vc[i] = ap.control(now, TrackState(e_m=r[0], n_m=r[1], u_m=r[2], v_m_s=r[3],
+                                               gamma_rad=r[4], chi_rad=r[5]))
+        airframes = tuple(a.airframe for a in self.autopilots)
+        if airframes != self._airframes:  # PARAM_SET changed a vehicle's dynamics
+            self._airframes = airframes
+            self.fleet = Fleet.of(airframes)
+        x_new = step(self.x, vc, self.fleet, self.dt)  # eq. (1)-(3), all vehicles at once
+        for i, ap in enumerate(self.autopilots):
+            if not ap.airborne:
+                x_new[i] = self.x[i]  # parked: stands still
+                x_new[i, 3:5] = 0.0
+            elif x_new[i, 2] <= 0.0 and x_new[i, 4] < 0.0:
+                ap.touchdown()
+                x_new[i, 2:5] = 0.0
+        self.x = x_new
+        self.vc = vc
+        self.time_s = (self.ticks + 1) * self.dt
+        self.ticks += 1
+        self.view = self._view()
+        for link in self.links:
+            link.set_view(self.view)
+            if link.next_due() <= self.time_s:
+                link.emit(self.view)
+            else:
+                link.flush()
+
+    # -- the loop -----------------------------------------------------------
+
+    def _poll(self, timeout_s: float) -> None:
+        events = self.selector.select(timeout_s)
+        if not events:
+            return
+        for key, _ in events:
+            key.data.on_readable(key.fileobj)
+        for link in self.links:
+            if link.endpoint.inbox:
+                link.receive(self.time_s)
+                link.flush()
+
+    def run(self, should_stop: Callable[[], bool], *, until_s: float | None = None) -> None:
+        """Run until ``should_stop()`` is true or simulated time reaches ``until_s``."""
+        speedup = self.config.speedup
+        wall0, sim0 = time.monotonic(), self.time_s
+        while not should_stop() and (until_s is None or self.time_s < until_s - 1e-9):
+            if math.isinf(speedup):
+                self._poll(0.0)
+                self.tick()
+                continue
+            due = wall0 + (self.time_s + self.dt - sim0) / speedup
+            now = time.monotonic()
+            self._poll(max(0.0, min(due - now, 0.05)))
+            now = time.monotonic()
+            if now < due:
+                continue
+            if now - due > self.config.max_lag_s:
+                self.overruns += 1
+                wall0, sim0 = now, self.time_s
+            self.tick()
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()
+        self.selector.close()

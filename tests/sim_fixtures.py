@@ -1,0 +1,207 @@
+"""Helpers for the simulator tests: free ports, the simulator as a subprocess, a small
+pymavlink UDP client. Imported explicitly by ``tests/test_sim_*.py``."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+REPO = Path(__file__).resolve().parents[1]
+GCS_SYSID = 255
+NAN = math.nan
+
+
+def free_port_block(n: int, kind: int = socket.SOCK_DGRAM) -> int:
+    """First of ``n`` consecutive loopback ports that are free now (UDP or TCP).
+
+    Ports are probed by binding, starting from a per-process random base so that
+    parallel pytest-xdist workers do not pick the same block.
+    """
+    import random
+
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - n)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, kind)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
+
+
+class SimProcess:
+    """``python -m sim_vehicle ...`` in its own process group; see :func:`sim_process`."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.proc = proc
+        self.stderr = ""
+        """The simulator's log, available after the context has exited cleanly."""
+
+
+@contextmanager
+def sim_process(args: Sequence[str], *, cwd: Path | None = None) -> Iterator[SimProcess]:
+    """Start the simulator, wait for its ready line, and always stop it afterwards.
+
+    On exit it sends SIGINT and checks the clean exit code 0; if the process hangs, the
+    whole process group is killed.
+    """
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_vehicle", *args], cwd=cwd or REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        if not line.startswith("swarm-sim:"):
+            proc.kill()
+            _, log = proc.communicate(timeout=5)
+            raise AssertionError(f"simulator did not start: {line!r} {log}")
+        sim = SimProcess(proc)
+        err: list[str] = []
+        drain = threading.Thread(target=lambda: err.extend(proc.stderr or ()), daemon=True)
+        drain.start()  # a full stderr pipe must never block the simulator
+        yield sim
+        if proc.poll() is not None:
+            drain.join(timeout=5)
+            raise AssertionError(f"simulator died: rc={proc.returncode} {''.join(err)[-2000:]}")
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=10)
+        drain.join(timeout=5)
+        sim.stderr = "".join(err)
+        assert rc == 0, f"simulator exit code {rc} on SIGINT: {sim.stderr[-2000:]}"
+    finally:
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait(timeout=5)
+
+
+def write_init(path: Path, vehicles: list[dict[str, Any]]) -> Path:
+    path.write_text(json.dumps({"vehicles": vehicles}))
+    return path
+
+
+class Client:
+    """A ground station on UDP: listens where a ``udpout`` simulator sends (or sends to a
+    ``udpin`` one); parses per datagram; sends as system 255, component 190."""
+
+    def __init__(self, port: int | None = None, *, remote: tuple[str, int] | None = None,
+                 sysid: int = GCS_SYSID) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        self.sock.bind(("127.0.0.1", port or 0))
+        self.sock.settimeout(0.05)
+        self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=190)
+        self.remote = remote
+        self.received: list[mav.MAVLink_message] = []
+        self._unseen: list[mav.MAVLink_message] = []
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def clear(self) -> None:
+        """Forget everything received so far (read what is waiting first)."""
+        self.poll(0.0)
+        self.received.clear()
+        self._unseen.clear()
+
+    def send(self, msg: mav.MAVLink_message) -> None:
+        assert self.remote is not None, "no simulator address known yet"
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sock.sendto(bytes(buf), self.remote)
+
+    def send_raw(self, data: bytes) -> None:
+        assert self.remote is not None
+        self.sock.sendto(data, self.remote)
+
+    def poll(self, duration_s: float = 0.0) -> list[mav.MAVLink_message]:
+        """Receive for ``duration_s`` (at least one read); everything received is kept in
+        :attr:`received`, and queued for :meth:`wait_for`."""
+        out: list[mav.MAVLink_message] = []
+        end = time.monotonic() + duration_s
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, BlockingIOError):
+                if time.monotonic() >= end:
+                    break
+                continue
+            if self.remote is None:
+                self.remote = addr
+            parser = mav.MAVLink(None)
+            parser.robust_parsing = True
+            out.extend(m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA")
+            if time.monotonic() >= end:
+                break
+        self.received.extend(out)
+        self._unseen.extend(out)
+        return out
+
+    def wait_for(self, kind: str, pred: Callable[[Any], bool] = lambda m: True,
+                 timeout_s: float = 10.0) -> Any:
+        """The next received message of type ``kind`` that satisfies ``pred``."""
+        end = time.monotonic() + timeout_s
+        while True:
+            while self._unseen:
+                m = self._unseen.pop(0)
+                if m.get_type() == kind and pred(m):
+                    return m
+            if time.monotonic() >= end:
+                break
+            self.poll(0.05)
+        raise AssertionError(f"no {kind} within {timeout_s} s")
+
+    def command_long(self, command: int, *params: float, target: int = 1,
+                     timeout_s: float = 5.0) -> int:
+        """Send COMMAND_LONG (missing params NaN) and return the ACK's result."""
+        p = list(params) + [NAN] * (7 - len(params))
+        self.send(mav.MAVLink_command_long_message(target, 1, command, 0, *p))
+        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        return int(ack.result)
+
+    def command_int(self, command: int, frame: int, p1: float = 0.0, p2: float = 0.0,
+                    p3: float = 0.0, p4: float = 0.0, x: int = 0, y: int = 0, z: float = 0.0,
+                    target: int = 1, timeout_s: float = 5.0) -> int:
+        self.send(mav.MAVLink_command_int_message(target, 1, frame, command, 0, 0, p1, p2, p3,
+                                                  p4, x, y, z))
+        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        return int(ack.result)
+
+    def heartbeat(self) -> None:
+        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,
+                                                0, 0, 0, 3))
+
+    def param_set(self, name: str, value: float, target: int = 1) -> float:
+        self.send(mav.MAVLink_param_set_message(target, 1, name.encode(), value,
+                                                mav.MAV_PARAM_TYPE_REAL32))
+        pv = self.wait_for("PARAM_VALUE", lambda m: m.param_id == name)
+        return float(pv.param_value)

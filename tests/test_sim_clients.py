@@ -1,0 +1,380 @@
+"""Real MAVLink clients against ``swarm-sim`` as a subprocess, over real sockets.
+
+MAVSDK-Python flies the PX4 personality (arm, takeoff, offboard velocity); a pymavlink
+client flies the ArduPlane personality with the GUIDED_CHANGE commands; MAVProxy reads
+the mode and changes it; five vehicles on five endpoints; failsafes; TCP and udpin.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import subprocess
+import sys
+import time
+
+import pymap3d
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle.scenario import PAPER_TABLE_1
+from tests.sim_fixtures import NAN, Client, free_port_block, sim_process
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+HOME = (47.397742, 8.545594, 488.0)
+PX4_HOLD = (4 << 16) | (3 << 24)
+PX4_OFFBOARD = 6 << 16
+GUIDED, LOITER, RTL = 15, 12, 11
+
+
+def _time_of_text(received: list[mav.MAVLink_message], text: str, clock: str) -> int:
+    """time_boot_ms of the last ``clock`` message received before the STATUSTEXT."""
+    t = -1
+    for m in received:
+        if m.get_type() == clock:
+            t = m.time_boot_ms
+        elif m.get_type() == "STATUSTEXT" and text in m.text:
+            return t
+    raise AssertionError(f"no STATUSTEXT with {text!r}")
+
+
+def _course_deg(m: mav.MAVLink_message) -> float:
+    return math.degrees(math.atan2(m.vy, m.vx)) % 360.0  # from north, clockwise (NED)
+
+
+# ---------------------------------------------------------------------------- MAVSDK
+
+
+def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
+    from mavsdk.asyncio.mavsdk import Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+    from mavsdk.component_type import ComponentType
+
+    port = free_port_block(1)
+
+    async def first(gen):  # type: ignore[no-untyped-def]
+        async for item in gen:
+            return item
+
+    async def wait_until(gen, pred, timeout_s):  # type: ignore[no-untyped-def]
+        async def inner():  # type: ignore[no-untyped-def]
+            async for item in gen:
+                if pred(item):
+                    return item
+        return await asyncio.wait_for(inner(), timeout_s)
+
+    async def fly() -> None:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            tel, action, offboard = TelemetryAsync(system), ActionAsync(system), \
+                OffboardAsync(system)
+            # parked at home, disarmed, on the ground
+            pos = await first(tel.subscribe_position())
+            assert pos.latitude_deg == pytest.approx(HOME[0], abs=1e-6)
+            assert pos.longitude_deg == pytest.approx(HOME[1], abs=1e-6)
+            assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.01)
+            assert await first(tel.subscribe_armed()) is False
+            await action.set_takeoff_altitude(60.0)  # PARAM_SET MIS_TAKEOFF_ALT
+            await action.arm()
+            assert await wait_until(tel.subscribe_armed(), bool, 5.0) is True
+            await action.takeoff()
+            # climbs, then holds (AUTO.LOITER) at 60 m
+            await wait_until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+            pos = await first(tel.subscribe_position())
+            assert pos.relative_altitude_m == pytest.approx(60.0, abs=3.0)
+            vel = await first(tel.subscribe_velocity_ned())
+            assert math.hypot(vel.north_m_s, vel.east_m_s) == pytest.approx(100.0, abs=2.0)
+
+            # offboard: setpoints must stream first; MAVSDK re-sends them at 20 Hz
+            await offboard.set_velocity_ned(VelocityNedYaw(100.0, 0.0, 0.0, 0.0))
+            await asyncio.sleep(1.5)
+            await offboard.start()
+            await wait_until(tel.subscribe_flight_mode(),
+                             lambda m: m == FlightMode.OFFBOARD, 5.0)
+            # turning onto north takes at most pi / chi_rate_max = 5.2 s
+            await wait_until(tel.subscribe_velocity_ned(),
+                             lambda v: abs(v.north_m_s - 100) < 1 and abs(v.east_m_s) < 1, 10.0)
+            # a step in speed and climb is followed with the time constants 1/c = 0.1 s
+            await offboard.set_velocity_ned(VelocityNedYaw(120.0, 0.0, -10.0, 0.0))
+            t0 = time.monotonic()
+            v = await wait_until(
+                tel.subscribe_velocity_ned(),
+                lambda v: abs(v.north_m_s - 120) < 1.0 and abs(v.down_m_s + 10) < 0.5, 5.0)
+            # 5 time constants (0.5 s) plus telemetry latency, with margin for a loaded machine
+            assert time.monotonic() - t0 < 2.5, "slower than 5 time constants plus latency"
+            assert abs(v.east_m_s) < 1.0
+            pos = await first(tel.subscribe_position())
+            assert pos.relative_altitude_m > 60.0
+            await offboard.stop()  # MAVSDK sends DO_SET_MODE AUTO.LOITER
+            await wait_until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+
+    with sim_process(["--vehicles", "1", "--mavlink", f"udpout:127.0.0.1:{port}"]):
+        asyncio.run(fly())
+
+
+# ----------------------------------------------------------------- pymavlink ArduPlane
+
+
+def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
+    port = free_port_block(1)
+    with sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                      "ardupilot-plane", "--speedup", "10",
+                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+        hb = gcs.wait_for("HEARTBEAT")
+        assert (hb.autopilot, hb.type, hb.custom_mode) == (
+            mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_FIXED_WING, LOITER)
+        assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        # ArduPilot streams nothing until asked
+        assert not [m for m in gcs.poll(0.3) if m.get_type() == "GLOBAL_POSITION_INT"]
+        gcs.send(mav.MAVLink_request_data_stream_message(1, 1, 0, 20, 1))
+        gcs.wait_for("GLOBAL_POSITION_INT")
+        # GUIDED_CHANGE_* outside GUIDED -> FAILED
+        assert gcs.command_long(43000, 0, 120, 0) == mav.MAV_RESULT_FAILED
+        assert gcs.command_long(176, 1, GUIDED, 0) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
+        # the refusals of real ArduPlane
+        assert gcs.command_int(43000, 0, p1=0, p2=999) == mav.MAV_RESULT_FAILED
+        assert gcs.command_int(43000, 0, p1=2, p2=120) == mav.MAV_RESULT_DENIED
+        assert gcs.command_int(43002, 0, p1=0, p2=400, p3=10) == mav.MAV_RESULT_DENIED
+        assert gcs.command_int(43002, 0, p1=7, p2=90, p3=10) == mav.MAV_RESULT_DENIED
+        assert gcs.command_int(43001, 3, z=0.0) == mav.MAV_RESULT_DENIED
+        assert gcs.command_int(43001, 1, z=300.0) == mav.MAV_RESULT_DENIED
+        # the commands: speed 120 m/s, course 180 deg (south), 300 m relative
+        assert gcs.command_int(43000, 0, p1=0, p2=120, p3=0) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_long(43002, 0, 180, 10) == mav.MAV_RESULT_ACCEPTED  # long form
+        assert gcs.command_int(43001, 3, p3=0, z=300.0) == mav.MAV_RESULT_ACCEPTED
+        # rate-limited turn: at 10 m/s^2 and 120 m/s, |chi_dot| <= 0.083 rad/s
+        m = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 6000, 10)
+        assert not 175 <= _course_deg(m) <= 185, "turned faster than the lateral limit"
+        t_end = m.time_boot_ms + 60_000
+        m = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > t_end, 30)
+        assert _course_deg(m) == pytest.approx(180.0, abs=1.0)
+        assert math.hypot(m.vx, m.vy) / 100 == pytest.approx(120.0, abs=0.5)
+        assert m.relative_alt / 1000 == pytest.approx(300.0, abs=2.0)
+        gcs.clear()
+        hud = gcs.wait_for("VFR_HUD")
+        assert hud.heading == pytest.approx(180, abs=1)
+        # the heading override never times out; a mode change ends it
+        assert gcs.command_long(176, 1, LOITER) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == LOITER)
+
+
+def test_arduplane_companion_heartbeat_loss_triggers_rtl() -> None:
+    port = free_port_block(1)
+    with sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                      "ardupilot-plane", "--speedup", "5",
+                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+        gcs.wait_for("HEARTBEAT")
+        assert gcs.param_set("FS_LONG_TIMEOUT", 2.0) == 2.0
+        assert gcs.param_set("FS_LONG_TIMEOUT", 9999.0) == 2.0  # out of range: refused
+        assert gcs.command_long(176, 1, GUIDED) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
+        gcs.clear()
+        gcs.send(mav.MAVLink_request_data_stream_message(1, 1, 12, 20, 1))  # SYSTEM_TIME
+        for _ in range(10):  # 2 s wall = 10 s simulated of heartbeats at 5 Hz simulated
+            gcs.heartbeat()
+            gcs.poll(0.2)
+        assert all(m.custom_mode == GUIDED for m in gcs.received if m.get_type() == "HEARTBEAT"
+                   and m.get_srcSystem() == 1)
+        gcs.clear()
+        gcs.heartbeat()  # the last one
+        last = gcs.wait_for("SYSTEM_TIME").time_boot_ms  # within 0.05 s simulated of it
+        hb = gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RTL, 10)
+        t_rtl = _time_of_text(gcs.received, "heartbeat lost", "SYSTEM_TIME")
+        assert 1_800 <= t_rtl - last <= 2_300  # FS_LONG_TIMEOUT = 2 s
+        assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+# ------------------------------------------------------------------------- MAVProxy
+
+
+def test_mavproxy_connects_and_reports_and_changes_the_mode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    port = free_port_block(1)
+    mavproxy = [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
+                f"--state-basedir={tmp_path}", "--default-modules=mode,param,cmdlong"]
+    with sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                      "ardupilot-plane", "--mavlink", f"udpout:127.0.0.1:{port}"]):
+        proc = subprocess.Popen(mavproxy, cwd=tmp_path, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        try:
+            assert proc.stdin is not None and proc.stdout is not None
+            lines: list[str] = []
+            deadline = time.monotonic() + 40
+            for line in proc.stdout:
+                lines.append(line)
+                if "Received 16 parameters" in line or time.monotonic() > deadline:
+                    break
+            out = "".join(lines)
+            assert "online system 1" in out and "Mode LOITER" in out, out
+            proc.stdin.write("mode GUIDED\n")
+            proc.stdin.flush()
+            for line in proc.stdout:
+                lines.append(line)
+                if "Mode GUIDED" in line or time.monotonic() > deadline:
+                    break
+            proc.stdin.write("exit\n")
+            proc.stdin.close()
+            lines.extend(proc.stdout)  # until MAVProxy has exited
+            proc.wait(timeout=10)  # MAVProxy exits with 1 on "exit"; not ours to judge
+            out = "".join(lines)
+            assert "DO_SET_MODE: ACCEPTED" in out and "Mode GUIDED" in out, out
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+# ------------------------------------------------------------------- five vehicles
+
+
+def test_five_vehicles_on_five_endpoints_each_client_sees_only_its_vehicle() -> None:
+    base = free_port_block(5)
+    with sim_process(["--init", "paper", "--mavlink", f"udpout:127.0.0.1:{base}"]):
+        clients = [Client(base + i) for i in range(5)]
+        try:
+            for c in clients:
+                c.wait_for("GLOBAL_POSITION_INT")
+            for c in clients:
+                c.poll(0.3)
+            for i, c in enumerate(clients):
+                systems = {m.get_srcSystem() for m in c.received}
+                assert systems == {i + 1}, f"client {i} saw {systems}"
+                first = next(m for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
+                (e, n, u), v, g, chi = PAPER_TABLE_1[i]
+                dt = first.time_boot_ms / 1000
+                # table 1 state, advanced by at most dt of flight
+                assert math.hypot(first.y - e, first.x - n) <= v * dt + 1.0
+                assert -first.z == pytest.approx(u, abs=v * dt + 1.0)
+            # a command for vehicle 3 sent on vehicle 1's endpoint is ignored there
+            c0 = clients[0]
+            c0.send(mav.MAVLink_command_long_message(3, 1, 400, 0, 0, 21196, *[NAN] * 5))
+            assert not [m for m in c0.poll(0.5) if m.get_type() == "COMMAND_ACK"]
+            # and commands for each vehicle on its own endpoint are answered
+            for i, c in enumerate(clients):
+                assert c.command_long(512, 148, target=i + 1) == mav.MAV_RESULT_ACCEPTED
+                av = c.wait_for("AUTOPILOT_VERSION")
+                assert av.get_srcSystem() == i + 1
+        finally:
+            for c in clients:
+                c.close()
+
+
+# -------------------------------------------------------------- PX4 offboard rules
+
+
+def _setpoint(c: Client, vn: float, ve: float, vd: float) -> None:
+    c.send(mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0))
+
+
+def test_px4_offboard_needs_a_stream_and_falls_back_to_hold_after_the_loss_timeout() -> None:
+    port = free_port_block(1)
+    with sim_process(["--init", "paper", "--vehicles", "1", "--speedup", "2",
+                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+        hb = gcs.wait_for("HEARTBEAT")
+        assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_HOLD
+        # no stream: refused
+        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        # 0.5 s (simulated) of stream is not enough, > 1 s is
+        for _ in range(5):
+            _setpoint(gcs, 0.0, 100.0, 0.0)
+            gcs.poll(0.025)
+        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        for _ in range(20):
+            _setpoint(gcs, 0.0, 100.0, 0.0)
+            gcs.poll(0.025)
+        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_ACCEPTED
+        for _ in range(80):  # 4 s simulated: turned east (course 90 deg)
+            _setpoint(gcs, 0.0, 100.0, 0.0)
+            gcs.poll(0.025)
+        assert [h.custom_mode for h in gcs.received if h.get_type() == "HEARTBEAT"][-1] \
+            == PX4_OFFBOARD
+        gcs.clear()
+        m = gcs.wait_for("GLOBAL_POSITION_INT")
+        assert _course_deg(m) == pytest.approx(90.0, abs=1.0)
+        # stop streaming: after COM_OF_LOSS_T = 1 s (simulated) it holds
+        gcs.clear()
+        t_last = m.time_boot_ms
+        gcs.wait_for("HEARTBEAT", lambda h: h.custom_mode == PX4_HOLD, 5)
+        # the failsafe fired COM_OF_LOSS_T = 1 s (simulated) after the last setpoint
+        t_hold = _time_of_text(gcs.received, "offboard lost", "GLOBAL_POSITION_INT")
+        assert 900 <= t_hold - t_last <= 1_300
+
+
+# ----------------------------------------------------------------- other endpoints
+
+
+def test_tcpin_endpoint_serves_a_tcp_client() -> None:
+    port = free_port_block(2, socket.SOCK_STREAM)
+    with sim_process(["--init", "paper", "--vehicles", "2", "--personality",
+                      "ardupilot-plane", "--mavlink", f"tcpin:127.0.0.1:{port}"]):
+        for i in range(2):
+            deadline = time.monotonic() + 5
+            while True:
+                try:
+                    sock = socket.create_connection(("127.0.0.1", port + i), timeout=1)
+                    break
+                except OSError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.1)
+            with sock:
+                out = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+                sock.sendall(mav.MAVLink_param_request_read_message(
+                    i + 1, 1, b"AIRSPEED_CRUISE", -1).pack(out))
+                parser = mav.MAVLink(None)
+                got = {}
+                deadline = time.monotonic() + 5
+                while time.monotonic() < deadline and not ("HEARTBEAT" in got and
+                                                           "PARAM_VALUE" in got):
+                    for m in parser.parse_buffer(sock.recv(4096)) or []:
+                        got[m.get_type()] = m
+                assert got["HEARTBEAT"].get_srcSystem() == i + 1
+                assert got["HEARTBEAT"].custom_mode == LOITER
+                assert got["PARAM_VALUE"].param_value == 100.0
+
+
+def test_udpin_endpoint_answers_the_last_sender() -> None:
+    port = free_port_block(1)
+    with sim_process(["--vehicles", "1", "--mavlink", f"udpin:127.0.0.1:{port}"]), \
+            Client(remote=("127.0.0.1", port)) as gcs:
+        time.sleep(0.3)
+        assert not gcs.poll(0.3), "udpin must not send before a client has spoken"
+        gcs.heartbeat()
+        hb = gcs.wait_for("HEARTBEAT")
+        assert hb.get_srcSystem() == 1 and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        ext = gcs.wait_for("EXTENDED_SYS_STATE")
+        assert ext.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+        assert gcs.command_long(400, 1) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def test_cli_rejects_a_bad_url_with_a_clear_error() -> None:
+    proc = subprocess.run([sys.executable, "-m", "sim_vehicle", "--vehicles", "1",
+                           "--mavlink", "serial:/dev/null"], capture_output=True, text=True,
+                          timeout=30)
+    assert proc.returncode == 2
+    assert "bad MAVLink URL" in proc.stderr
+
+
+def test_geodesy_of_global_position_matches_pymap3d() -> None:
+    port = free_port_block(1)
+    with sim_process(["--init", "paper", "--vehicles", "1", "--home", "10.0,20.0,100.0",
+                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+        lp = gcs.wait_for("LOCAL_POSITION_NED")
+        gp = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms == lp.time_boot_ms)
+        lat, lon, alt = pymap3d.enu2geodetic(lp.y, lp.x, -lp.z, 10.0, 20.0, 100.0)
+        assert gp.lat == pytest.approx(lat * 1e7, abs=1.5)
+        assert gp.lon == pytest.approx(lon * 1e7, abs=1.5)
+        assert gp.alt == pytest.approx(alt * 1000, abs=2)
+        att = gcs.wait_for("ATTITUDE")
+        # loitering clockwise: banked right, yaw rate positive
+        assert att.roll > 0.1 and att.yawspeed > 0.0

@@ -1,0 +1,221 @@
+"""Fuzz: >= 10^5 random and mutated MAVLink frames at a simulated vehicle.
+
+Two identical vehicles fly side by side, each on its own endpoint; only vehicle 1 is
+fuzzed. Afterwards both must still be flying, vehicle 1 must still answer, and its
+state must be bit-for-bit the state of the untouched twin: same positions at the same
+simulated times, same mode and arming, same parameters. Frames with a valid CRC are
+random payloads of every message type of the dialect, plus commands, setpoints, mode
+and parameter requests addressed to it with NaN / infinite / out-of-range values;
+invalid ones are those frames mutated (bytes flipped, truncated, lengths and ids
+changed) and raw garbage, many frames per datagram.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from tests.sim_fixtures import Client, free_port_block, sim_process, write_init
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
+
+FRAMES = 100_000
+PER_DATAGRAM = 40
+BARRIER_EVERY = 25  # datagrams between TIMESYNC round trips
+INF, NAN = math.inf, math.nan
+
+# Message types that change the vehicle's state when addressed to it with valid values.
+STATEFUL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "REQUEST_DATA_STREAM",
+            "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+STATEFUL_IDS = {mid for mid, cls in mav.mavlink_map.items() if cls.msgname in STATEFUL}
+
+
+def _frame(rng: random.Random, msgid: int, payload: bytes, sysid: int) -> bytes:
+    """A MAVLink 2 frame with a valid CRC for an arbitrary payload."""
+    header = bytes([0xFD, len(payload), 0, 0, rng.randrange(256), sysid, rng.randrange(256),
+                    msgid & 0xFF, (msgid >> 8) & 0xFF, (msgid >> 16) & 0xFF])
+    crc = mav.x25crc(header[1:] + payload)
+    crc.accumulate(bytes([mav.mavlink_map[msgid].crc_extra]))
+    return header + payload + crc.crc.to_bytes(2, "little")
+
+
+def _random_valid(rng: random.Random, ids: list[int]) -> bytes:
+    """Random payload of a random message type, valid CRC, never a stateful message
+    addressed to vehicle 1 (or broadcast)."""
+    decoder = mav.MAVLink(None)
+    decoder.robust_parsing = True
+    while True:
+        msgid = rng.choice(ids)
+        size = mav.mavlink_map[msgid].unpacker.size
+        payload = rng.randbytes(rng.randint(1, size)).rstrip(b"\0") or b"\x01"
+        frame = _frame(rng, msgid, payload, rng.randrange(256))
+        if msgid in STATEFUL_IDS:
+            msgs = decoder.parse_buffer(frame) or []
+            if any(getattr(m, "target_system", 99) in (0, 1) for m in msgs):
+                continue
+        return frame
+
+
+def _bad_values(packer: mav.MAVLink, rng: random.Random) -> bytes:
+    """Valid frames addressed to vehicle 1 whose values must be refused or ignored."""
+    bad = rng.choice([NAN, INF, -INF, 1e30, -1e30])
+    msgs = [
+        mav.MAVLink_command_long_message(1, 1, 176, 0, NAN, NAN, NAN, NAN, NAN, NAN, NAN),
+        mav.MAVLink_command_long_message(1, 1, 176, 0, 1, bad, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 176, 0, 0, 6, 0, 0, 0, 0, 0),  # no custom flag
+        mav.MAVLink_command_long_message(1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0),  # no stream
+        mav.MAVLink_command_long_message(1, 1, 400, 0, bad, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0),  # disarm in air
+        mav.MAVLink_command_long_message(1, 1, 400, 0, 2, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 100),  # airborne
+        mav.MAVLink_command_long_message(1, 1, 178, 0, 0, bad, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, 192, 0, -1, 0, 0, 0, bad, bad, 100),
+        mav.MAVLink_command_long_message(1, 1, 43000, 0, 0, 120, 0, 0, 0, 0, 0),  # not PX4
+        mav.MAVLink_command_long_message(1, 1, 511, 0, bad, 1000, 0, 0, 0, 0, 0),
+        mav.MAVLink_command_long_message(1, 1, rng.randrange(60000, 65535), 0, *[bad] * 7),
+        mav.MAVLink_command_int_message(1, 1, 99, 192, 0, 0, 0, 0, 0, 0, 2**31 - 1, -2**31,
+                                        bad),
+        mav.MAVLink_set_mode_message(1, 1, 0xDEADBEEF),
+        mav.MAVLink_param_set_message(1, 1, b"SIM_C1", bad, 9),
+        mav.MAVLink_param_set_message(1, 1, b"FW_AIRSPD_MIN", 500.0, 9),  # > v_max
+        mav.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9),
+        mav.MAVLink_param_set_message(1, 1, bytes(rng.randbytes(16)), 1.0, 9),
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 3527, 0, 0, 0, bad, 1.0, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0, bad, 0, 0, 0, 0, 0, bad, 0, 0, 0, 0),
+        mav.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 5, 0, 2**31 - 1, 2**31 - 1, bad, 0, 0, 0, 0, 0, 0, 0, 0),
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 77, 3527, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0),  # unsupported frame
+    ]
+    msg = rng.choice(msgs)
+    buf = bytes(msg.pack(packer))
+    packer.seq = (packer.seq + 1) % 256
+    return buf
+
+
+def _mutate(rng: random.Random, frame: bytes) -> bytes:
+    b = bytearray(frame)
+    op = rng.randrange(6)
+    if op == 0:  # flip bytes (CRC now wrong)
+        for _ in range(rng.randint(1, 3)):
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+    elif op == 1:  # truncate
+        del b[rng.randint(1, max(1, len(b) - 1)):]
+    elif op == 2:  # wrong length byte
+        b[1] = rng.randrange(256)
+    elif op == 3:  # wrong message id
+        b[7] = rng.randrange(256)
+        b[8] = rng.randrange(256)
+    elif op == 4:  # signed / unknown incompat flags
+        b[2] = rng.choice([1, 2, 0x80, 0xFF])
+    else:  # garbage inserted inside
+        i = rng.randrange(len(b))
+        b[i:i] = rng.randbytes(rng.randint(1, 8))
+    return bytes(b)
+
+
+def _garbage(rng: random.Random) -> bytes:
+    data = bytearray(rng.randbytes(rng.randint(1, 60)))
+    for _ in range(rng.randint(0, 3)):
+        data[rng.randrange(len(data))] = rng.choice([0xFD, 0xFE])
+    return bytes(data)
+
+
+def _positions(c: Client) -> dict[int, tuple[float, ...]]:
+    return {m.time_boot_ms: (m.x, m.y, m.z, m.vx, m.vy, m.vz) for m in c.received
+            if m.get_type() == "LOCAL_POSITION_NED"}
+
+
+def _params(c: Client, sysid: int) -> dict[str, float]:
+    c.clear()
+    c.send(mav.MAVLink_param_request_list_message(sysid, 1))
+    first = c.wait_for("PARAM_VALUE")
+    out = {first.param_id: first.param_value}
+    while len(out) < first.param_count:
+        m = c.wait_for("PARAM_VALUE")
+        out[m.param_id] = m.param_value
+    return out
+
+
+def test_fuzzed_vehicle_keeps_flying_answering_and_matches_its_untouched_twin(
+        tmp_path) -> None:  # type: ignore[no-untyped-def]
+    base = free_port_block(2)
+    twin = {"position_m": [0, 0, 300], "speed_m_s": 100, "chi_rad": 0.5}
+    init = write_init(tmp_path / "twins.json", [twin, twin])
+    rng = random.Random(20240607)
+    ids = sorted(mav.mavlink_map)
+    with sim_process(["--init", str(init), "--log-level", "INFO", "--mavlink",
+                      f"udpout:127.0.0.1:{base}"]) as sim, \
+            Client(base) as fuzzed, Client(base + 1) as control:
+        for c, sysid in ((fuzzed, 1), (control, 2)):
+            c.wait_for("HEARTBEAT")
+            # LOCAL_POSITION_NED at every step (100 Hz), so both report the same instants
+            assert c.command_long(511, 32, 10_000, target=sysid) == mav.MAV_RESULT_ACCEPTED
+        fuzzed.clear()
+        packer = mav.MAVLink(None, srcSystem=250, srcComponent=190)
+        sent = datagrams = 0
+        pool: list[bytes] = []
+        t0 = time.monotonic()
+        while sent < FRAMES:
+            parts = []
+            for _ in range(PER_DATAGRAM):
+                kind = rng.random()
+                if kind < 0.35 or not pool:
+                    f = _random_valid(rng, ids)
+                    pool.append(f)
+                elif kind < 0.45:
+                    f = _bad_values(packer, rng)
+                elif kind < 0.85:
+                    f = _mutate(rng, rng.choice(pool))
+                else:
+                    f = _garbage(rng)
+                parts.append(f)
+            if len(pool) > 2000:
+                del pool[:1000]
+            fuzzed.send_raw(b"".join(parts))
+            sent += len(parts)
+            datagrams += 1
+            if datagrams % BARRIER_EVERY == 0:  # it keeps answering, and we do not flood
+                ts = datagrams
+                fuzzed.send(mav.MAVLink_timesync_message(0, ts))
+                fuzzed.wait_for("TIMESYNC", lambda m, ts=ts: m.ts1 == ts and m.tc1 > 0, 10)
+        fuzz_s = time.monotonic() - t0
+        assert sent >= FRAMES
+        fuzzed.poll(0.5)
+        control.poll(0.5)
+        # no command was accepted during the fuzz (all were invalid or not for it)
+        acks = [m for m in fuzzed.received if m.get_type() == "COMMAND_ACK"
+                and m.get_srcSystem() == 1]
+        assert len(acks) > 100
+        accepted = [a for a in acks if a.result == mav.MAV_RESULT_ACCEPTED]
+        assert not accepted, [str(a) for a in accepted[:5]]
+        # still flying at cruise, in Hold, armed, answering
+        fuzzed.clear()
+        control.clear()
+        fuzzed.poll(1.0)
+        control.poll(0.2)
+        hb_f = fuzzed.wait_for("HEARTBEAT")
+        hb_c = control.wait_for("HEARTBEAT")
+        assert (hb_f.custom_mode, hb_f.base_mode, hb_f.system_status) == \
+            (hb_c.custom_mode, hb_c.base_mode, hb_c.system_status)
+        assert hb_f.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        assert fuzzed.command_long(512, 148) == mav.MAV_RESULT_ACCEPTED
+        # the same state as the twin, bit for bit, at the same simulated instants
+        pf, pc = _positions(fuzzed), _positions(control)
+        common = sorted(set(pf) & set(pc))
+        assert len(common) > 20
+        for t in common:
+            assert pf[t] == pc[t], f"fuzzed vehicle diverged at t = {t} ms"
+        last = pf[common[-1]]
+        assert math.hypot(last[3], last[4]) == pytest.approx(100.0, abs=0.5)
+        assert _params(fuzzed, 1) == _params(control, 2)
+    # logged once per kind, not once per frame
+    assert 0 < sim.stderr.count("logged once") < 400, sim.stderr[-2000:]
+    assert "Traceback" not in sim.stderr
+    print(f"{sent} frames in {datagrams} datagrams, {fuzz_s:.1f} s")
