@@ -1,7 +1,9 @@
 """``swarm-gcs``: the ground station's command line.
 
 - ``swarm-gcs formation --out DIR [--mode paper|distributed|both] [--seed N]``
+- ``swarm-gcs plan --env ENV --seed N --algorithm ALG [--json FILE|-] [--plot FILE.png]``
 - ``swarm-gcs bench control [--sizes ...] [--json FILE]``
+- ``swarm-gcs bench plan [--trials N] [--envs ...] [--algorithms ...] [--json FILE] [--plots DIR]``
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from gcs import formation_run
+from gcs import formation_run, plan_cli
 
 
 def _bench_control(args: argparse.Namespace) -> int:
@@ -33,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarm-gcs", description="swarmlink ground station")
     sub = parser.add_subparsers(dest="command", required=True)
     formation_run.register(sub)
+    plan_cli.register_plan(sub)
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
+    plan_cli.register_bench_plan(bench)
     p = bench.add_parser("control", help="control law + conversion and dynamics step cost")
     add_bench_arguments(p)
     p.set_defaults(func=_bench_control)

@@ -20,35 +20,46 @@ PURE_CORES = [
     "agent/guidance.py",
     "sim_vehicle/dynamics.py",
     "gcs/offline.py",
+    "gcs/scene.py",
+    "gcs/clearance.py",
+    *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "gcs" / "planning").glob("*.py")),
 ]
-ALLOWED = {
-    "numpy",
-    "math",
-    "dataclasses",
-    "typing",
-    "collections",
-    "__future__",
-    "agent",
-    "sim_vehicle",
+ALLOWED = {"numpy", "math", "dataclasses", "typing", "collections", "enum", "__future__"}
+"""Outside the project, what a pure core may import."""
+PROJECT = {"agent", "gcs", "sim_vehicle"}
+PURE_MODULES = {
+    m.removesuffix(".py").removesuffix("/__init__").replace("/", ".") for m in PURE_CORES
 }
 FORBIDDEN_IN_AGENT = {"gcs", "fcl", "scipy", "matplotlib"}
 
 
-def imports(path: Path) -> set[str]:
+def full_imports(path: Path) -> set[str]:
+    """Dotted names of the modules a file imports (absolute imports only)."""
     tree = ast.parse(path.read_text())
     out: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            out |= {a.name.split(".")[0] for a in node.names}
+            out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module.split(".")[0])
+            out |= {f"{node.module}.{a.name}" for a in node.names}
     return out
+
+
+def imports(path: Path) -> set[str]:
+    return {name.split(".")[0] for name in full_imports(path)}
 
 
 @pytest.mark.parametrize("module", PURE_CORES)
 def test_pure_cores_import_only_numpy_and_each_other(module: str) -> None:
-    found = imports(ROOT / module)
-    assert found <= ALLOWED, f"{module} imports {sorted(found - ALLOWED)}"
+    found = full_imports(ROOT / module)
+    external = {name.split(".")[0] for name in found} - PROJECT
+    assert external <= ALLOWED, f"{module} imports {sorted(external - ALLOWED)}"
+    project = {name for name in found if name.split(".")[0] in PROJECT}
+    # a pure module itself (``from agent import law``) or a name defined in one
+    impure = {
+        n for n in project if n not in PURE_MODULES and n.rsplit(".", 1)[0] not in PURE_MODULES
+    }
+    assert not impure, f"{module} imports adapter modules {sorted(impure)}"
 
 
 def test_agent_never_imports_the_ground_station() -> None:

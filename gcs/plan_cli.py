@@ -1,0 +1,265 @@
+"""CLI adapters for the planner: ``swarm-gcs plan`` and ``swarm-gcs bench plan``.
+
+``gcs/cli.py`` owns the top-level parser and calls :func:`register_plan` and
+:func:`register_bench_plan` with its sub-parser objects; each registered parser sets
+``func`` to a callable ``(argparse.Namespace) -> int`` (the exit code: 0 success, 1 a
+planning failure, 2 bad input). The clock (``time.perf_counter``) is supplied here, at the
+edge; the core only receives it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.planning import Algorithm, PlannerParams, PlanningInputError, PlanResult, Problem, plan
+from gcs.scene import ENV_SPHERES, Scene, SceneError, make_scene
+
+SCHEMA = "swarmlink.plan/1"
+ENVS = tuple(ENV_SPHERES)
+ALGORITHMS = tuple(a.value for a in Algorithm)
+
+# Paper's table 2 (k = 3): per env and algorithm, (mean samples per round, mean time per
+# round s, max time s, mean turn deg, initial cost, initial length m).
+PAPER_TABLE2: dict[str, dict[str, tuple[float, float, float, float, float, float]]] = {
+    "simple": {
+        "improved": (49.56, 0.1269, 0.2415, 13.61, 9.5531, 3412.72),
+        "informed": (244.33, 0.2881, 0.5671, 14.43, 10.1541, 3425.81),
+        "target-bias": (134.00, 0.1945, 0.4548, 15.51, 10.8877, 3415.61),
+    },
+    "general": {
+        "improved": (199.29, 0.2363, 0.6304, 16.11, 11.3447, 3432.92),
+        "informed": (296.00, 0.3289, 0.8209, 17.13, 12.1749, 3448.35),
+        "target-bias": (441.85, 0.4832, 1.3785, 17.33, 12.2169, 3441.27),
+    },
+    "complex": {
+        "improved": (533.36, 0.5888, 1.3909, 14.68, 11.8122, 3466.15),
+        "informed": (831.71, 0.8757, 2.1414, 16.96, 12.1686, 3542.27),
+        "target-bias": (1685.00, 1.5757, 3.8938, 16.91, 12.0146, 3486.19),
+    },
+}
+
+__all__ = [
+    "ALGORITHMS",
+    "ENVS",
+    "PAPER_TABLE2",
+    "SCHEMA",
+    "bench_plan_main",
+    "plan_main",
+    "plan_to_json",
+    "register_bench_plan",
+    "register_plan",
+]
+
+
+def _num(x: float) -> float | None:
+    """JSON has no NaN/inf: they become null."""
+    return float(x) if math.isfinite(x) else None
+
+
+def plan_to_json(scene: Scene, params: PlannerParams, result: PlanResult) -> dict[str, Any]:
+    """The ``swarmlink.plan/1`` document for one planning round."""
+    return {
+        "schema": SCHEMA,
+        "scene": scene.to_dict(),
+        "params": params.to_dict(),
+        "algorithm": result.algorithm.value,
+        "path": result.path.tolist(),
+        "safety_radii": result.safety_radii.tolist(),
+        "iterations": [
+            {"samples": it.samples, "time_s": it.time_s, "cost": _num(it.cost),
+             "length_m": _num(it.length_m)}
+            for it in result.iterations
+        ],
+        "time_s": result.time_s,
+        "samples": result.samples,
+        "cost": _num(result.cost),
+        "length_m": _num(result.length_m),
+        "mean_turn_deg": _num(result.mean_turn_deg),
+        "status": result.status.value,
+    }
+
+
+def _write_json(doc: object, target: str) -> None:
+    text = json.dumps(doc, indent=2, allow_nan=False)
+    if target == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        Path(target).write_text(text + "\n", encoding="utf-8")
+
+
+def plan_main(args: argparse.Namespace) -> int:
+    """``swarm-gcs plan``: plan once and report (exit 0 ok, 1 no path, 2 bad input)."""
+    params = PlannerParams()
+    try:
+        scene = make_scene(args.env, args.seed)
+        result = plan(Problem.from_scene(scene), params, algorithm=args.algorithm,
+                      rng=np.random.default_rng(args.seed), clock=time.perf_counter,
+                      keep_trees=args.plot is not None)
+    except (SceneError, PlanningInputError) as exc:
+        print(f"swarm-gcs plan: {exc}", file=sys.stderr)
+        return 2
+    summary = (f"{args.algorithm} env={args.env} seed={args.seed} status={result.status.value} "
+               f"time={result.time_s * 1e3:.1f} ms samples={result.samples} "
+               f"cost={result.cost:.4f} length={result.length_m:.1f} m "
+               f"mean_turn={result.mean_turn_deg:.2f} deg segments={max(len(result.path) - 1, 0)}")
+    print(summary, file=sys.stderr if args.json == "-" else sys.stdout)
+    if args.json is not None:
+        _write_json(plan_to_json(scene, params, result), args.json)
+    if args.plot is not None:
+        from gcs.plan_plots import plot_plan  # matplotlib only when asked
+
+        plot_plan(scene, result, Path(args.plot),
+                  title=f"{args.algorithm} — {args.env}, seed {args.seed}")
+    return 0 if result.ok else 1
+
+
+def register_plan(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``plan`` to ``subparsers`` (the object returned by ``add_subparsers``)."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "plan", help="plan the leader's path once in a seeded scene",
+        description="Plan once with the improved RRT* (algorithm 1) or a baseline.")
+    p.add_argument("--env", choices=ENVS, required=True, help="scene environment")
+    p.add_argument("--seed", type=int, required=True, help="scene and planner seed")
+    p.add_argument("--algorithm", choices=ALGORITHMS, required=True, help="planner")
+    p.add_argument("--json", metavar="FILE|-", default=None,
+                   help=f"write the {SCHEMA} document to FILE, or to stdout with '-'")
+    p.add_argument("--plot", metavar="FILE.png", default=None,
+                   help="draw the tree and path (3D and 2D projections)")
+    p.set_defaults(func=plan_main)
+    return p
+
+
+# ----------------------------------------------------------------------------- bench
+
+
+def _trial(env: str, seed: int, algorithm: str, params: PlannerParams,
+           keep_trees: bool) -> tuple[Scene, PlanResult]:
+    scene = make_scene(env, seed)
+    result = plan(Problem.from_scene(scene), params, algorithm=algorithm,
+                  rng=np.random.default_rng(seed), clock=time.perf_counter,
+                  keep_trees=keep_trees)
+    return scene, result
+
+
+def _cell(results: list[PlanResult]) -> dict[str, float]:
+    ok = [r for r in results if r.ok]
+    times = [r.time_s for r in results]
+
+    def mean(xs: list[float]) -> float:
+        return float(np.mean(xs)) if xs else math.nan
+
+    return {
+        "trials": float(len(results)),
+        "success_rate": len(ok) / len(results) if results else math.nan,
+        "mean_samples": mean([float(r.samples) for r in results]),
+        "mean_time_s": mean(times),
+        "median_time_s": float(np.median(times)) if times else math.nan,
+        "max_time_s": float(np.max(times)) if times else math.nan,
+        "mean_turn_deg": mean([r.mean_turn_deg for r in ok]),
+        "initial_cost": mean([r.cost for r in ok]),
+        "initial_length_m": mean([r.length_m for r in ok]),
+        "first_iteration_cost": mean([r.first_cost for r in ok]),
+        "first_iteration_length_m": mean([r.first_length_m for r in ok]),
+    }
+
+
+def _fmt(x: float, spec: str) -> str:
+    return format(x, spec) if math.isfinite(x) else "-"
+
+
+def format_table(cells: dict[str, dict[str, dict[str, float]]]) -> str:
+    """Table 2 with our figures beside the paper's (ours / paper) per cell."""
+    head = ("| env | algorithm | samples/round | mean time/round ms | max time ms | "
+            "mean turn deg | initial cost | initial length m | success |")
+    lines = [head, "|" + "---|" * 9]
+    for env, by_alg in cells.items():
+        for alg, c in by_alg.items():
+            pa = PAPER_TABLE2.get(env, {}).get(alg)
+            pp = pa if pa is not None else (math.nan,) * 6
+            lines.append(
+                f"| {env} | {alg} | {_fmt(c['mean_samples'], '.1f')} / {_fmt(pp[0], '.2f')} "
+                f"| {_fmt(c['mean_time_s'] * 1e3, '.1f')} / {_fmt(pp[1] * 1e3, '.1f')} "
+                f"| {_fmt(c['max_time_s'] * 1e3, '.1f')} / {_fmt(pp[2] * 1e3, '.1f')} "
+                f"| {_fmt(c['mean_turn_deg'], '.2f')} / {_fmt(pp[3], '.2f')} "
+                f"| {_fmt(c['initial_cost'], '.4f')} / {_fmt(pp[4], '.4f')} "
+                f"| {_fmt(c['initial_length_m'], '.1f')} / {_fmt(pp[5], '.2f')} "
+                f"| {_fmt(c['success_rate'] * 100, '.0f')} % |")
+    return "\n".join(lines)
+
+
+def bench_plan_main(args: argparse.Namespace) -> int:
+    """``swarm-gcs bench plan``: table 2, ours beside the paper's. Exit 1 if any
+    improved-RRT* trial failed."""
+    params = PlannerParams()
+    envs: list[str] = list(args.envs)
+    algorithms: list[str] = list(args.algorithms)
+    plots = Path(args.plots) if args.plots else None
+    cells: dict[str, dict[str, dict[str, float]]] = {}
+    trials_out: list[dict[str, Any]] = []
+    total = len(envs) * len(algorithms) * args.trials
+    done = 0
+    for env in envs:
+        cells[env] = {}
+        for alg in algorithms:
+            results: list[PlanResult] = []
+            for seed in range(args.trials):
+                keep = plots is not None and seed == 0
+                try:
+                    scene, result = _trial(env, seed, alg, params, keep)
+                except (SceneError, PlanningInputError) as exc:
+                    print(f"swarm-gcs bench plan: {env} seed {seed}: {exc}", file=sys.stderr)
+                    return 2
+                results.append(result)
+                done += 1
+                print(f"[{done}/{total}] {env} {alg} seed={seed} {result.status.value} "
+                      f"{result.time_s * 1e3:.1f} ms samples={result.samples} "
+                      f"cost={result.cost:.4f}", file=sys.stderr, flush=True)
+                trials_out.append({"env": env, "algorithm": alg, "seed": seed,
+                                   "status": result.status.value, "time_s": result.time_s,
+                                   "samples": result.samples, "cost": _num(result.cost),
+                                   "length_m": _num(result.length_m),
+                                   "mean_turn_deg": _num(result.mean_turn_deg)})
+                if keep and plots is not None:
+                    from gcs.plan_plots import plot_plan
+
+                    plot_plan(scene, result, plots / f"plan_{env}_{alg}.png",
+                              title=f"{alg} — {env}, seed {seed}")
+            cells[env][alg] = _cell(results)
+    print(format_table(cells))
+    if args.json:
+        doc = {"schema": "swarmlink.bench-plan/1", "trials": args.trials,
+               "params": params.to_dict(),
+               "cells": {e: {a: {k: _num(v) for k, v in c.items()} for a, c in d.items()}
+                         for e, d in cells.items()},
+               "paper": PAPER_TABLE2, "runs": trials_out}
+        _write_json(doc, args.json)
+    failed = any(c["success_rate"] < 1.0 for d in cells.values()
+                 for a, c in d.items() if a == Algorithm.IMPROVED.value)
+    return 1 if failed else 0
+
+
+def register_bench_plan(bench_subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``plan`` to the ``bench`` command's sub-parsers."""
+    p: argparse.ArgumentParser = bench_subparsers.add_parser(
+        "plan", help="table 2: every planner on seeded scenes, beside the paper's figures",
+        description="Run every algorithm on N seeded scenes per environment and print "
+                    "table 2 (ours / paper).")
+    p.add_argument("--trials", type=int, default=20, help="seeded scenes per environment")
+    p.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS), metavar="ENV",
+                   help=f"environments (default: all of {', '.join(ENVS)})")
+    p.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS),
+                   metavar="ALG", help=f"algorithms (default: all of {', '.join(ALGORITHMS)})")
+    p.add_argument("--json", metavar="FILE", default=None, help="write all results to FILE")
+    p.add_argument("--plots", metavar="DIR", default=None,
+                   help="draw fig. 8-13 analogues (tree + path, 3D and 2D) per algorithm")
+    p.set_defaults(func=bench_plan_main)
+    return p

@@ -1,0 +1,111 @@
+"""Path cost (eq. 5), metrics, and the SPEC §5 validity check shared by every planner."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.clearance import segment_clearance
+from gcs.planning.params import PlannerParams
+from gcs.planning.problem import Problem
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["PathReport", "edge_cost", "evaluate_path", "turn_angles"]
+
+
+def edge_cost(length_m: FloatArray, turn_rad: FloatArray, clearance_m: FloatArray,
+              l_se_m: float, params: PlannerParams) -> FloatArray:
+    """Cost (5) of segments: f_i = w1 l_i/L_se + w2 theta_i/theta_max + w3 max(1 - d_i'/d0, 0)."""
+    out: FloatArray = (params.w1 * length_m / l_se_m
+                       + params.w2 * turn_rad / params.theta_max_rad
+                       + params.w3 * np.maximum(1.0 - clearance_m / params.d0_m, 0.0))
+    return out
+
+
+def turn_angles(path: FloatArray, initial_direction: FloatArray | None) -> FloatArray:
+    """(N, 3) path -> (N-1,) turn angle theta_i of each segment against the previous one.
+
+    theta_1 is measured against ``initial_direction`` (a replan) or is 0 (a first plan).
+    """
+    seg = np.diff(path, axis=0)
+    norm = np.linalg.norm(seg, axis=1)
+    u = seg / np.maximum(norm, 1e-300)[:, None]
+    out = np.zeros(seg.shape[0])
+    if seg.shape[0] > 1:
+        cos = np.einsum("ij,ij->i", u[:-1], u[1:])
+        out[1:] = np.arccos(np.clip(cos, -1.0, 1.0))
+    if initial_direction is not None and seg.shape[0] > 0:
+        out[0] = math.acos(max(-1.0, min(1.0, float(u[0] @ initial_direction))))
+    return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathReport:
+    """Metrics of a path and whether it is valid by SPEC §5."""
+
+    valid: bool
+    """True when every check passed."""
+    problems: tuple[str, ...]
+    """Human-readable reasons when not valid."""
+    length_m: float
+    """Total length, m."""
+    cost: float
+    """Cost (5), summed over segments."""
+    mean_turn_deg: float
+    """Mean turn over the path's turns (theta_1 included only on a replan), degrees."""
+    turns_rad: FloatArray
+    """(N-1,) turn per segment."""
+    clearances_m: FloatArray
+    """(N-1,) clearance per segment, capped at R'_safe (certified: value - tol)."""
+    safety_radii_m: FloatArray
+    """(N-1,) safety radius sequence R: clearance clipped to [r_safe, R'_safe]."""
+
+
+def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams) -> PathReport:
+    """Check ``path`` (N, 3) against SPEC §5 and compute its metrics."""
+    p = np.asarray(path, dtype=np.float64)
+    problems: list[str] = []
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 2:
+        empty = np.zeros(0)
+        return PathReport(valid=False, problems=("path must be (N >= 2, 3)",), length_m=math.nan,
+                          cost=math.nan, mean_turn_deg=math.nan, turns_rad=empty,
+                          clearances_m=empty, safety_radii_m=empty)
+    if not np.all(np.isfinite(p)):
+        problems.append("path has non-finite points")
+        p = np.nan_to_num(p)
+    if not np.allclose(p[0], problem.start, atol=1e-6):
+        problems.append(f"path starts at {p[0].tolist()}, not at {problem.start.tolist()}")
+    if not np.allclose(p[-1], problem.goal, atol=1e-6):
+        problems.append(f"path ends at {p[-1].tolist()}, not at {problem.goal.tolist()}")
+    out_of_box = np.nonzero(np.any((p < problem.bounds_min - 1e-9)
+                                   | (p > problem.bounds_max + 1e-9), axis=1))[0]
+    if out_of_box.size:
+        problems.append(f"points {out_of_box.tolist()} are outside the box")
+    lengths = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    short = np.nonzero(lengths < params.min_segment_m * (1 - 1e-9))[0]
+    if short.size:
+        problems.append(f"segments {short.tolist()} are shorter than {params.min_segment_m} m")
+    turns = turn_angles(p, problem.initial_direction)
+    sharp = np.nonzero(turns > params.theta_max_rad + 1e-9)[0]
+    if sharp.size:
+        problems.append(f"segments {sharp.tolist()} turn more than {params.theta_max_deg} deg: "
+                        f"{np.degrees(turns[sharp]).round(2).tolist()}")
+    tol = params.clearance_tol_m
+    clear = segment_clearance(p[:-1], p[1:], problem.obstacles, cap_m=params.r_safe_max_m + tol,
+                              tol_m=tol) - tol
+    clear = np.minimum(clear, params.r_safe_max_m)
+    close = np.nonzero(clear < params.r_safe_m)[0]
+    if close.size:
+        problems.append(f"segments {close.tolist()} come within "
+                        f"{np.round(clear[close], 2).tolist()} m of an obstacle "
+                        f"(< r_safe {params.r_safe_m} m)")
+    cost = float(edge_cost(lengths, turns, clear, problem.straight_length, params).sum())
+    counted = turns if problem.initial_direction is not None else turns[1:]
+    mean_turn = float(np.degrees(counted.mean())) if counted.size else 0.0
+    return PathReport(valid=not problems, problems=tuple(problems), length_m=float(lengths.sum()),
+                      cost=cost, mean_turn_deg=mean_turn, turns_rad=turns, clearances_m=clear,
+                      safety_radii_m=np.clip(clear, params.r_safe_m, params.r_safe_max_m))

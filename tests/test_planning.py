@@ -1,0 +1,313 @@
+"""Planner properties: valid paths, determinism, cost bounds, replanning, bad inputs."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from gcs.clearance import ObstacleSet, point_clearance
+from gcs.planning import (
+    GoalBlockedError,
+    PlannerParams,
+    PlanningInputError,
+    PlanStatus,
+    Problem,
+    StartBlockedError,
+    blocked,
+    evaluate_path,
+    plan,
+    replan,
+    turn_angles,
+)
+from gcs.planning.samplers import MidpointSampler, SampleState, valid_midpoints
+from gcs.planning.tree import Tree
+from gcs.scene import Scene, make_scene
+
+PARAMS = PlannerParams()
+ALGS = ("improved", "informed", "target-bias")
+
+
+def _plan(env: str, seed: int, alg: str = "improved", params: PlannerParams = PARAMS):
+    scene = make_scene(env, seed)
+    problem = Problem.from_scene(scene)
+    return scene, problem, plan(problem, params, algorithm=alg,
+                                rng=np.random.default_rng(seed), clock=time.perf_counter)
+
+
+def _assert_valid(problem: Problem, path: np.ndarray, params: PlannerParams = PARAMS) -> None:
+    rep = evaluate_path(path, problem, params)
+    assert rep.valid, rep.problems
+    np.testing.assert_allclose(path[0], problem.start)
+    np.testing.assert_allclose(path[-1], problem.goal)
+    assert np.all(path >= problem.bounds_min) and np.all(path <= problem.bounds_max)
+    assert np.all(rep.turns_rad <= math.radians(params.theta_max_deg) + 1e-9)
+    # Independent dense check of the clearance along every segment.
+    t = np.linspace(0, 1, 400)[:, None]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert point_clearance(a + t * (b - a), problem.obstacles).min() >= params.r_safe_m - 1e-6
+
+
+@pytest.mark.parametrize("env", ["simple", "general", "complex"])
+def test_improved_paths_are_valid_over_many_seeds(env: str) -> None:
+    for seed in range(12):
+        _, problem, r = _plan(env, seed)
+        assert r.ok, (env, seed, r.status)
+        _assert_valid(problem, r.path)
+        assert r.safety_radii.shape == (r.path.shape[0] - 1,)
+        assert np.all((r.safety_radii >= 50.0) & (r.safety_radii <= 200.0))
+        assert len(r.iterations) == PARAMS.k
+
+
+@pytest.mark.parametrize("alg", ["informed", "target-bias"])
+@pytest.mark.parametrize("env", ["simple", "complex"])
+def test_baseline_paths_are_valid_or_fail_cleanly(env: str, alg: str) -> None:
+    params = PlannerParams(max_samples_first=1500)
+    for seed in range(3):
+        _, problem, r = _plan(env, seed, alg, params)
+        if r.ok:
+            _assert_valid(problem, r.path, params)
+        else:
+            assert r.path.shape == (0, 3) and r.status is not PlanStatus.OK
+
+
+@pytest.mark.parametrize("alg", ALGS)
+def test_same_seed_same_plan(alg: str) -> None:
+    params = PlannerParams(max_samples_first=1500)
+    _, _, a = _plan("general", 4, alg, params)
+    _, _, b = _plan("general", 4, alg, params)
+    assert a.status == b.status
+    np.testing.assert_array_equal(a.path, b.path)
+    assert [i.samples for i in a.iterations] == [i.samples for i in b.iterations]
+
+
+def test_cost_never_below_straight_line_bound_and_never_worse_later() -> None:
+    for env in ("simple", "complex"):
+        for seed in range(8):
+            _, problem, r = _plan(env, seed)
+            assert r.ok
+            l_se = problem.straight_length
+            assert r.length_m >= l_se - 1e-6
+            # Cost (5) >= w1 * L / L_se >= w1 (turn and threat terms are >= 0).
+            assert r.cost >= PARAMS.w1 * r.length_m / l_se - 1e-9 >= PARAMS.w1 - 1e-9
+            costs = [i.cost for i in r.iterations]
+            assert all(b <= a + 1e-12 for a, b in zip(costs, costs[1:], strict=False))
+            assert r.cost == pytest.approx(costs[-1], rel=1e-6, abs=1e-6)
+            assert r.first_cost >= r.cost - 1e-9
+
+
+def test_tree_invariants_after_rewiring() -> None:
+    """Every edge obeys the turn limit and clearance; every cost is parent cost + edge (5)."""
+    scene = make_scene("complex", 2)
+    problem = Problem.from_scene(scene)
+    tree = Tree(problem, PARAMS)
+    rng = np.random.default_rng(0)
+    lo, hi = problem.bounds_min, problem.bounds_max
+    for _ in range(400):
+        tree.extend_first(rng.uniform(lo, hi, (4, 3)))
+    n = tree.n
+    assert n > 30
+    for i in range(1, n):
+        par = tree.parent[i]
+        seg = tree.pos[i] - tree.pos[par]
+        np.testing.assert_allclose(tree.dirv[i], seg / np.linalg.norm(seg), atol=1e-9)
+        if tree.has_dir[par]:
+            ang = math.acos(np.clip(tree.dirv[par] @ tree.dirv[i], -1, 1))
+            assert ang <= PARAMS.theta_max_rad + 1e-9
+            assert tree.seg_turn[i] == pytest.approx(ang, abs=1e-7)
+        edge = (PARAMS.w1 * np.linalg.norm(seg) / tree.l_se
+                + PARAMS.w2 * tree.seg_turn[i] / PARAMS.theta_max_rad
+                + PARAMS.w3 * max(1 - tree.seg_clear[i] / PARAMS.d0_m, 0.0))
+        assert tree.cost[i] == pytest.approx(tree.cost[par] + edge, abs=1e-9)
+        assert tree.seg_clear[i] >= PARAMS.r_safe_m
+
+
+def test_midpoint_sampling_only_proposes_clear_points() -> None:
+    rng = np.random.default_rng(3)
+    seen = 0
+    for seed in range(6):
+        scene = make_scene("complex", seed)
+        problem = Problem.from_scene(scene)
+        tree = Tree(problem, PARAMS)
+        sampler = MidpointSampler(params=PARAMS)
+        for _ in range(20):
+            tree.reset()
+            tree.pos[0] = rng.uniform(problem.bounds_min, problem.bounds_max)
+            mids = valid_midpoints(problem, tree.pos[0], PARAMS, None)
+            if mids.size:
+                assert point_clearance(mids, problem.obstacles).min() >= PARAMS.r_safe_m
+            X = sampler.propose(tree, SampleState(ellipsoid=None), rng, 8)
+            ok = ~np.isnan(X[:, 0])
+            seen += int(ok.sum())
+            if ok.any():
+                assert point_clearance(X[ok], problem.obstacles).min() >= PARAMS.r_safe_m
+    assert seen > 50
+
+
+def _moving_state(path: np.ndarray, seg: int, frac: float) -> tuple[np.ndarray, np.ndarray]:
+    a, b = path[seg], path[seg + 1]
+    u = (b - a) / np.linalg.norm(b - a)
+    return a + frac * (b - a), 100.0 * u
+
+
+def test_replan_from_a_moving_state_respects_the_turn_limit() -> None:
+    scene, problem, r = _plan("general", 1)
+    assert r.ok
+    pos, vel = _moving_state(r.path, 0, 0.5)
+    # Block the path ahead: a sphere on the next segment's midpoint.
+    target = (r.path[1] + r.path[2]) / 2 if len(r.path) > 2 else (pos + r.path[-1]) / 2
+    o = scene.obstacles
+    moved = ObstacleSet(sphere_centers=np.vstack([o.sphere_centers, target]),
+                        sphere_radii=np.append(o.sphere_radii, 150.0),
+                        cone_base_centers=o.cone_base_centers,
+                        cone_base_radii=o.cone_base_radii, cone_heights=o.cone_heights)
+    changed = Scene(env=scene.env, seed=scene.seed, bounds_min=scene.bounds_min,
+                    bounds_max=scene.bounds_max, start=scene.start, goal=scene.goal,
+                    goal_radius=scene.goal_radius, obstacles=moved)
+    path_now = np.vstack([pos, r.path[1:]])
+    rep = blocked(path_now, changed, 0, 25.0)
+    assert rep.blocked and rep.segment is not None and rep.clearance_m < rep.required_m
+    assert not blocked(r.path, scene, 0, 0.0)
+    new = replan(changed, position=pos, velocity=vel, rng=np.random.default_rng(0),
+                 clock=time.perf_counter)
+    assert new.ok, new.status
+    np.testing.assert_allclose(new.path[0], pos)
+    first = new.path[1] - new.path[0]
+    ang = math.acos(np.clip(first @ vel / (np.linalg.norm(first) * 100.0), -1, 1))
+    assert ang <= math.radians(25.0) + 1e-9
+    moving = Problem.from_scene(changed, start=pos, velocity=vel)
+    _assert_valid(moving, new.path)
+    assert not blocked(new.path, changed, 0, 0.0)
+    np.testing.assert_allclose(turn_angles(new.path, vel / 100.0)[0], ang, atol=1e-9)
+
+
+def test_replan_with_velocity_at_an_angle_to_the_goal() -> None:
+    scene = make_scene("simple", 0)
+    for heading in (0.0, -1.0, 2.5):  # course 0, -57 deg and 143 deg (flying away)
+        vel = 90.0 * np.array([math.cos(heading), math.sin(heading), 0.0])
+        r = replan(scene, position=np.array([600.0, 300.0, 300.0]), velocity=vel,
+                   rng=np.random.default_rng(1), clock=time.perf_counter)
+        if point_clearance(np.array([600.0, 300.0, 300.0]), scene.obstacles)[0] < 50:
+            continue
+        assert r.ok, (heading, r.status)
+        _assert_valid(Problem.from_scene(scene, start=[600.0, 300.0, 300.0], velocity=vel),
+                      r.path)
+
+
+def test_start_inside_an_obstacle_is_a_clear_error() -> None:
+    scene = make_scene("complex", 0)
+    inside = scene.obstacles.sphere_centers[0]
+    with pytest.raises(StartBlockedError) as exc:
+        plan(Problem.from_scene(scene, start=inside), PARAMS, algorithm="improved",
+             rng=np.random.default_rng(0))
+    assert exc.value.clearance_m < 0 and exc.value.field == "start"
+    with pytest.raises(PlanningInputError):
+        replan(scene, position=inside, velocity=[1.0, 0.0, 0.0], rng=np.random.default_rng(0))
+
+
+def test_nan_and_out_of_box_inputs_are_clear_errors() -> None:
+    scene = make_scene("simple", 0)
+    with pytest.raises(PlanningInputError, match="finite"):
+        Problem.from_scene(scene, start=[np.nan, 0.0, 0.0])
+    with pytest.raises(PlanningInputError, match="velocity"):
+        replan(scene, position=[100.0, 100.0, 150.0], velocity=[np.nan, 0, 0],
+               rng=np.random.default_rng(0))
+    with pytest.raises(PlanningInputError, match="outside the box"):
+        plan(Problem.from_scene(scene, start=[-10.0, 0.0, 0.0]), PARAMS,
+             algorithm="improved", rng=np.random.default_rng(0))
+    with pytest.raises(ValueError):
+        plan(Problem.from_scene(scene), PARAMS, algorithm="dijkstra",
+             rng=np.random.default_rng(0))
+
+
+def _enclosed_goal_scene() -> Scene:
+    """The goal sits free in a shell of spheres: reachable by no path."""
+    goal = np.array([2000.0, 2000.0, 400.0])
+    dirs = []
+    for z in np.linspace(-1, 1, 9):
+        for phi in np.linspace(0, 2 * np.pi, 14, endpoint=False):
+            rr = math.sqrt(1 - z * z)
+            dirs.append([rr * math.cos(phi), rr * math.sin(phi), z])
+    centers = goal + 330.0 * np.array(dirs)
+    obs = ObstacleSet(sphere_centers=centers, sphere_radii=np.full(len(centers), 200.0))
+    return Scene(env="enclosed", seed=0, bounds_min=np.zeros(3),
+                 bounds_max=np.array([2500.0, 2500.0, 800.0]), start=np.array([50.0, 50, 150]),
+                 goal=goal, goal_radius=50.0, obstacles=obs)
+
+
+def test_unreachable_goal_fails_cleanly_within_budget() -> None:
+    scene = _enclosed_goal_scene()
+    problem = Problem.from_scene(scene)
+    assert point_clearance(problem.goal, problem.obstacles)[0] >= 50.0
+    params = PlannerParams(max_samples_first=300, v_m=100)
+    t0 = time.perf_counter()
+    r = plan(problem, params, algorithm="improved", rng=np.random.default_rng(0),
+             clock=time.perf_counter)
+    assert time.perf_counter() - t0 < 10.0
+    assert r.status is PlanStatus.BUDGET_EXHAUSTED and not r.ok
+    assert r.path.shape == (0, 3) and math.isnan(r.cost)
+    assert r.samples == 300
+
+
+def test_time_budget_gives_timeout_status() -> None:
+    scene = _enclosed_goal_scene()
+    ticks = iter(range(10**6))
+    r = plan(Problem.from_scene(scene), PlannerParams(time_budget_s=50.0),
+             algorithm="informed", rng=np.random.default_rng(0),
+             clock=lambda: float(next(ticks)))
+    assert r.status is PlanStatus.TIMEOUT and r.samples < 1000
+
+
+def test_goal_inside_an_obstacle_is_a_clear_error() -> None:
+    scene = make_scene("simple", 0)
+    obs = ObstacleSet(sphere_centers=[scene.goal + [0.0, 0.0, 80.0]], sphere_radii=[100.0])
+    with pytest.raises(GoalBlockedError):
+        plan(Problem(start=scene.start, goal=scene.goal, obstacles=obs,
+                     bounds_min=scene.bounds_min, bounds_max=scene.bounds_max), PARAMS,
+             algorithm="improved", rng=np.random.default_rng(0))
+
+
+def test_evaluate_path_rejects_invalid_paths() -> None:
+    scene = make_scene("complex", 0)
+    problem = Problem.from_scene(scene)
+    straight = np.vstack([problem.start, problem.goal])
+    rep = evaluate_path(straight, problem, PARAMS)
+    if point_clearance(np.linspace(problem.start, problem.goal, 500), problem.obstacles).min() < 50:
+        assert not rep.valid and any("within" in p for p in rep.problems)
+    zigzag = np.array([problem.start, [1200, 50, 150], [1200, 1200, 150], problem.goal])
+    rep = evaluate_path(zigzag, problem, PARAMS)
+    assert not rep.valid and any("turn" in p for p in rep.problems)
+    outside = np.array([problem.start, [1000, 1000, 900.0], problem.goal])
+    assert any("outside" in p for p in evaluate_path(outside, problem, PARAMS).problems)
+
+
+@pytest.mark.parametrize("bad", [dict(r_safe_m=-1.0), dict(theta_max_deg=0.0), dict(k=0),
+                                 dict(p0=1.5), dict(v_m=1), dict(r_safe_max_m=10.0),
+                                 dict(ellipse_factor=1.0), dict(r_m=float("nan")),
+                                 dict(v_m=50, restart_nodes=80),
+                                 dict(batch_min=8, batch_max=4)])
+def test_params_are_validated(bad: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match="PlannerParams"):
+        PlannerParams(**bad)  # type: ignore[arg-type]
+
+
+def test_params_dict_has_every_schema_field() -> None:
+    d = PARAMS.to_dict()
+    for key in ("r_safe", "theta_max_deg", "d0", "weights", "k", "p0", "v_m", "m", "r", "L0"):
+        assert key in d
+    assert d["weights"] == [1 / 3, 1 / 3, 1 / 3]
+
+
+def test_capacity_restart_keeps_paths_valid() -> None:
+    """A tiny tree capacity forces the v_m restart of step 9; output stays valid."""
+    params = PlannerParams(v_m=12, restart_nodes=12, max_samples_first=3000)
+    restarts = 0
+    for seed in range(4):
+        _, problem, r = _plan("complex", seed, "improved", params)
+        restarts += sum(i.restarts for i in r.iterations)
+        if r.ok:
+            _assert_valid(problem, r.path, params)
+            assert all(i.nodes >= 1 for i in r.iterations if i.found)
+    assert restarts > 0

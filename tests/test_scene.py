@@ -1,0 +1,92 @@
+"""Scenes of SPEC §5: seeded, reproducible, start and goal free; dynamic changes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs.clearance import point_clearance
+from gcs.scene import ENV_SPHERES, SceneConfig, SceneError, make_scene, step
+
+
+@pytest.mark.parametrize("env", sorted(ENV_SPHERES))
+def test_scene_is_seeded_and_reproducible(env: str) -> None:
+    a = make_scene(env, 7)
+    b = make_scene(env, 7)
+    c = make_scene(env, 8)
+    assert a.to_dict() == b.to_dict()
+    assert a.to_dict() != c.to_dict()
+
+
+@pytest.mark.parametrize("env", sorted(ENV_SPHERES))
+@pytest.mark.parametrize("seed", range(10))
+def test_scene_matches_spec(env: str, seed: int) -> None:
+    s = make_scene(env, seed)
+    o = s.obstacles
+    assert o.n_spheres == ENV_SPHERES[env]
+    assert o.n_cones == 8
+    np.testing.assert_allclose(o.sphere_radii, 200.0)
+    assert np.all(o.sphere_centers >= s.bounds_min) and np.all(o.sphere_centers <= s.bounds_max)
+    assert np.all(o.cone_base_centers >= 0) and np.all(o.cone_base_centers <= 2500)
+    np.testing.assert_allclose(s.start, [50, 50, 150])
+    np.testing.assert_allclose(s.goal, [2400, 2400, 250])
+    assert s.goal_radius == 100.0
+    # No obstacle covers the start or the target: surfaces keep >= keep_out_m away.
+    clear = point_clearance(np.vstack([s.start, s.goal]), o)
+    assert np.all(clear >= SceneConfig().keep_out_m - 1e-9)
+
+
+def test_sphere_volume_share_is_the_papers() -> None:
+    box = 2500 * 2500 * 800
+    for env, share in (("simple", 6.70), ("general", 10.05), ("complex", 13.40)):
+        vol = ENV_SPHERES[env] * 4 / 3 * np.pi * 200.0**3
+        assert round(100 * vol / box, 2) == pytest.approx(share, abs=0.01)
+
+
+def test_unknown_env_is_a_clear_error() -> None:
+    with pytest.raises(SceneError, match="unknown environment") as exc:
+        make_scene("urban", 1)
+    assert exc.value.reason == "env"
+
+
+def test_bad_config_is_rejected() -> None:
+    with pytest.raises(ValueError, match="start_m"):
+        SceneConfig(start_m=(-1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="cone_height_m"):
+        SceneConfig(cone_height_m=(300.0, 100.0))
+
+
+def test_step_is_seeded_and_keeps_out_of_the_swarm() -> None:
+    s = make_scene("complex", 3)
+    swarm = np.array([[1200.0, 1200.0, 300.0], [1250.0, 1200.0, 300.0]])
+    r1 = step(s, np.random.default_rng(5), keep_out_points=swarm, keep_out_m=250.0, sigma0=1.0)
+    r2 = step(s, np.random.default_rng(5), keep_out_points=swarm, keep_out_m=250.0, sigma0=1.0)
+    assert r1.scene.to_dict() == r2.scene.to_dict()
+    assert r1.moved_spheres == tuple(range(20)) and r1.changed
+    moved = r1.scene.obstacles
+    d = np.linalg.norm(moved.sphere_centers[:, None, :] - swarm[None], axis=2) - 200.0
+    assert np.all(d >= 250.0)
+    # The target stays free; cones are terrain and do not move by default.
+    assert point_clearance(s.goal, moved)[0] >= SceneConfig().keep_out_m
+    np.testing.assert_array_equal(moved.cone_base_centers, s.obstacles.cone_base_centers)
+
+
+def test_step_probability_zero_changes_nothing_and_rate_is_sigma0() -> None:
+    s = make_scene("simple", 1)
+    r = step(s, np.random.default_rng(0), sigma0=0.0)
+    assert not r.changed and r.scene is s
+    rng = np.random.default_rng(1)
+    moved = sum(len(step(s, rng, sigma0=0.05).moved_spheres) for _ in range(400))
+    assert 0.03 < moved / (400 * 10) < 0.07
+
+
+def test_step_moving_cones_and_bad_inputs() -> None:
+    s = make_scene("simple", 2)
+    r = step(s, np.random.default_rng(0), sigma0=1.0, move_cones=True,
+             keep_out_points=[[100.0, 100.0, 100.0]])
+    assert r.moved_cones == tuple(range(8))
+    assert point_clearance(np.array([100.0, 100.0, 100.0]), r.scene.obstacles)[0] >= 250.0 - 1e-9
+    with pytest.raises(SceneError):
+        step(s, np.random.default_rng(0), sigma0=1.5)
+    with pytest.raises(SceneError):
+        step(s, np.random.default_rng(0), keep_out_points=[[np.nan, 0.0, 0.0]])
