@@ -6,9 +6,11 @@ benchmark, not a test (machines here are shared and noisy).
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -112,3 +114,11 @@ def print_rows(rows: Sequence[dict[str, float | int | str]]) -> None:
             f"{row['what']:<34} {row['followers']:>6} "
             f"{float(row['median_us_per_step']):>15.1f} {float(per):>16.2f}"
         )
+
+
+def emit(rows: Sequence[dict[str, float | int | str]], json_path: str | None) -> None:
+    """Print the table and, when asked, write ``{"control": rows}`` as JSON."""
+    print_rows(rows)
+    if json_path:
+        Path(json_path).write_text(json.dumps({"control": list(rows)}, indent=2))
+        print(f"wrote {json_path}")

@@ -40,11 +40,7 @@ def _topology(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from agent import bench
 
-    rows = bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
-    bench.print_rows(rows)
-    if args.json:
-        Path(args.json).write_text(json.dumps({"control": rows}, indent=2))
-        print(f"wrote {args.json}")
+    bench.emit(bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats), args.json)
     return 0
 
 

@@ -9,9 +9,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Sequence
-from pathlib import Path
 
 from gcs import formation_run, plan_cli
 
@@ -22,10 +20,7 @@ def _bench_control(args: argparse.Namespace) -> int:
 
     rows = agent_bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
     rows += bench_control.dynamics_rows(args.sizes, seed=args.seed, repeats=args.repeats)
-    agent_bench.print_rows(rows)
-    if args.json:
-        Path(args.json).write_text(json.dumps({"control": rows}, indent=2))
-        print(f"wrote {args.json}")
+    agent_bench.emit(rows, args.json)
     return 0
 
 

@@ -260,6 +260,31 @@ class Personality:
     p_rtl_alt = ""
 
     def params(self, airframe: AirframeParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
+        """Every parameter of this personality with its default."""
+        shared = self._flight_params(airframe, cruise_m_s)
+        return _sim_params(airframe) + shared + self._own_params()
+
+    def _flight_params(
+        self, airframe: AirframeParams, cruise_m_s: float
+    ) -> tuple[ParamSpec, ...]:
+        """The shared behaviour's parameters, under this autopilot's names."""
+        return (
+            ParamSpec(name=self.p_speed_min, default=airframe.v_min_m_s, minimum=0.5,
+                      maximum=1000.0, doc="lowest speed = dynamics v_min, m/s"),
+            ParamSpec(name=self.p_speed_max, default=airframe.v_max_m_s, minimum=0.5,
+                      maximum=1000.0, doc="highest speed = dynamics v_max, m/s"),
+            ParamSpec(name=self.p_cruise, default=cruise_m_s, minimum=0.5, maximum=1000.0,
+                      doc="cruise speed of the autonomous modes, m/s"),
+            ParamSpec(name=self.p_loiter_radius, default=300.0, minimum=10.0, maximum=10000.0,
+                      doc="loiter (hold) radius, m"),
+            ParamSpec(name=self.p_takeoff_alt, default=50.0, minimum=1.0, maximum=5000.0,
+                      doc="takeoff altitude above home when none is given, m"),
+            ParamSpec(name=self.p_rtl_alt, default=100.0, minimum=1.0, maximum=5000.0,
+                      doc="return altitude above home, m"),
+        )
+
+    def _own_params(self) -> tuple[ParamSpec, ...]:
+        """Parameters only this autopilot has (failsafes)."""
         raise NotImplementedError
 
     def mode_by_name(self, name: str) -> WireMode:
@@ -323,20 +348,8 @@ class Px4(Personality):
     p_takeoff_alt = "MIS_TAKEOFF_ALT"
     p_rtl_alt = "RTL_RETURN_ALT"
 
-    def params(self, airframe: AirframeParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
-        return _sim_params(airframe) + (
-            ParamSpec(name="FW_AIRSPD_MIN", default=airframe.v_min_m_s, minimum=0.5,
-                      maximum=1000.0, doc="lowest speed = dynamics v_min, m/s"),
-            ParamSpec(name="FW_AIRSPD_MAX", default=airframe.v_max_m_s, minimum=0.5,
-                      maximum=1000.0, doc="highest speed = dynamics v_max, m/s"),
-            ParamSpec(name="FW_AIRSPD_TRIM", default=cruise_m_s, minimum=0.5, maximum=1000.0,
-                      doc="cruise speed of the autonomous modes, m/s"),
-            ParamSpec(name="NAV_LOITER_RAD", default=300.0, minimum=10.0, maximum=10000.0,
-                      doc="loiter (hold) radius, m"),
-            ParamSpec(name="MIS_TAKEOFF_ALT", default=50.0, minimum=1.0, maximum=5000.0,
-                      doc="takeoff altitude above home when NAV_TAKEOFF gives none, m"),
-            ParamSpec(name="RTL_RETURN_ALT", default=100.0, minimum=1.0, maximum=5000.0,
-                      doc="return altitude above home, m"),
+    def _own_params(self) -> tuple[ParamSpec, ...]:
+        return (
             ParamSpec(name="COM_OF_LOSS_T", default=1.0, minimum=0.1, maximum=60.0,
                       doc="offboard setpoint-loss timeout, s"),
             ParamSpec(name="COM_OBL_RC_ACT", default=0.0, minimum=0.0, maximum=5.0,
@@ -392,20 +405,8 @@ class ArduPlane(Personality):
     p_takeoff_alt = "TKOFF_ALT"
     p_rtl_alt = "RTL_ALTITUDE"
 
-    def params(self, airframe: AirframeParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
-        return _sim_params(airframe) + (
-            ParamSpec(name="AIRSPEED_MIN", default=airframe.v_min_m_s, minimum=0.5,
-                      maximum=1000.0, doc="lowest speed = dynamics v_min, m/s"),
-            ParamSpec(name="AIRSPEED_MAX", default=airframe.v_max_m_s, minimum=0.5,
-                      maximum=1000.0, doc="highest speed = dynamics v_max, m/s"),
-            ParamSpec(name="AIRSPEED_CRUISE", default=cruise_m_s, minimum=0.5, maximum=1000.0,
-                      doc="cruise speed, m/s"),
-            ParamSpec(name="WP_LOITER_RAD", default=300.0, minimum=10.0, maximum=10000.0,
-                      doc="loiter radius, m"),
-            ParamSpec(name="TKOFF_ALT", default=50.0, minimum=1.0, maximum=5000.0,
-                      doc="TAKEOFF mode altitude above home, m"),
-            ParamSpec(name="RTL_ALTITUDE", default=100.0, minimum=1.0, maximum=5000.0,
-                      doc="return altitude above home, m"),
+    def _own_params(self) -> tuple[ParamSpec, ...]:
+        return (
             ParamSpec(name="FS_GCS_ENABL", default=1.0, minimum=0.0, maximum=1.0,
                       doc="1: companion/GCS heartbeat loss triggers FS_LONG_ACTN"),
             ParamSpec(name="FS_LONG_TIMEOUT", default=5.0, minimum=1.0, maximum=300.0,
