@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.frames import AngleJet, frame_jet
-from sim_vehicle.dynamics import Fleet, wrap_angle
+from sim_vehicle.dynamics import Fleet, w_inverse, wrap_angle
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -74,16 +74,7 @@ def w_matrix(V: FloatArray) -> FloatArray:
 
 def w_inverse_apply(V: FloatArray, U: FloatArray, guard: SingularityGuard) -> FloatArray:
     """W^-1 U (closed form above) with the singularity guard; (M, 3), (M, 3) -> (M, 3)."""
-    v = np.maximum(V[:, 0], guard.v_floor_m_s)
-    g = np.clip(V[:, 1], -guard.gamma_guard_rad, guard.gamma_guard_rad)
-    c = V[:, 2]
-    cg, sg, cc, sc = np.cos(g), np.sin(g), np.cos(c), np.sin(c)
-    ux, uy, uz = U[:, 0], U[:, 1], U[:, 2]
-    out = np.empty_like(U)
-    out[:, 0] = cg * cc * ux + cg * sc * uy + sg * uz
-    out[:, 1] = (-sg * cc * ux - sg * sc * uy + cg * uz) / v
-    out[:, 2] = (-sc * ux + cc * uy) / (v * cg)
-    return out
+    return w_inverse(V, U, v_floor_m_s=guard.v_floor_m_s, gamma_guard_rad=guard.gamma_guard_rad)
 
 
 def hold_gain(fleet: Fleet, hold_s: float) -> FloatArray:

@@ -178,6 +178,35 @@ def acceleration(x: FloatArray, vc: FloatArray, fleet: Fleet) -> FloatArray:
     return a
 
 
+def w_inverse(
+    V: FloatArray,
+    U: FloatArray,
+    *,
+    v_floor_m_s: float = 1.0,
+    gamma_guard_rad: float = math.radians(85.0),
+) -> FloatArray:
+    """``W^-1 U`` (eq. 18): the track-state rates that give ground-frame acceleration U.
+
+    W's columns are X, v dX/dgamma and v dX/dchi: the first two orthonormal, the third
+    orthogonal to both with norm v cos(gamma) (|det W| = v^2 cos gamma), so::
+
+        W^-1 U = [X . U,  (dX/dgamma . U) / v,  (-sin(chi) U_x + cos(chi) U_y) / (v cos gamma)]
+
+    W is singular at v = 0 and |gamma| = 90 deg: speeds below ``v_floor_m_s`` are taken as
+    it and |gamma| above ``gamma_guard_rad`` as it. V, U: (M, 3) -> (M, 3).
+    """
+    v = np.maximum(V[:, 0], v_floor_m_s)
+    g = np.clip(V[:, 1], -gamma_guard_rad, gamma_guard_rad)
+    c = V[:, 2]
+    cg, sg, cc, sc = np.cos(g), np.sin(g), np.cos(c), np.sin(c)
+    ux, uy, uz = U[:, 0], U[:, 1], U[:, 2]
+    out = np.empty_like(U)
+    out[:, 0] = cg * cc * ux + cg * sc * uy + sg * uz
+    out[:, 1] = (-sg * cc * ux - sg * sc * uy + cg * uz) / v
+    out[:, 2] = (-sc * ux + cc * uy) / (v * cg)
+    return out
+
+
 def validate(x: FloatArray, vc: FloatArray, fleet: Fleet) -> None:
     """Raise ``ValueError`` unless states and commands fit the fleet and are finite."""
     n = fleet.size

@@ -24,7 +24,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from enum import Enum, IntEnum
 
-from sim_vehicle.dynamics import AirframeParams
+import numpy as np
+
+from sim_vehicle.dynamics import AirframeParams, w_inverse
 
 # ---------------------------------------------------------------------------
 # MAVLink constants used by the semantics (values of the MAVLink common dialect)
@@ -503,17 +505,10 @@ def acceleration_feedforward(track: tuple[float, float, float],
                              c: tuple[float, float, float]) -> tuple[float, float, float]:
     """``C^-1 W^-1 a`` of eq. (21) at the track state ``(v, gamma, chi)``.
 
-    The columns of W are orthogonal with norms 1, v and v cos(gamma), so
-    ``W^-1 a = [a.e_v, a.e_gamma / v, a.e_chi / (v cos gamma)]`` with
-    e_v = [cg cx, cg sx, sg], e_gamma = [-sg cx, -sg sx, cg], e_chi = [-sx, cx, 0].
+    W^-1 is the dynamics model's (:func:`sim_vehicle.dynamics.w_inverse`).
     """
-    v, g, x = track
-    cg, sg, cx, sx = math.cos(g), math.sin(g), math.cos(x), math.sin(x)
-    ae, an, au = a_enu
-    v_dot = ae * cg * cx + an * cg * sx + au * sg
-    g_dot = (-ae * sg * cx - an * sg * sx + au * cg) / max(v, 1e-3)
-    x_dot = (-ae * sx + an * cx) / max(v * cg, 1e-3)
-    return v_dot / c[0], g_dot / c[1], x_dot / c[2]
+    rates = w_inverse(np.array([track]), np.array([a_enu]), v_floor_m_s=1e-3)[0]
+    return float(rates[0] / c[0]), float(rates[1] / c[1]), float(rates[2] / c[2])
 
 
 def wrap_pi(a: float) -> float:
