@@ -121,6 +121,14 @@ class ObstacleSet:
         object.__setattr__(self, "_stack_centers", _ro(np.vstack([sc, bc, apex])))
         object.__setattr__(self, "_stack_radii",
                            _ro(np.concatenate([sr, rb, np.zeros(ch.size)])))
+        # Packed rows for the planner's numba kernels (gcs.planning.kernels): spheres
+        # (S, 4) = centre, radius; cones (C, 8) = base centre xy, base radius, height,
+        # bounding-sphere centre, bounding-sphere radius. Writable (numba compiles read-only
+        # arrays as another type); never modified.
+        object.__setattr__(self, "_packed_spheres",
+                           np.ascontiguousarray(np.column_stack([sc, sr]).reshape(-1, 4)))
+        object.__setattr__(self, "_packed_cones", np.ascontiguousarray(
+            np.column_stack([cb, ca, ch, bc.reshape(-1, 3), rb]).reshape(-1, 8)))
 
     @property
     def n_spheres(self) -> int:
@@ -142,6 +150,13 @@ class ObstacleSet:
         out: FloatArray = getattr(self, "_cone_bound_radii")  # noqa: B009
         return out
 
+    @property
+    def packed(self) -> tuple[FloatArray, FloatArray]:
+        """((S, 4), (C, 8)): the obstacle rows the planner's kernels take (see
+        :mod:`gcs.planning.kernels`)."""
+        s: FloatArray = getattr(self, "_packed_spheres")  # noqa: B009
+        c: FloatArray = getattr(self, "_packed_cones")  # noqa: B009
+        return s, c
 
     @property
     def stacked_spheres(self) -> tuple[FloatArray, FloatArray]:

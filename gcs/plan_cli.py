@@ -19,7 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from gcs.planning import Algorithm, PlannerParams, PlanningInputError, PlanResult, Problem, plan
+from gcs.planning import (
+    Algorithm,
+    PlannerParams,
+    PlanningInputError,
+    PlanResult,
+    Problem,
+    kernels,
+    plan,
+)
 from gcs.scene import ENV_SPHERES, Scene, SceneError, make_scene
 
 SCHEMA = "swarmlink.plan/1"
@@ -207,6 +215,14 @@ def bench_plan_main(args: argparse.Namespace) -> int:
     trials_out: list[dict[str, Any]] = []
     total = len(envs) * len(algorithms) * args.trials
     done = 0
+    # Warm up before timing: the numba kernels' first call (compilation with a cold cache,
+    # loading with a warm one) is measured and reported on its own line, then one untimed
+    # round per algorithm.
+    jit_s = kernels.warm_up(time.perf_counter)
+    warm_scene = make_scene(envs[0] if envs else "simple", 10_000)
+    for alg in algorithms:
+        plan(Problem.from_scene(warm_scene), params, algorithm=alg,
+             rng=np.random.default_rng(0), clock=time.perf_counter)
     for env in envs:
         cells[env] = {}
         for alg in algorithms:
@@ -235,8 +251,10 @@ def bench_plan_main(args: argparse.Namespace) -> int:
                               title=f"{alg} — {env}, seed {seed}")
             cells[env][alg] = _cell(results)
     print(format_table(cells))
+    print(f"JIT warm-up (numba kernels, first call, not in the round times): {jit_s:.3f} s")
     if args.json:
         doc = {"schema": "swarmlink.bench-plan/1", "trials": args.trials,
+               "jit_warmup_s": jit_s,
                "params": params.to_dict(),
                "cells": {e: {a: {k: _num(v) for k, v in c.items()} for a, c in d.items()}
                          for e, d in cells.items()},

@@ -18,6 +18,7 @@ from gcs.clearance import (
     segment_sphere_sdf,
 )
 from gcs.clearance_fcl import fcl_objects, point_distance_fcl, segment_distance_fcl
+from gcs.planning import kernels
 from gcs.scene import make_scene
 
 TOL = 0.01
@@ -153,3 +154,57 @@ def test_point_clearance_and_empty_sets() -> None:
         ObstacleSet(sphere_centers=[[np.nan, 0, 0]], sphere_radii=[1.0])
     with pytest.raises(ValueError, match="radii"):
         ObstacleSet(sphere_centers=[[0, 0, 0]], sphere_radii=[1.0, 2.0])
+
+
+# ------------------------------------------------------ numba kernels vs the numpy forms
+
+
+def _random_segments(rng: np.random.Generator, m: int) -> tuple[np.ndarray, np.ndarray]:
+    a = rng.uniform([0, 0, 0], [2500, 2500, 800], (m, 3))
+    b = a + rng.normal(0.0, 500.0, (m, 3))
+    b[: m // 10] = a[: m // 10]  # some degenerate segments (points)
+    return a, b
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kernel_lower_bound_matches_numpy(seed: int) -> None:
+    o = _obstacles(seed)
+    spheres, cones = o.packed
+    a, b = _random_segments(np.random.default_rng(seed), 400)
+    for cap in (np.inf, 100.0):
+        ref = segment_clearance_lb(a, b, o, cap_m=cap)
+        got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, cap, -np.inf)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
+    # With a floor the kernel may stop early, but only below the floor.
+    ref = segment_clearance_lb(a, b, o)
+    got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, np.inf, 50.0)
+    above = ref >= 50.0
+    np.testing.assert_allclose(got[above], ref[above], rtol=0, atol=1e-6)
+    assert np.all(got[~above] < 50.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kernel_exact_clearance_matches_numpy(seed: int) -> None:
+    o = _obstacles(seed)
+    spheres, cones = o.packed
+    a, b = _random_segments(np.random.default_rng(10 + seed), 400)
+    ref = segment_clearance(a, b, o, tol_m=TOL)
+    got = kernels.segment_clearance_pairs(a, b, spheres, cones, np.inf, TOL)
+    # Both are attained values within TOL above the true minimum.
+    np.testing.assert_allclose(got, ref, rtol=0, atol=TOL + 1e-9)
+    capped = kernels.segment_clearance_pairs(a, b, spheres, cones, 150.0, TOL)
+    np.testing.assert_allclose(capped, np.minimum(ref, 150.0), rtol=0, atol=TOL + 1e-9)
+    assert np.all(kernels.segment_clearance_lb_pairs(a, b, spheres, cones, np.inf, -np.inf)
+                  <= got + 1e-6)
+
+
+def test_kernel_point_clearance_matches_numpy() -> None:
+    o = _obstacles(5)
+    spheres, cones = o.packed
+    p = np.random.default_rng(5).uniform([0, 0, -50], [2500, 2500, 800], (500, 3))
+    np.testing.assert_allclose(kernels.point_clearance(p, spheres, cones),
+                               point_clearance(p, o), rtol=0, atol=1e-9)
+    e_s, e_c = ObstacleSet().packed
+    assert kernels.point_clearance(p[:2], e_s, e_c).tolist() == [np.inf, np.inf]
+    assert kernels.segment_clearance_pairs(p[:2], p[2:4], e_s, e_c, 5.0, TOL).tolist() == [
+        5.0, 5.0]

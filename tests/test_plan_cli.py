@@ -91,7 +91,9 @@ def test_bench_plan_prints_table_2(tmp_path: Path, capsys: pytest.CaptureFixture
     cap = capsys.readouterr()
     assert "| simple | improved |" in cap.out and "49.56" in cap.out  # paper beside ours
     assert "[2/2]" in cap.err  # per-trial progress
+    assert "JIT warm-up" in cap.out  # first-call cost on its own line
     doc = json.loads(out.read_text())
+    assert doc["jit_warmup_s"] >= 0.0
     cell = doc["cells"]["simple"]["improved"]
     assert cell["success_rate"] == 1.0 and cell["trials"] == 1
     for key in ("mean_samples", "mean_time_s", "max_time_s", "mean_turn_deg", "initial_cost",

@@ -22,7 +22,13 @@ from gcs.planning import (
     replan,
     turn_angles,
 )
-from gcs.planning.samplers import MidpointSampler, SampleState, valid_midpoints
+from gcs.planning.samplers import (
+    Ellipsoid,
+    MidpointSampler,
+    SampleState,
+    midpoint_table,
+    valid_midpoints,
+)
 from gcs.planning.tree import Tree
 from gcs.scene import Scene, make_scene
 
@@ -311,3 +317,171 @@ def test_capacity_restart_keeps_paths_valid() -> None:
             _assert_valid(problem, r.path, params)
             assert all(i.nodes >= 1 for i in r.iterations if i.found)
     assert restarts > 0
+
+
+# ------------------------------------------------------ numba kernels vs the numpy forms
+
+
+@pytest.mark.parametrize(("env", "seed"), [("simple", 4), ("complex", 2), ("complex", 7)])
+def test_tree_kernel_matches_numpy_reference(env: str, seed: int) -> None:
+    """Steps 5-8 in the kernel take the same decisions as the numpy reference."""
+    problem = Problem.from_scene(make_scene(env, seed))
+    fast, ref = Tree(problem, PARAMS), Tree(problem, PARAMS, reference=True)
+    rng = np.random.default_rng(seed)
+    lo, hi = problem.bounds_min, problem.bounds_max
+    added = goals = 0
+    for _ in range(300):
+        X = rng.uniform(lo, hi, (6, 3))
+        X[rng.random(6) < 0.2] = np.nan
+        a, b = fast.extend_first(X), ref.extend_first(X)
+        assert a == b
+        if a is None:
+            continue
+        added += 1
+        n = ref.n
+        assert fast.n == n
+        np.testing.assert_array_equal(fast.parent[:n], ref.parent[:n])
+        np.testing.assert_array_equal(fast.pos[:n], ref.pos[:n])
+        for name in ("dirv", "cost", "seg_len", "seg_turn", "seg_clear"):
+            np.testing.assert_allclose(getattr(fast, name)[:n], getattr(ref, name)[:n],
+                                       rtol=1e-9, atol=1e-9, err_msg=name)
+        ga, gb = fast.try_goal(a[1]), ref.try_goal(b[1])
+        assert (ga is None) == (gb is None)
+        if ga is not None and gb is not None:
+            goals += 1
+            np.testing.assert_allclose(ga, gb, rtol=1e-9, atol=1e-9)
+        if fast.n >= 120:
+            fast.reset()
+            ref.reset()
+    assert added > 40
+
+
+def test_tree_kernel_rewires_like_the_reference() -> None:
+    """Dense proposals near the start: many rewires and vetoes, still the same tree."""
+    problem = Problem.from_scene(make_scene("general", 3))
+    fast, ref = Tree(problem, PARAMS), Tree(problem, PARAMS, reference=True)
+    rng = np.random.default_rng(1)
+    for _ in range(150):
+        X = problem.start + rng.uniform(-50.0, 700.0, (4, 3))
+        assert fast.extend_first(X) == ref.extend_first(X)
+    n = ref.n
+    assert n > 50 and fast.n == n
+    assert np.count_nonzero(ref.parent[1:n] != np.arange(n - 1)) > 5  # rewired edges
+    np.testing.assert_array_equal(fast.parent[:n], ref.parent[:n])
+    np.testing.assert_allclose(fast.cost[:n], ref.cost[:n], rtol=1e-9, atol=1e-9)
+    with pytest.raises(IndexError):
+        while True:
+            fast.extend_first(problem.start + rng.uniform(-50.0, 700.0, (4, 3)))
+
+
+def _centroid_reference(center: np.ndarray, goal: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray, r: float, L0: float, u: np.ndarray, count: int
+                        ) -> np.ndarray:
+    """Fig. 4 one proposal at a time, from the same uniforms."""
+    out, at = [], 0
+    for _ in range(count):
+        while True:
+            v = 2.0 * u[at:at + 3] - 1.0
+            at += 3
+            if v @ v <= 1.0:
+                break
+        x = center + r * v
+        d = goal - x
+        dist = np.linalg.norm(d)
+        x = x + min(L0, dist) / dist * d
+        out.append(x if np.all((x >= lo) & (x <= hi)) else np.full(3, np.nan))
+    return np.array(out)
+
+
+def test_sampler_kernels_match_references() -> None:
+    from gcs.planning import kernels
+
+    problem = Problem.from_scene(make_scene("complex", 3))
+    rng = np.random.default_rng(3)
+    lo, hi = np.array(problem.bounds_min), np.array(problem.bounds_max)
+    goal = np.array(problem.goal)
+    pos = rng.uniform(lo, hi, (20, 3))
+    members = np.arange(12, 17)
+    u = rng.random(4096)
+    got = np.empty((64, 3))
+    assert kernels.centroid_proposals(pos, members, goal, lo, hi, 300.0, 300.0, u, 0, got) > 0
+    ref = _centroid_reference(pos[members].mean(axis=0), goal, lo, hi, 300.0, 300.0, u, 64)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+    assert np.isnan(got[:, 0]).sum() == np.isnan(ref[:, 0]).sum()
+    assert kernels.centroid_proposals(pos, members, goal, lo, hi, 300.0, 300.0, u[:5], 0,
+                                      got) == -1  # pool exhausted: caller refills
+    # Eq. (4) steer against its numpy form.
+    x_rand = rng.uniform(lo - 200.0, hi + 200.0, (50, 3))
+    x_rand[::7] = np.nan
+    for omega in (0.0, 0.5):
+        got = kernels.steer_proposals(x_rand, pos, 20, goal, 300.0, omega, lo, hi)
+        d = x_rand[:, None, :] - pos[None, :, :]
+        near = pos[np.argmin(np.nan_to_num(np.einsum("bij,bij->bi", d, d)), axis=1)]
+        e_r = x_rand - near
+        n_r = np.maximum(np.linalg.norm(e_r, axis=1), 1e-9)[:, None]
+        if omega == 0.0:
+            x = near + e_r * np.minimum(1.0, 300.0 / n_r)
+        else:
+            e_g = goal - near
+            x = near + 300.0 * (omega * e_g / np.linalg.norm(e_g, axis=1)[:, None]
+                                + (1 - omega) * e_r / n_r)
+        x[np.any((x < lo) | (x > hi), axis=1)] = np.nan
+        np.testing.assert_allclose(got, x, rtol=0, atol=1e-9)
+    # Ellipsoid restriction and heuristic midpoints against their numpy forms.
+    e = Ellipsoid(f1=problem.start, f2=problem.goal, L=1.2 * problem.straight_length)
+    X = rng.uniform(lo, hi, (200, 3))
+    inside = (np.linalg.norm(X - e.f1, axis=1) + np.linalg.norm(X - e.f2, axis=1)) <= e.L
+    kernels.ellipsoid_filter(X, e.f1, e.f2, e.L)
+    assert np.array_equal(~np.isnan(X[:, 0]), inside)
+    for f2 in (e.f2, np.array([60.0, 70.0, 700.0])):  # both helper axes of the frame
+        e2 = Ellipsoid(f1=problem.start, f2=f2, L=1.3 * float(np.linalg.norm(f2 - e.f1)))
+        ref = e2.sample(np.random.default_rng(7), 300)
+        r2 = np.random.default_rng(7)
+        got = kernels.ellipsoid_samples(r2.standard_normal((300, 3)), r2.random(300), e2.f1,
+                                        e2.f2, e2.L, np.full(3, -np.inf), np.full(3, np.inf))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+        r3 = np.random.default_rng(7)
+        boxed = kernels.ellipsoid_samples(r3.standard_normal((300, 3)), r3.random(300), e2.f1,
+                                          e2.f2, e2.L, lo, hi)
+        outside = np.any((ref < lo) | (ref > hi), axis=1)
+        assert np.array_equal(np.isnan(boxed[:, 0]), outside)
+    table = midpoint_table(problem)
+    np.testing.assert_allclose(table.clear, point_clearance(table.points, problem.obstacles),
+                               rtol=0, atol=1e-9)
+    for c in rng.uniform(lo, hi, (20, 3)):
+        for ell in (None, e):
+            ref_m = valid_midpoints(problem, c, PARAMS, ell, table=table)
+            f1, f2, L = (ell.f1, ell.f2, ell.L) if ell is not None else (c, c, math.inf)
+            got_m = kernels.valid_midpoints(table.centers, table.radii, table.first,
+                                            table.second, table.points, table.clear, c, 6,
+                                            PARAMS.r_safe_m, lo, hi, f1, f2, L)
+            np.testing.assert_array_equal(got_m, ref_m)
+
+
+@pytest.mark.parametrize("env", ["simple", "complex"])
+def test_evaluate_path_kernel_matches_numpy_reference(env: str) -> None:
+    for seed in range(3):
+        _, problem, r = _plan(env, seed)
+        assert r.ok
+        rng = np.random.default_rng(seed)
+        for path in (r.path, np.vstack([r.path[:1], rng.uniform(problem.bounds_min,
+                                                                problem.bounds_max, (3, 3)),
+                                        r.path[-1:]])):
+            a = evaluate_path(path, problem, PARAMS)
+            b = evaluate_path(path, problem, PARAMS, reference=True)
+            assert a.valid == b.valid
+            np.testing.assert_allclose(a.clearances_m, b.clearances_m, rtol=0,
+                                       atol=PARAMS.clearance_tol_m + 1e-9)
+            assert a.cost == pytest.approx(b.cost, abs=1e-3)
+
+
+def test_kernels_compile_before_the_clock_and_plans_are_deterministic() -> None:
+    """plan() compiles every kernel before its clock starts; same seed, same path."""
+    from gcs.planning import kernels
+
+    assert kernels.warm_up(time.perf_counter) >= 0.0
+    assert all(k.signatures for k in kernels._KERNELS)
+    a = _plan("complex", 5)[2]
+    b = _plan("complex", 5)[2]
+    assert a.ok and b.ok
+    np.testing.assert_array_equal(a.path, b.path)

@@ -1,6 +1,7 @@
 """Path planning for the leader (SPEC §5): one RRT* tree machinery, three samplers.
 
-Pure numpy; randomness and (optionally) a clock are injected. Public API:
+numpy, with the inner loops compiled by numba (:mod:`gcs.planning.kernels`, each tested
+against its numpy reference); randomness and (optionally) a clock are injected. Public API:
 
 - :func:`plan` — one planning round (k iterations) of ``improved`` (algorithm 1),
   ``informed`` (Informed-RRT*) or ``target-bias`` (eq. 4);

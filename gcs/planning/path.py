@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.clearance import segment_clearance
+from gcs.planning import kernels
 from gcs.planning.params import PlannerParams
 from gcs.planning.problem import Problem
 
@@ -65,8 +66,21 @@ class PathReport:
     """(N-1,) safety radius sequence R: clearance clipped to [r_safe, R'_safe]."""
 
 
-def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams) -> PathReport:
-    """Check ``path`` (N, 3) against SPEC §5 and compute its metrics."""
+def _close(a: FloatArray, b: FloatArray) -> bool:
+    """np.allclose(a, b, atol=1e-6) for two 3-vectors, without its per-call cost."""
+    return all(abs(x - y) <= 1e-6 + 1e-5 * abs(y) for x, y in zip(a.tolist(), b.tolist(),
+                                                                  strict=True))
+
+
+def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
+                  reference: bool = False) -> PathReport:
+    """Check ``path`` (N, 3) against SPEC §5 and compute its metrics.
+
+    Segment clearances are exact (within ``clearance_tol_m``, never above the true value):
+    :func:`gcs.planning.kernels.segment_clearance_pairs`, or with ``reference=True`` the
+    numpy :func:`gcs.clearance.segment_clearance` it is tested against. Either is
+    independent of the lower bound the tree uses.
+    """
     p = np.asarray(path, dtype=np.float64)
     problems: list[str] = []
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 2:
@@ -77,9 +91,9 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams) -> 
     if not np.all(np.isfinite(p)):
         problems.append("path has non-finite points")
         p = np.nan_to_num(p)
-    if not np.allclose(p[0], problem.start, atol=1e-6):
+    if not _close(p[0], problem.start):
         problems.append(f"path starts at {p[0].tolist()}, not at {problem.start.tolist()}")
-    if not np.allclose(p[-1], problem.goal, atol=1e-6):
+    if not _close(p[-1], problem.goal):
         problems.append(f"path ends at {p[-1].tolist()}, not at {problem.goal.tolist()}")
     out_of_box = np.nonzero(np.any((p < problem.bounds_min - 1e-9)
                                    | (p > problem.bounds_max + 1e-9), axis=1))[0]
@@ -95,8 +109,14 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams) -> 
         problems.append(f"segments {sharp.tolist()} turn more than {params.theta_max_deg} deg: "
                         f"{np.degrees(turns[sharp]).round(2).tolist()}")
     tol = params.clearance_tol_m
-    clear = segment_clearance(p[:-1], p[1:], problem.obstacles, cap_m=params.r_safe_max_m + tol,
-                              tol_m=tol) - tol
+    cap = params.r_safe_max_m + tol
+    if reference:
+        clear = segment_clearance(p[:-1], p[1:], problem.obstacles, cap_m=cap, tol_m=tol) - tol
+    else:
+        spheres, cones = problem.obstacles.packed
+        clear = kernels.segment_clearance_pairs(np.ascontiguousarray(p[:-1]),
+                                                np.ascontiguousarray(p[1:]), spheres, cones,
+                                                cap, tol) - tol
     clear = np.minimum(clear, params.r_safe_max_m)
     close = np.nonzero(clear < params.r_safe_m)[0]
     if close.size:

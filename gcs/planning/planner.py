@@ -25,6 +25,7 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.planning import kernels
 from gcs.planning.params import PlannerParams
 from gcs.planning.path import PathReport, evaluate_path
 from gcs.planning.problem import Problem
@@ -213,6 +214,7 @@ def plan(problem: Problem, params: PlannerParams, *, algorithm: Algorithm | str,
     """
     alg = Algorithm(algorithm)
     problem.check(params.r_safe_m)
+    kernels.compile_all()  # first call in a process: JIT load/compile, before the clock
     sampler = make_sampler(alg, params)
     tree = Tree(problem, params)
     t_start = clock() if clock is not None else 0.0

@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.clearance import point_clearance
+from gcs.planning import kernels
 from gcs.planning.params import PlannerParams
 from gcs.planning.problem import Problem
 from gcs.planning.tree import Tree
@@ -59,6 +59,12 @@ class Ellipsoid:
     f2: FloatArray
     L: float
 
+    def __post_init__(self) -> None:
+        # Own writable float64 copies (the kernels take them; read-only arrays would make
+        # numba compile a second specialisation).
+        object.__setattr__(self, "f1", np.array(self.f1, dtype=np.float64))
+        object.__setattr__(self, "f2", np.array(self.f2, dtype=np.float64))
+
     def contains(self, x: FloatArray) -> bool:
         return float(np.linalg.norm(x - self.f1) + np.linalg.norm(x - self.f2)) <= self.L
 
@@ -89,17 +95,22 @@ class SampleState:
     """Consecutive failed samples so far."""
     midpoints: tuple[int, FloatArray] | None = None
     """Cache of the valid midpoints for a tree version (they depend only on X_center)."""
-    _pool: list[float] = field(default_factory=list)
-    _at: int = 0
+    pool: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """Uniforms in [0, 1) drawn from ``rng`` in blocks (numpy calls are costly on the
+    planner's tiny batches); ``pool[at:]`` are unused."""
+    at: int = 0
 
-    def uniforms(self, rng: np.random.Generator, k: int) -> list[float]:
-        """k uniforms in [0, 1) from ``rng``, drawn in blocks (numpy calls are costly on the
-        planner's tiny batches; plain floats are not)."""
-        if self._at + k > len(self._pool):
-            self._pool = rng.random(max(2048, k)).tolist()
-            self._at = 0
-        out = self._pool[self._at:self._at + k]
-        self._at += k
+    def refill(self, rng: np.random.Generator, k: int) -> None:
+        """Replace the pool by a fresh block of at least ``k`` uniforms."""
+        self.pool = rng.random(max(2048, k))
+        self.at = 0
+
+    def uniforms(self, rng: np.random.Generator, k: int) -> FloatArray:
+        """k uniforms in [0, 1) from ``rng`` (a view of the pool)."""
+        if self.at + k > self.pool.shape[0]:
+            self.refill(rng, k)
+        out: FloatArray = self.pool[self.at:self.at + k]
+        self.at += k
         return out
 
 
@@ -137,32 +148,18 @@ class CentroidBiasSampler:
         n = tree.n
         stalled = p.stall_limit > 0 and state.failures >= p.stall_limit
         if stalled and n > 1:
-            pick = rng.choice(n, size=min(p.m, n), replace=False)  # robustness addition
-            cx, cy, cz = tree.pos[pick].mean(axis=0).tolist()
+            members = rng.choice(n, size=min(p.m, n), replace=False)  # robustness addition
         else:
-            cx, cy, cz = tree.pos[max(0, n - p.m):n].mean(axis=0).tolist()  # X_center
-        gx, gy, gz = tree.goal_xyz
-        (lx, ly, lz), (hx, hy, hz) = tree.box_xyz
-        r, L0 = p.r_m, p.L0_m
-        nan = math.nan
-        rows: list[tuple[float, float, float]] = []
-        for _ in range(count):
-            while True:  # uniform in the unit ball, by rejection from the cube
-                u1, u2, u3 = state.uniforms(rng, 3)
-                vx, vy, vz = 2.0 * u1 - 1.0, 2.0 * u2 - 1.0, 2.0 * u3 - 1.0
-                if vx * vx + vy * vy + vz * vz <= 1.0:
-                    break
-            x, y, z = cx + r * vx, cy + r * vy, cz + r * vz  # X_random in the ball (r)
-            dx, dy, dz = gx - x, gy - y, gz - z
-            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-            if dist > 1e-9:
-                f = min(L0, dist) / dist  # moved towards X_end by l = min(L0, dist) <= L0
-                x, y, z = x + f * dx, y + f * dy, z + f * dz
-            if lx <= x <= hx and ly <= y <= hy and lz <= z <= hz:
-                rows.append((x, y, z))
-            else:
-                rows.append((nan, nan, nan))
-        x_new = np.array(rows)
+            members = np.arange(max(0, n - p.m), n)  # X_center: the last m nodes
+        x_new = np.empty((count, 3))
+        while True:  # X_random in the ball (r), moved towards X_end by l <= L0 (fig. 4)
+            at = kernels.centroid_proposals(tree.pos, members, tree.goal, tree.box_min,
+                                            tree.box_max, p.r_m, p.L0_m, state.pool,
+                                            state.at, x_new)
+            if at >= 0:
+                state.at = at
+                break
+            state.refill(rng, 3 * count)
         if stalled:
             # Robustness addition: half the proposals step L0 from a random node in a random
             # direction within theta_max of its incoming direction, so they always satisfy
@@ -255,7 +252,8 @@ def midpoint_table(problem: Problem) -> MidpointTable:
     dist = np.maximum(np.linalg.norm(v, axis=1), 1e-9)
     along = r1 + (dist - r1 - r2) / 2.0
     pts = c1 + v * (along / dist)[:, None]
-    clear = point_clearance(pts, o) if pts.shape[0] else np.zeros(0)
+    spheres, cones = o.packed
+    clear = kernels.point_clearance(pts, spheres, cones)  # = gcs.clearance.point_clearance
     return MidpointTable(first=i, second=j, points=pts, clear=clear, centers=centers,
                          radii=radii)
 
@@ -304,8 +302,14 @@ class MidpointSampler:
                 tree.midpoints = midpoint_table(tree.problem)
             n = tree.n
             center = tree.pos[max(0, n - self.params.m):n].mean(axis=0)
-            valid = valid_midpoints(tree.problem, center, self.params, state.ellipsoid,
-                                    n_near=self.n_near, table=tree.midpoints)
+            t: MidpointTable = tree.midpoints
+            e = state.ellipsoid
+            f1, f2, L = (e.f1, e.f2, e.L) if e is not None else (center, center, math.inf)
+            # valid_midpoints (the numpy reference) in one kernel call
+            valid = kernels.valid_midpoints(t.centers, t.radii, t.first, t.second, t.points,
+                                            t.clear, center, self.n_near,
+                                            self.params.r_safe_m, tree.box_min, tree.box_max,
+                                            f1, f2, L)
             state.midpoints = (tree.version, valid)
         if valid.shape[0] == 0:
             return np.full((count, 3), np.nan)
@@ -325,8 +329,9 @@ class MixtureSampler:
     def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
                 count: int) -> FloatArray:
         X = self.base.propose(tree, state, rng, count)
-        use = np.array(state.uniforms(rng, count)) <= self.p0
-        if use.any():
+        u = state.uniforms(rng, count)
+        if kernels.count_below(u, self.p0):
+            use = u <= self.p0
             H = self.heuristic.propose(tree, state, rng, int(use.sum()))
             got = ~np.isnan(H[:, 0])
             rows = np.nonzero(use)[0][got]
@@ -365,14 +370,7 @@ class EllipsoidRestricted:
         X = self.inner.propose(tree, state, rng, count)
         e = state.ellipsoid
         if e is not None:
-            ax, ay, az = e.f1.tolist()
-            bx, by, bz = e.f2.tolist()
-            L = e.L
-            for i, (x, y, z) in enumerate(X.tolist()):
-                # |x - f1| + |x - f2| <= L (NaN rows compare False and stay NaN)
-                if not (math.sqrt((x - ax) ** 2 + (y - ay) ** 2 + (z - az) ** 2)
-                        + math.sqrt((x - bx) ** 2 + (y - by) ** 2 + (z - bz) ** 2) <= L):
-                    X[i] = np.nan
+            kernels.ellipsoid_filter(X, e.f1, e.f2, e.L)  # |x - f1| + |x - f2| <= L
         return X
 
 
@@ -382,7 +380,7 @@ class UniformBoxSampler:
 
     def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
                 count: int) -> FloatArray:
-        out: FloatArray = rng.uniform(tree.problem.bounds_min, tree.problem.bounds_max,
+        out: FloatArray = rng.uniform(tree.box_min, tree.box_max,
                                       size=(count, 3))
         return out
 
@@ -393,9 +391,14 @@ class EllipsoidSampler:
 
     def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
                 count: int) -> FloatArray:
-        if state.ellipsoid is None:
+        e = state.ellipsoid
+        if e is None:
             return UniformBoxSampler().propose(tree, state, rng, count)
-        return _box_filter(tree.problem, state.ellipsoid.sample(rng, count))
+        # Ellipsoid.sample (same draws, same formula) with the box filter, in one kernel.
+        out: FloatArray = kernels.ellipsoid_samples(rng.standard_normal((count, 3)),
+                                                    rng.random(count), e.f1, e.f2, e.L,
+                                                    tree.box_min, tree.box_max)
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -410,18 +413,7 @@ class SteerSampler:
     def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
                 count: int) -> FloatArray:
         x_rand = self.inner.propose(tree, state, rng, count)
-        P = tree.pos[: tree.n]
-        d = x_rand[:, None, :] - P[None, :, :]
-        i = np.argmin(np.einsum("bij,bij->bi", d, d), axis=1)  # NaN rows pick 0; stay NaN
-        near = P[i]
-        e_rand = x_rand - near
-        n_rand = np.maximum(np.linalg.norm(e_rand, axis=1), 1e-9)
-        if self.omega == 0.0:
-            x = near + e_rand * np.minimum(1.0, self.step_m / n_rand)[:, None]
-        else:
-            e_goal = tree.problem.goal - near
-            n_goal = np.maximum(np.linalg.norm(e_goal, axis=1), 1e-9)
-            direction = (self.omega * e_goal / n_goal[:, None]
-                         + (1.0 - self.omega) * e_rand / n_rand[:, None])
-            x = near + self.step_m * direction
-        return _box_filter(tree.problem, x)
+        out: FloatArray = kernels.steer_proposals(
+            np.ascontiguousarray(x_rand), tree.pos, tree.n, tree.goal, self.step_m,
+            self.omega, tree.box_min, tree.box_max)
+        return out

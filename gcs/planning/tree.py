@@ -11,8 +11,12 @@ Algorithm 1 steps implemented here:
   is re-parented, provided the turn at X_new and at the node (towards each of its children)
   stays <= theta_max and none of its children gets more expensive; costs are then
   propagated down the tree;
-- step 8: try to connect X_end to X_new (turn at X_new, clearance); the X_new -> X_end
-  clearances of a whole batch ride along in the connect-to-all clearance call.
+- step 8: try to connect X_end to X_new (turn at X_new, clearance).
+
+Steps 5-7 run in one numba kernel per batch (:func:`gcs.planning.kernels.extend_first`);
+``Tree(..., reference=True)`` runs the vectorised numpy implementation instead, the
+reference the tests compare the kernel against (same decisions; in the numpy form the
+X_new -> X_end clearances of a whole batch ride along in the connect-to-all call).
 
 Turn costs make a node's cost depend on its incoming direction, so a rewire changes its
 children's turn terms: that is why children are checked and costs re-propagated.
@@ -27,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.clearance import segment_clearance_lb
+from gcs.planning import kernels
 from gcs.planning.params import PlannerParams
 from gcs.planning.problem import Problem
 
@@ -47,9 +52,13 @@ class Tree:
     parent and clearance (the certified lower bound of
     :func:`gcs.clearance.segment_clearance_lb` minus ``clearance_tol_m``, capped near d0:
     the threat term of (5) needs no more).
+
+    ``reference=True`` selects the numpy implementation of steps 5-7 (slower; the tests'
+    reference for the numba kernels).
     """
 
-    def __init__(self, problem: Problem, params: PlannerParams) -> None:
+    def __init__(self, problem: Problem, params: PlannerParams, *,
+                 reference: bool = False) -> None:
         cap = params.v_m
         self.problem = problem
         self.params = params
@@ -68,7 +77,19 @@ class Tree:
         self.cap_m = max(params.d0_m, params.r_safe_m) + params.clearance_tol_m
         gx, gy, gz = problem.goal.tolist()
         self.goal_xyz = (float(gx), float(gy), float(gz))
-        self.box_xyz = (tuple(problem.bounds_min.tolist()), tuple(problem.bounds_max.tolist()))
+        self.reference = reference
+        self._spheres, self._cones = problem.obstacles.packed
+        self._prm = kernels.pack_params(params, self.l_se, self.cos_max, self.cap_m)
+        # Writable contiguous copies for the kernels (numba compiles read-only arrays as a
+        # separate type).
+        self._goal_out = np.zeros(5)  # kernel's step 8 for node _goal_node (see extend_first)
+        self._goal_node = -1
+        self.goal = np.array(problem.goal, dtype=np.float64)
+        """X_end, (3,)."""
+        self.box_min = np.array(problem.bounds_min, dtype=np.float64)
+        """(3,) lower corner of the flight box, m."""
+        self.box_max = np.array(problem.bounds_max, dtype=np.float64)
+        """(3,) upper corner of the flight box, m."""
         self.midpoints: Any = None  # samplers.MidpointTable, built on first use
         self.n = 0
         self.version = 0
@@ -80,6 +101,7 @@ class Tree:
         """Drop every node but the root (algorithm 1 step 2 / the v_m restart of step 9)."""
         self.version += 1
         self._goal_clear_k = (-1, 0.0)
+        self._goal_node = -1
         self.n = 1
         self.pos[0] = self.problem.start
         d = self.problem.initial_direction
@@ -121,6 +143,21 @@ class Tree:
         proposals are discarded). Rows with NaN are failed proposals. Returns
         (row of the accepted proposal, new node index) or None.
         """
+        if not self.reference:
+            n = self.n
+            if n >= self.capacity:  # the kernel does not bounds-check
+                raise IndexError(f"tree is full ({n} nodes): reset it first")
+            row = kernels.extend_first(np.ascontiguousarray(X, dtype=np.float64), n,
+                                       self.pos, self.dirv, self.has_dir, self.parent,
+                                       self.cost, self.seg_len, self.seg_turn,
+                                       self.seg_clear, self._spheres, self._cones, self._prm,
+                                       self.goal, self._goal_out)
+            if row < 0:
+                return None
+            self.n = n + 1
+            self.version += 1
+            self._goal_node = n  # step 8 for node n is in _goal_out
+            return int(row), n
         p = self.params
         n = self.n
         rows = np.nonzero(~np.isnan(X[:, 0]))[0]
@@ -266,6 +303,9 @@ class Tree:
     def try_goal(self, k: int) -> tuple[float, float, float, float] | None:
         """Step 8: connect X_end to node k. Returns (cost, length, turn, clearance) or None."""
         p = self.params
+        if not self.reference and self._goal_node == k:
+            o = self._goal_out  # computed by the kernel with the node
+            return (float(o[1]), float(o[2]), float(o[3]), float(o[4])) if o[0] else None
         g = self.problem.goal
         x = self.pos[k]
         dx, dy, dz = float(g[0] - x[0]), float(g[1] - x[1]), float(g[2] - x[2])
@@ -277,13 +317,19 @@ class Tree:
         if self.has_dir[k] and cos_t < self.cos_max:
             return None
         turn = math.acos(max(-1.0, min(1.0, cos_t))) if self.has_dir[k] else 0.0
-        if self._goal_clear_k[0] == k:
+        if not self.reference:
+            gx, gy, gz = self.goal_xyz
+            clear = kernels.segment_lb(gx, gy, gz, float(x[0]), float(x[1]), float(x[2]),
+                                       self._spheres, self._cones, self.cap_m,
+                                       -math.inf) - p.clearance_tol_m
+        elif self._goal_clear_k[0] == k:
             clear = self._goal_clear_k[1]  # computed with the batch in extend_first
         else:
             clear = float(self._clearance(g, x[None, :])[0])
         if clear < p.r_safe_m:
             return None
-        edge = float(self._edge(np.array([length]), np.array([turn]), np.array([clear]))[0])
+        edge = (p.w1 * length / self.l_se + p.w2 * turn / self.theta_max
+                + p.w3 * max(1.0 - clear / p.d0_m, 0.0))  # eq. (5)
         return float(self.cost[k]) + edge, length, turn, clear
 
     def path_to(self, k: int) -> FloatArray:
