@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import math
 import socket
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from sim_vehicle.endpoint import EndpointUrl
 from sim_vehicle.scenario import VehicleInit
@@ -55,6 +57,15 @@ class BenchResult:
     def cpu_share_per_vehicle(self) -> float:
         """Fraction of one core per vehicle at real time."""
         return self.cpu_per_sim_s / self.vehicles
+
+    def as_dict(self) -> dict[str, float | int]:
+        """The measured fields and the derived figures, for JSON."""
+        return {
+            **asdict(self),
+            "realtime_factor": self.realtime_factor,
+            "cpu_per_sim_s": self.cpu_per_sim_s,
+            "cpu_share_per_vehicle": self.cpu_share_per_vehicle,
+        }
 
 
 def _rss_mb() -> float:
@@ -114,14 +125,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run")
     p.add_argument("--realtime", type=int, default=100,
                    help="fleet size of the real-time check (0: skip)")
+    p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = p.parse_args(argv)
     sizes = [int(v) for v in args.vehicles.split(",") if v]
     print("free run, 100 Hz dynamics, 50 Hz GLOBAL_POSITION_INT + LOCAL_POSITION_NED")
     print(f"{'N':>5} {'sim s':>6} {'wall s':>7} {'RTF':>7} {'CPU s/sim s':>11} "
           f"{'% core/veh':>10} {'msg/s':>8} {'RSS MB':>7}")
     capacity = 0.0
+    free_runs: list[dict[str, float | int]] = []
     for n in sizes:
         r = run_once(n, args.seconds, math.inf)
+        free_runs.append(r.as_dict())
         capacity = n / r.cpu_per_sim_s
         print(f"{n:>5} {r.sim_s:>6.1f} {r.wall_s:>7.2f} {r.realtime_factor:>7.2f} "
               f"{r.cpu_per_sim_s:>11.3f} {100 * r.cpu_share_per_vehicle:>10.3f} "
@@ -133,4 +147,13 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{r.wall_s:.2f} s wall, CPU {100 * r.cpu_s / r.wall_s:.1f} % of one core "
               f"({100 * r.cpu_s / r.wall_s / r.vehicles:.3f} % per vehicle), "
               f"clock re-anchored {r.overruns} times, RSS {r.rss_mb:.1f} MB")
+        realtime: dict[str, float | int] | None = {
+            **r.as_dict(), "cpu_share_of_core": r.cpu_s / r.wall_s}
+    else:
+        realtime = None
+    report = {"free_runs": free_runs, "realtime_capacity_one_core": capacity,
+              "realtime_run": realtime}
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.json}")
     return 0

@@ -3,7 +3,7 @@
     swarm-sim --vehicles N --mavlink URL [--personality {px4,ardupilot-plane}]
               [--init FILE|paper] [--home LAT,LON,ALT] [--speedup X] [--seed S]
               [--rate-hz R]
-    swarm-sim bench [--vehicles 1,10,50,100,200] [--seconds S]
+    swarm-sim bench [--vehicles 1,10,50,100,200] [--seconds S] [--realtime N] [--json FILE]
 
 URL is ``udpout:HOST:PORT``, ``udpin:HOST:PORT`` or ``tcpin:HOST:PORT``; vehicle i uses
 PORT + i and system id i + 1. SIGINT / SIGTERM stop it cleanly (exit code 0).

@@ -7,6 +7,7 @@ import math
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,14 +133,19 @@ def test_time_in_messages_is_simulated_time() -> None:
         rx.close()
 
 
-def test_bench_command_runs() -> None:
+def test_bench_command_runs(tmp_path: Path) -> None:
+    report = tmp_path / "bench.json"
     out = subprocess.run([sys.executable, "-m", "sim_vehicle", "bench", "--vehicles", "2,5",
-                          "--seconds", "0.5", "--realtime", "0"], capture_output=True,
-                         text=True, timeout=60)
+                          "--seconds", "0.5", "--realtime", "0", "--json", str(report)],
+                         capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "real-time capacity of one core" in out.stdout
     rows = [line.split() for line in out.stdout.splitlines() if line.split()[:1] == ["5"]]
     assert rows and float(rows[0][3]) > 1.0  # 5 vehicles run faster than real time
+    data = json.loads(report.read_text())
+    assert [r["vehicles"] for r in data["free_runs"]] == [2, 5]
+    assert data["free_runs"][1]["realtime_factor"] > 1.0
+    assert data["realtime_run"] is None
 
 
 def test_pure_modules_import_no_adapters() -> None:
