@@ -47,6 +47,8 @@ class EstimatorGains:
 
 def predict(rho: FloatArray, dt: float) -> FloatArray:
     """Propagate references (M, REF_DIM) by dt with the constant-jerk model."""
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ValueError(f"estimator: dt must be finite and >= 0, got {dt}")
     out = rho.copy()
     v, a, j = rho[:, V_], rho[:, A_], rho[:, J_]
     out[:, R_] += v * dt + a * (dt**2 / 2) + j * (dt**3 / 6)
@@ -77,6 +79,14 @@ def correct(
     """
     if own.shape[1] != REF_DIM or heard.shape[1] != REF_DIM:
         raise ValueError("estimates must have REF_DIM columns")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"estimator: dt must be finite and > 0, got {dt}")
+    # A heard estimate that is not finite is refused before it can poison the state.
+    used = a_rows.sum(axis=0) > 0
+    if not (np.isfinite(own).all() and np.isfinite(heard[used]).all()):
+        raise ValueError("estimator: non-finite own or heard estimate")
+    if leader is not None and not np.isfinite(leader).all():
+        raise ValueError("estimator: non-finite leader reference")
     deg = a_rows.sum(axis=1)
     pull = deg[:, None] * own - a_rows @ heard  # sum_j a_ij (own_i - heard_j)
     weight = deg.copy()

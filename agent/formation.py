@@ -188,6 +188,8 @@ class SpacingProfile:
 
     def evaluate(self, t: float) -> tuple[float, float, float]:
         """(d, d_dot, d_ddot) at time t."""
+        if not math.isfinite(t):
+            raise FormationError(f"spacing profile evaluated at a non-finite time {t}")
         tau = t - self.t0
         if tau >= self.duration:
             return (self.target, 0.0, 0.0)

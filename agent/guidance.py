@@ -210,7 +210,9 @@ def command(
     ydd = np.clip(w * w * err - 2.0 * w * yd, -params.accel_max, params.accel_max)
     yd_new = np.clip(yd + ydd * dt, -params.rate_max, params.rate_max)
     y_new = y + yd_new * dt
-    y_new[1] = min(max(y_new[1], -params.gamma_max_rad), params.gamma_max_rad)
+    if abs(y_new[1]) > params.gamma_max_rad:  # clamped: the command stops moving
+        y_new[1] = math.copysign(params.gamma_max_rad, y_new[1])
+        yd_new[1] = 0.0
     y_new[2] = float(wrap_angle(y_new[2]))
     return y_new, yd_new, replace(state, progress_m=s, cmd=y_new, cmd_rate=yd_new, t=t)
 

@@ -77,6 +77,13 @@ class LawOutput(NamedTuple):
     """(M, 3) consensus velocity error (9) (``-(v - v^d)`` in distributed mode)."""
 
 
+def _check_finite(**arrays: FloatArray) -> None:
+    """Refuse non-finite inputs with the name of the offending one (nothing is computed)."""
+    for name, arr in arrays.items():
+        if not np.isfinite(arr).all():
+            raise ValueError(f"consensus law: non-finite {name}")
+
+
 def _desired(
     r: FloatArray, v: FloatArray, rho: FloatArray, off: OffsetJet, gains: LawGains
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -98,7 +105,11 @@ def paper_law(
     topology: Topology,
     gains: LawGains,
 ) -> LawOutput:
-    """Law (13) for all N followers: positions/velocities (N, 3), leader reference (REF_DIM,)."""
+    """Law (13) for all N followers: positions/velocities (N, 3), leader reference (REF_DIM,).
+
+    Raises ``ValueError`` naming the input when any is non-finite.
+    """
+    _check_finite(positions=r, velocities=v, leader_reference=rho)
     off = offsets_jet(rho, slots)
     p, v_d, v_d_dot = _desired(r, v, rho, off, gains)
     e_x = -topology.M @ p  # (8)
@@ -110,7 +121,11 @@ def paper_law(
 def local_law(
     r: FloatArray, v: FloatArray, rho_hat: FloatArray, slots: FloatArray, gains: LawGains
 ) -> LawOutput:
-    """Distributed mode: follower by follower with its own leader estimate (M, REF_DIM)."""
+    """Distributed mode: follower by follower with its own leader estimate (M, REF_DIM).
+
+    Raises ``ValueError`` naming the input when any is non-finite.
+    """
+    _check_finite(positions=r, velocities=v, leader_estimates=rho_hat)
     off = offsets_jet(rho_hat, slots)
     p, v_d, v_d_dot = _desired(r, v, rho_hat, off, gains)
     e_x = -p

@@ -4,7 +4,7 @@ With V = [v_g, gamma, chi] and the ground-frame acceleration command U = u of la
 
     W = [[cg cc, -v sg cc, -v cg sc],
          [cg sc, -v sg sc,  v cg cc],
-         [sg,     v cg,     0      ]]          v_dot = W V_dot,  det W = v^2 cos(gamma)
+         [sg,     v cg,     0      ]]          v_dot = W V_dot,  |det W| = v^2 cos(gamma)
 
     V^c = V + C^-1 W^-1 U,   C = diag(c1, c2, c3)                  (21)
 
@@ -111,7 +111,7 @@ def track_command(
     dV = w_inverse_apply(V, U, guard) / c  # C^-1 W^-1 U          (21)
     raw_v = V[:, 0] + dV[:, 0]
     raw_g = V[:, 1] + dV[:, 1]
-    step_max = fleet.chi_rate_max / c[:, 2]
+    step_max = fleet.chi_rate_max / fleet.c[:, 2]  # |c3 (chi^c - chi)| <= chi_rate_max
     vc = np.empty_like(V)
     vc[:, 0] = np.clip(raw_v, fleet.v_min, fleet.v_max)
     vc[:, 1] = np.clip(raw_g, -fleet.gamma_max, fleet.gamma_max)

@@ -142,15 +142,27 @@ def run(out: Path, modes: list[str], seed: int, *, plots: bool = True) -> dict[s
     return report
 
 
+def _fmt(value: object, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _seed(text: str) -> int:
+    """argparse type: a seed >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def command(args: argparse.Namespace) -> int:
     modes = ["paper", "distributed"] if args.mode == "both" else [args.mode]
     out = Path(args.out)
     report = run(out, modes, args.seed)
     for mode, m in report["modes"].items():
         print(
-            f"{mode:>11}: converge {m['converge_time_s']} s, steady RMS "
-            f"{m['steady_rms_spacing_error_m']:.3f} m, max after converge "
-            f"{m['max_spacing_error_after_converge_m']:.3f} m, min separation "
+            f"{mode:>11}: converge {_fmt(m['converge_time_s'], '.2f')} s, steady RMS "
+            f"{_fmt(m['steady_rms_spacing_error_m'], '.3f')} m, max after converge "
+            f"{_fmt(m['max_spacing_error_after_converge_m'], '.3f')} m, min separation "
             f"{m['min_separation_m']:.1f} m, saturations {m['saturation_counts']}"
         )
     print(f"wrote {out / 'formation.json'} and {out / 'trajectory.csv'}")
@@ -164,7 +176,7 @@ def register(sub: Any) -> None:
     p.add_argument("--mode", choices=("paper", "distributed", "both"), default="both")
     p.add_argument(
         "--seed",
-        type=int,
+        type=_seed,
         default=0,
         help="0: the paper's table 1 states; other: seeded perturbation of the followers",
     )

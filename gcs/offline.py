@@ -179,7 +179,7 @@ def leader_reference(
     vcc = dynamics.clip_command(vc0[None, :], fleet)
     held = replace(fleet, c=hold_gain(fleet, hold_s))
     vdot = dynamics.track_rates(xs, vcc, held)
-    vddot = fleet.c * (cmd_rate[None, :] - vdot)  # d/dt of eq. (3)
+    vddot = held.c * (cmd_rate[None, :] - vdot)  # d/dt of eq. (3) with the same gain
     if abs(vdot[0, 2]) >= fleet.chi_rate_max[0] - 1e-12:
         vddot[0, 2] = 0.0  # turn-rate limited: chi_dot is constant
     v, a, j = kinematic_jet(xs[:, 3:], vdot, vddot)

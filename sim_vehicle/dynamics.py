@@ -7,7 +7,7 @@ State of vehicle i, one row of an ``(N, 6)`` float array ``x``::
     x[i] = [r_x, r_y, r_z, v_g, gamma, chi]
 
 - ``r`` position in the ground frame G (East-North-Up, metres);
-- ``v_g`` ground speed (m/s, > 0);
+- ``v_g`` ground speed (m/s, >= 0; 0 only for a vehicle standing on the ground);
 - ``gamma`` flight-path angle (rad, + climbing);
 - ``chi`` course (rad) from +X (east) towards +Y (north), kept in (-pi, pi].
 
@@ -44,7 +44,8 @@ def wrap_angle(angle: FloatArray | float) -> FloatArray:
     """Wrap angles (rad) to (-pi, pi]."""
     a = np.asarray(angle, dtype=np.float64)
     wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return np.asarray(wrapped, dtype=np.float64)
+    # np.mod may round up to 2 pi for arguments just above pi: keep -pi out of the range
+    return np.asarray(np.where(wrapped <= -np.pi, wrapped + 2.0 * np.pi, wrapped), dtype=np.float64)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -220,6 +221,10 @@ def validate(x: FloatArray, vc: FloatArray, fleet: Fleet) -> None:
             | set(np.flatnonzero(~np.isfinite(vc).all(axis=1)))
         )
         raise ValueError(f"non-finite state or command for vehicles {bad}")
+    bad_state = (x[:, 3] < 0.0) | (np.abs(x[:, 4]) >= np.pi / 2)
+    if bad_state.any():
+        bad = np.flatnonzero(bad_state).tolist()
+        raise ValueError(f"states need v_g >= 0 and |gamma| < 90 deg; vehicles {bad}")
 
 
 def step(x: FloatArray, vc: FloatArray, fleet: Fleet, dt: float) -> FloatArray:

@@ -53,11 +53,19 @@ def test_formation_writes_json_csv_and_plots(tmp_path: Path) -> None:
     assert str(out / "formation.json") in res.stdout
 
 
-def test_formation_rejects_a_bad_mode(tmp_path: Path) -> None:
+def test_formation_rejects_a_bad_mode_or_seed(tmp_path: Path) -> None:
     res = run("gcs", "formation", "--out", str(tmp_path), "--mode", "nonsense")
     assert res.returncode == 2
     assert "invalid choice" in res.stderr
     assert not (tmp_path / "formation.json").exists()
+    res = run("gcs", "formation", "--out", str(tmp_path / "x"), "--seed", "-1")
+    assert res.returncode == 2 and "must be >= 0" in res.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_bench_rejects_empty_sizes() -> None:
+    res = run("agent", "bench", "--sizes", "0")
+    assert res.returncode == 2 and "must be >= 1" in res.stderr
 
 
 def test_agent_topology_accepts_the_paper_and_names_unreachable(tmp_path: Path) -> None:

@@ -21,6 +21,8 @@ def test_wrap_angle_range_and_identity() -> None:
     assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
     assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     assert float(dynamics.wrap_angle(-math.pi)) == pytest.approx(math.pi)
+    edge = dynamics.wrap_angle(np.array([np.nextafter(math.pi, 4.0), -math.pi, 3 * math.pi]))
+    assert (edge > -math.pi).all() and (edge <= math.pi).all()
 
 
 def test_straight_flight_is_exact() -> None:
@@ -137,4 +139,8 @@ def test_bad_state_or_command_is_rejected_and_changes_nothing() -> None:
         dynamics.step(x, np.zeros((3, 3)), fleet, 0.01)
     with pytest.raises(ValueError, match="dt"):
         dynamics.step(x, np.zeros((2, 3)), fleet, float("inf"))
+    backwards = x.copy()
+    backwards[1, 3] = -5.0
+    with pytest.raises(ValueError, match="v_g >= 0"):
+        dynamics.step(backwards, np.zeros((2, 3)), fleet, 0.01)
     assert np.array_equal(x, before)

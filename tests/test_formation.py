@@ -155,4 +155,8 @@ def test_retarget_mid_change_keeps_state_continuous_and_clips_to_limits() -> Non
     with pytest.raises(FormationError):
         prof.retarget(3.0, float("nan"), limits)
     with pytest.raises(FormationError):
+        prof.evaluate(float("nan"))
+    with pytest.raises(FormationError):
+        prof.retarget(float("inf"), 50.0, limits)
+    with pytest.raises(FormationError):
         SpacingLimits(d_min_m=80.0, d_max_m=50.0)

@@ -79,12 +79,16 @@ def test_leader_follows_the_path_and_reaches_its_end(scripted_flight) -> None:
     assert np.linalg.norm(xs[-1, :3] - path.points[-1]) < 600.0
 
 
-def test_progress_never_decreases(scripted_flight) -> None:
-    path, params, *_ = scripted_flight
-    # a leader that flies backwards for a while does not move progress back
-    s1 = path.project(np.array([1500.0, 50.0, 150.0]), 0.0, 1e9)
-    s2 = path.project(np.array([1000.0, 50.0, 150.0]), s1, 500.0)
-    assert s2 >= s1
+def test_projection_finds_the_arc_length_within_the_window() -> None:
+    path = Polyline.of([[0, 0, 0], [1000, 0, 0], [1000, 1000, 0]])
+    # beside the second segment, 300 m along it
+    assert path.project(np.array([1030.0, 300.0, 0.0]), 0.0, 5000.0) == pytest.approx(1300.0)
+    # the same point, searching only the first 600 m: the nearest point in the window
+    assert path.project(np.array([1030.0, 300.0, 0.0]), 0.0, 600.0) == pytest.approx(600.0)
+    # past the end the last segment runs on
+    assert path.project(np.array([1000.0, 1500.0, 0.0]), 1900.0, 1000.0) == pytest.approx(2500.0)
+    # a point behind the progress does not pull it back
+    assert path.project(np.array([100.0, 0.0, 0.0]), 800.0, 500.0) == pytest.approx(800.0)
 
 
 def test_switching_to_a_new_path_has_no_jump() -> None:

@@ -172,6 +172,34 @@ def test_distributed_estimator_uses_only_what_a_follower_hears() -> None:
     assert_allclose(row[0], base[3])
 
 
+def test_non_finite_inputs_are_refused_with_their_name() -> None:
+    topo = Topology.paper()
+    slots = shape_offsets("diamond", 4)
+    v0, a0, j0 = leader_jet(1.0)
+    rho = make_reference(np.zeros(3), v0, a0, j0, (50.0, 0.0, 0.0))
+    r = np.zeros((4, 3))
+    v = np.full((4, 3), 50.0)
+    bad = rho.copy()
+    bad[7] = np.nan
+    with pytest.raises(ValueError, match="leader_reference"):
+        paper_law(r, v, bad, slots, topo, LawGains())
+    with pytest.raises(ValueError, match="leader_estimates"):
+        local_law(r, v, np.tile(bad, (4, 1)), slots, LawGains())
+    r_bad = r.copy()
+    r_bad[2, 0] = np.inf
+    with pytest.raises(ValueError, match="positions"):
+        paper_law(r_bad, v, rho, slots, topo, LawGains())
+    est = np.tile(rho, (4, 1))
+    heard = est.copy()
+    heard[3, 0] = np.nan  # UAV4's broadcast is corrupt: UAV1, UAV2, UAV3 hear it
+    with pytest.raises(ValueError, match="heard"):
+        estimator.correct(est, heard, topo.A, topo.K, rho, estimator.EstimatorGains(), 0.02)
+    with pytest.raises(ValueError, match="leader"):
+        estimator.correct(est, est, topo.A, topo.K, bad, estimator.EstimatorGains(), 0.02)
+    with pytest.raises(ValueError, match="dt"):
+        estimator.predict(est, float("nan"))
+
+
 def test_bad_gains_rejected() -> None:
     with pytest.raises(ValueError):
         LawGains(lambda_x=0.0)

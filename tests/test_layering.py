@@ -78,7 +78,7 @@ def test_agent_install_does_not_pull_planning_dependencies() -> None:
     meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     agent_deps = meta["dependencies"] + meta["optional-dependencies"]["agent"]
     names = " ".join(agent_deps).lower()
-    for heavy in ("fcl", "scipy", "matplotlib"):
+    for heavy in ("fcl", "scipy", "matplotlib", "numba"):
         assert heavy not in names
     gcs = " ".join(meta["optional-dependencies"]["gcs"]).lower()
     assert "python-fcl" in gcs

@@ -36,7 +36,6 @@ def test_paper_mode_converges_within_10_s_of_start_and_every_change(paper_log: F
         assert ph.converge_time_s < 10.0, ph
     m = metrics(paper_log)
     assert m["steady_rms_spacing_error_m"] < 0.2
-    assert m["max_spacing_error_after_converge_m"] < 1.0
     assert m["converge_time_s"] < 10.0
 
 

@@ -39,8 +39,13 @@ ALGS = ("improved", "informed", "target-bias")
 def _plan(env: str, seed: int, alg: str = "improved", params: PlannerParams = PARAMS):
     scene = make_scene(env, seed)
     problem = Problem.from_scene(scene)
-    return scene, problem, plan(problem, params, algorithm=alg,
-                                rng=np.random.default_rng(seed), clock=time.perf_counter)
+    return (
+        scene,
+        problem,
+        plan(
+            problem, params, algorithm=alg, rng=np.random.default_rng(seed), clock=time.perf_counter
+        ),
+    )
 
 
 def _assert_valid(problem: Problem, path: np.ndarray, params: PlannerParams = PARAMS) -> None:
@@ -71,12 +76,16 @@ def test_improved_paths_are_valid_over_many_seeds(env: str) -> None:
 @pytest.mark.parametrize("env", ["simple", "complex"])
 def test_baseline_paths_are_valid_or_fail_cleanly(env: str, alg: str) -> None:
     params = PlannerParams(max_samples_first=1500)
-    for seed in range(3):
+    found = 0
+    for seed in range(4):
         _, problem, r = _plan(env, seed, alg, params)
         if r.ok:
+            found += 1
             _assert_valid(problem, r.path, params)
         else:
             assert r.path.shape == (0, 3) and r.status is not PlanStatus.OK
+            assert len(r.iterations) == params.k  # one entry per iteration, also on failure
+    assert found >= 2, (env, alg, found)
 
 
 @pytest.mark.parametrize("alg", ALGS)
@@ -123,9 +132,11 @@ def test_tree_invariants_after_rewiring() -> None:
             ang = math.acos(np.clip(tree.dirv[par] @ tree.dirv[i], -1, 1))
             assert ang <= PARAMS.theta_max_rad + 1e-9
             assert tree.seg_turn[i] == pytest.approx(ang, abs=1e-7)
-        edge = (PARAMS.w1 * np.linalg.norm(seg) / tree.l_se
-                + PARAMS.w2 * tree.seg_turn[i] / PARAMS.theta_max_rad
-                + PARAMS.w3 * max(1 - tree.seg_clear[i] / PARAMS.d0_m, 0.0))
+        edge = (
+            PARAMS.w1 * np.linalg.norm(seg) / tree.l_se
+            + PARAMS.w2 * tree.seg_turn[i] / PARAMS.theta_max_rad
+            + PARAMS.w3 * max(1 - tree.seg_clear[i] / PARAMS.d0_m, 0.0)
+        )
         assert tree.cost[i] == pytest.approx(tree.cost[par] + edge, abs=1e-9)
         assert tree.seg_clear[i] >= PARAMS.r_safe_m
 
@@ -165,19 +176,30 @@ def test_replan_from_a_moving_state_respects_the_turn_limit() -> None:
     # Block the path ahead: a sphere on the next segment's midpoint.
     target = (r.path[1] + r.path[2]) / 2 if len(r.path) > 2 else (pos + r.path[-1]) / 2
     o = scene.obstacles
-    moved = ObstacleSet(sphere_centers=np.vstack([o.sphere_centers, target]),
-                        sphere_radii=np.append(o.sphere_radii, 150.0),
-                        cone_base_centers=o.cone_base_centers,
-                        cone_base_radii=o.cone_base_radii, cone_heights=o.cone_heights)
-    changed = Scene(env=scene.env, seed=scene.seed, bounds_min=scene.bounds_min,
-                    bounds_max=scene.bounds_max, start=scene.start, goal=scene.goal,
-                    goal_radius=scene.goal_radius, obstacles=moved)
+    moved = ObstacleSet(
+        sphere_centers=np.vstack([o.sphere_centers, target]),
+        sphere_radii=np.append(o.sphere_radii, 150.0),
+        cone_base_centers=o.cone_base_centers,
+        cone_base_radii=o.cone_base_radii,
+        cone_heights=o.cone_heights,
+    )
+    changed = Scene(
+        env=scene.env,
+        seed=scene.seed,
+        bounds_min=scene.bounds_min,
+        bounds_max=scene.bounds_max,
+        start=scene.start,
+        goal=scene.goal,
+        goal_radius=scene.goal_radius,
+        obstacles=moved,
+    )
     path_now = np.vstack([pos, r.path[1:]])
     rep = blocked(path_now, changed, 0, 25.0)
     assert rep.blocked and rep.segment is not None and rep.clearance_m < rep.required_m
     assert not blocked(r.path, scene, 0, 0.0)
-    new = replan(changed, position=pos, velocity=vel, rng=np.random.default_rng(0),
-                 clock=time.perf_counter)
+    new = replan(
+        changed, position=pos, velocity=vel, rng=np.random.default_rng(0), clock=time.perf_counter
+    )
     assert new.ok, new.status
     np.testing.assert_allclose(new.path[0], pos)
     first = new.path[1] - new.path[0]
@@ -189,25 +211,54 @@ def test_replan_from_a_moving_state_respects_the_turn_limit() -> None:
     np.testing.assert_allclose(turn_angles(new.path, vel / 100.0)[0], ang, atol=1e-9)
 
 
-def test_replan_with_velocity_at_an_angle_to_the_goal() -> None:
-    scene = make_scene("simple", 0)
-    for heading in (0.0, -1.0, 2.5):  # course 0, -57 deg and 143 deg (flying away)
-        vel = 90.0 * np.array([math.cos(heading), math.sin(heading), 0.0])
-        r = replan(scene, position=np.array([600.0, 300.0, 300.0]), velocity=vel,
-                   rng=np.random.default_rng(1), clock=time.perf_counter)
-        if point_clearance(np.array([600.0, 300.0, 300.0]), scene.obstacles)[0] < 50:
-            continue
-        assert r.ok, (heading, r.status)
-        _assert_valid(Problem.from_scene(scene, start=[600.0, 300.0, 300.0], velocity=vel),
-                      r.path)
+@pytest.mark.parametrize("env", ["simple", "general"])
+def test_replan_with_velocity_at_an_angle_to_the_goal(env: str) -> None:
+    """Up to flying straight away from the goal: a turn-around prefix, then the tree."""
+    scene = make_scene(env, 0)
+    rng = np.random.default_rng(5)
+    starts: list[np.ndarray] = []
+    while len(starts) < 6:
+        p = rng.uniform([300, 300, 150], [1800, 1800, 450])
+        if point_clearance(p[None], scene.obstacles)[0] > 150.0:
+            starts.append(p)
+    for rel_deg in (0.0, 60.0, 135.0, 180.0):
+        found = 0
+        for pos in starts:
+            to_goal = scene.goal - pos
+            h = math.atan2(to_goal[1], to_goal[0]) + math.radians(rel_deg)
+            vel = 90.0 * np.array([math.cos(h), math.sin(h), 0.0])
+            r = replan(
+                scene,
+                position=pos,
+                velocity=vel,
+                rng=np.random.default_rng(1),
+                clock=time.perf_counter,
+            )
+            if not r.ok:
+                assert r.path.shape == (0, 3)
+                continue
+            found += 1
+            _assert_valid(Problem.from_scene(scene, start=pos, velocity=vel), r.path)
+            first = r.path[1] - r.path[0]
+            assert _angle(first, vel) <= 25.0 + 1e-6
+        assert found >= 4, (env, rel_deg, found)
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
 def test_start_inside_an_obstacle_is_a_clear_error() -> None:
     scene = make_scene("complex", 0)
     inside = scene.obstacles.sphere_centers[0]
     with pytest.raises(StartBlockedError) as exc:
-        plan(Problem.from_scene(scene, start=inside), PARAMS, algorithm="improved",
-             rng=np.random.default_rng(0))
+        plan(
+            Problem.from_scene(scene, start=inside),
+            PARAMS,
+            algorithm="improved",
+            rng=np.random.default_rng(0),
+        )
     assert exc.value.clearance_m < 0 and exc.value.field == "start"
     with pytest.raises(PlanningInputError):
         replan(scene, position=inside, velocity=[1.0, 0.0, 0.0], rng=np.random.default_rng(0))
@@ -218,14 +269,21 @@ def test_nan_and_out_of_box_inputs_are_clear_errors() -> None:
     with pytest.raises(PlanningInputError, match="finite"):
         Problem.from_scene(scene, start=[np.nan, 0.0, 0.0])
     with pytest.raises(PlanningInputError, match="velocity"):
-        replan(scene, position=[100.0, 100.0, 150.0], velocity=[np.nan, 0, 0],
-               rng=np.random.default_rng(0))
+        replan(
+            scene,
+            position=[100.0, 100.0, 150.0],
+            velocity=[np.nan, 0, 0],
+            rng=np.random.default_rng(0),
+        )
     with pytest.raises(PlanningInputError, match="outside the box"):
-        plan(Problem.from_scene(scene, start=[-10.0, 0.0, 0.0]), PARAMS,
-             algorithm="improved", rng=np.random.default_rng(0))
+        plan(
+            Problem.from_scene(scene, start=[-10.0, 0.0, 0.0]),
+            PARAMS,
+            algorithm="improved",
+            rng=np.random.default_rng(0),
+        )
     with pytest.raises(ValueError):
-        plan(Problem.from_scene(scene), PARAMS, algorithm="dijkstra",
-             rng=np.random.default_rng(0))
+        plan(Problem.from_scene(scene), PARAMS, algorithm="dijkstra", rng=np.random.default_rng(0))
 
 
 def _enclosed_goal_scene() -> Scene:
@@ -238,9 +296,16 @@ def _enclosed_goal_scene() -> Scene:
             dirs.append([rr * math.cos(phi), rr * math.sin(phi), z])
     centers = goal + 330.0 * np.array(dirs)
     obs = ObstacleSet(sphere_centers=centers, sphere_radii=np.full(len(centers), 200.0))
-    return Scene(env="enclosed", seed=0, bounds_min=np.zeros(3),
-                 bounds_max=np.array([2500.0, 2500.0, 800.0]), start=np.array([50.0, 50, 150]),
-                 goal=goal, goal_radius=50.0, obstacles=obs)
+    return Scene(
+        env="enclosed",
+        seed=0,
+        bounds_min=np.zeros(3),
+        bounds_max=np.array([2500.0, 2500.0, 800.0]),
+        start=np.array([50.0, 50, 150]),
+        goal=goal,
+        goal_radius=50.0,
+        obstacles=obs,
+    )
 
 
 def test_unreachable_goal_fails_cleanly_within_budget() -> None:
@@ -249,8 +314,9 @@ def test_unreachable_goal_fails_cleanly_within_budget() -> None:
     assert point_clearance(problem.goal, problem.obstacles)[0] >= 50.0
     params = PlannerParams(max_samples_first=300, v_m=100)
     t0 = time.perf_counter()
-    r = plan(problem, params, algorithm="improved", rng=np.random.default_rng(0),
-             clock=time.perf_counter)
+    r = plan(
+        problem, params, algorithm="improved", rng=np.random.default_rng(0), clock=time.perf_counter
+    )
     assert time.perf_counter() - t0 < 10.0
     assert r.status is PlanStatus.BUDGET_EXHAUSTED and not r.ok
     assert r.path.shape == (0, 3) and math.isnan(r.cost)
@@ -260,9 +326,13 @@ def test_unreachable_goal_fails_cleanly_within_budget() -> None:
 def test_time_budget_gives_timeout_status() -> None:
     scene = _enclosed_goal_scene()
     ticks = iter(range(10**6))
-    r = plan(Problem.from_scene(scene), PlannerParams(time_budget_s=50.0),
-             algorithm="informed", rng=np.random.default_rng(0),
-             clock=lambda: float(next(ticks)))
+    r = plan(
+        Problem.from_scene(scene),
+        PlannerParams(time_budget_s=50.0),
+        algorithm="informed",
+        rng=np.random.default_rng(0),
+        clock=lambda: float(next(ticks)),
+    )
     assert r.status is PlanStatus.TIMEOUT and r.samples < 1000
 
 
@@ -270,9 +340,18 @@ def test_goal_inside_an_obstacle_is_a_clear_error() -> None:
     scene = make_scene("simple", 0)
     obs = ObstacleSet(sphere_centers=[scene.goal + [0.0, 0.0, 80.0]], sphere_radii=[100.0])
     with pytest.raises(GoalBlockedError):
-        plan(Problem(start=scene.start, goal=scene.goal, obstacles=obs,
-                     bounds_min=scene.bounds_min, bounds_max=scene.bounds_max), PARAMS,
-             algorithm="improved", rng=np.random.default_rng(0))
+        plan(
+            Problem(
+                start=scene.start,
+                goal=scene.goal,
+                obstacles=obs,
+                bounds_min=scene.bounds_min,
+                bounds_max=scene.bounds_max,
+            ),
+            PARAMS,
+            algorithm="improved",
+            rng=np.random.default_rng(0),
+        )
 
 
 def test_evaluate_path_rejects_invalid_paths() -> None:
@@ -289,11 +368,21 @@ def test_evaluate_path_rejects_invalid_paths() -> None:
     assert any("outside" in p for p in evaluate_path(outside, problem, PARAMS).problems)
 
 
-@pytest.mark.parametrize("bad", [dict(r_safe_m=-1.0), dict(theta_max_deg=0.0), dict(k=0),
-                                 dict(p0=1.5), dict(v_m=1), dict(r_safe_max_m=10.0),
-                                 dict(ellipse_factor=1.0), dict(r_m=float("nan")),
-                                 dict(v_m=50, restart_nodes=80),
-                                 dict(batch_min=8, batch_max=4)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(r_safe_m=-1.0),
+        dict(theta_max_deg=0.0),
+        dict(k=0),
+        dict(p0=1.5),
+        dict(v_m=1),
+        dict(r_safe_max_m=10.0),
+        dict(ellipse_factor=1.0),
+        dict(r_m=float("nan")),
+        dict(v_m=50, restart_nodes=80),
+        dict(batch_min=8, batch_max=4),
+    ],
+)
 def test_params_are_validated(bad: dict[str, float]) -> None:
     with pytest.raises(ValueError, match="PlannerParams"):
         PlannerParams(**bad)  # type: ignore[arg-type]
@@ -343,8 +432,9 @@ def test_tree_kernel_matches_numpy_reference(env: str, seed: int) -> None:
         np.testing.assert_array_equal(fast.parent[:n], ref.parent[:n])
         np.testing.assert_array_equal(fast.pos[:n], ref.pos[:n])
         for name in ("dirv", "cost", "seg_len", "seg_turn", "seg_clear"):
-            np.testing.assert_allclose(getattr(fast, name)[:n], getattr(ref, name)[:n],
-                                       rtol=1e-9, atol=1e-9, err_msg=name)
+            np.testing.assert_allclose(
+                getattr(fast, name)[:n], getattr(ref, name)[:n], rtol=1e-9, atol=1e-9, err_msg=name
+            )
         ga, gb = fast.try_goal(a[1]), ref.try_goal(b[1])
         assert (ga is None) == (gb is None)
         if ga is not None and gb is not None:
@@ -374,14 +464,21 @@ def test_tree_kernel_rewires_like_the_reference() -> None:
             fast.extend_first(problem.start + rng.uniform(-50.0, 700.0, (4, 3)))
 
 
-def _centroid_reference(center: np.ndarray, goal: np.ndarray, lo: np.ndarray,
-                        hi: np.ndarray, r: float, L0: float, u: np.ndarray, count: int
-                        ) -> np.ndarray:
+def _centroid_reference(
+    center: np.ndarray,
+    goal: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    r: float,
+    L0: float,
+    u: np.ndarray,
+    count: int,
+) -> np.ndarray:
     """Fig. 4 one proposal at a time, from the same uniforms."""
     out, at = [], 0
     for _ in range(count):
         while True:
-            v = 2.0 * u[at:at + 3] - 1.0
+            v = 2.0 * u[at : at + 3] - 1.0
             at += 3
             if v @ v <= 1.0:
                 break
@@ -408,8 +505,9 @@ def test_sampler_kernels_match_references() -> None:
     ref = _centroid_reference(pos[members].mean(axis=0), goal, lo, hi, 300.0, 300.0, u, 64)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
     assert np.isnan(got[:, 0]).sum() == np.isnan(ref[:, 0]).sum()
-    assert kernels.centroid_proposals(pos, members, goal, lo, hi, 300.0, 300.0, u[:5], 0,
-                                      got) == -1  # pool exhausted: caller refills
+    assert (
+        kernels.centroid_proposals(pos, members, goal, lo, hi, 300.0, 300.0, u[:5], 0, got) == -1
+    )  # pool exhausted: caller refills
     # Eq. (4) steer against its numpy form.
     x_rand = rng.uniform(lo - 200.0, hi + 200.0, (50, 3))
     x_rand[::7] = np.nan
@@ -423,8 +521,9 @@ def test_sampler_kernels_match_references() -> None:
             x = near + e_r * np.minimum(1.0, 300.0 / n_r)
         else:
             e_g = goal - near
-            x = near + 300.0 * (omega * e_g / np.linalg.norm(e_g, axis=1)[:, None]
-                                + (1 - omega) * e_r / n_r)
+            x = near + 300.0 * (
+                omega * e_g / np.linalg.norm(e_g, axis=1)[:, None] + (1 - omega) * e_r / n_r
+            )
         x[np.any((x < lo) | (x > hi), axis=1)] = np.nan
         np.testing.assert_allclose(got, x, rtol=0, atol=1e-9)
     # Ellipsoid restriction and heuristic midpoints against their numpy forms.
@@ -437,24 +536,46 @@ def test_sampler_kernels_match_references() -> None:
         e2 = Ellipsoid(f1=problem.start, f2=f2, L=1.3 * float(np.linalg.norm(f2 - e.f1)))
         ref = e2.sample(np.random.default_rng(7), 300)
         r2 = np.random.default_rng(7)
-        got = kernels.ellipsoid_samples(r2.standard_normal((300, 3)), r2.random(300), e2.f1,
-                                        e2.f2, e2.L, np.full(3, -np.inf), np.full(3, np.inf))
+        got = kernels.ellipsoid_samples(
+            r2.standard_normal((300, 3)),
+            r2.random(300),
+            e2.f1,
+            e2.f2,
+            e2.L,
+            np.full(3, -np.inf),
+            np.full(3, np.inf),
+        )
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
         r3 = np.random.default_rng(7)
-        boxed = kernels.ellipsoid_samples(r3.standard_normal((300, 3)), r3.random(300), e2.f1,
-                                          e2.f2, e2.L, lo, hi)
+        boxed = kernels.ellipsoid_samples(
+            r3.standard_normal((300, 3)), r3.random(300), e2.f1, e2.f2, e2.L, lo, hi
+        )
         outside = np.any((ref < lo) | (ref > hi), axis=1)
         assert np.array_equal(np.isnan(boxed[:, 0]), outside)
     table = midpoint_table(problem)
-    np.testing.assert_allclose(table.clear, point_clearance(table.points, problem.obstacles),
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        table.clear, point_clearance(table.points, problem.obstacles), rtol=0, atol=1e-9
+    )
     for c in rng.uniform(lo, hi, (20, 3)):
         for ell in (None, e):
             ref_m = valid_midpoints(problem, c, PARAMS, ell, table=table)
             f1, f2, L = (ell.f1, ell.f2, ell.L) if ell is not None else (c, c, math.inf)
-            got_m = kernels.valid_midpoints(table.centers, table.radii, table.first,
-                                            table.second, table.points, table.clear, c, 6,
-                                            PARAMS.r_safe_m, lo, hi, f1, f2, L)
+            got_m = kernels.valid_midpoints(
+                table.centers,
+                table.radii,
+                table.first,
+                table.second,
+                table.points,
+                table.clear,
+                c,
+                6,
+                PARAMS.r_safe_m,
+                lo,
+                hi,
+                f1,
+                f2,
+                L,
+            )
             np.testing.assert_array_equal(got_m, ref_m)
 
 
@@ -464,14 +585,22 @@ def test_evaluate_path_kernel_matches_numpy_reference(env: str) -> None:
         _, problem, r = _plan(env, seed)
         assert r.ok
         rng = np.random.default_rng(seed)
-        for path in (r.path, np.vstack([r.path[:1], rng.uniform(problem.bounds_min,
-                                                                problem.bounds_max, (3, 3)),
-                                        r.path[-1:]])):
+        for path in (
+            r.path,
+            np.vstack(
+                [
+                    r.path[:1],
+                    rng.uniform(problem.bounds_min, problem.bounds_max, (3, 3)),
+                    r.path[-1:],
+                ]
+            ),
+        ):
             a = evaluate_path(path, problem, PARAMS)
             b = evaluate_path(path, problem, PARAMS, reference=True)
             assert a.valid == b.valid
-            np.testing.assert_allclose(a.clearances_m, b.clearances_m, rtol=0,
-                                       atol=PARAMS.clearance_tol_m + 1e-9)
+            np.testing.assert_allclose(
+                a.clearances_m, b.clearances_m, rtol=0, atol=PARAMS.clearance_tol_m + 1e-9
+            )
             assert a.cost == pytest.approx(b.cost, abs=1e-3)
 
 
@@ -485,3 +614,35 @@ def test_kernels_compile_before_the_clock_and_plans_are_deterministic() -> None:
     b = _plan("complex", 5)[2]
     assert a.ok and b.ok
     np.testing.assert_array_equal(a.path, b.path)
+
+
+def test_blocked_applies_the_spacing_rule_to_the_current_segment_only() -> None:
+    base = make_scene("simple", 0)
+    one = ObstacleSet(
+        sphere_centers=np.array([[1000.0, 1000.0, 300.0]]),
+        sphere_radii=np.array([100.0]),
+        cone_base_centers=np.zeros((0, 2)),
+        cone_base_radii=np.zeros(0),
+        cone_heights=np.zeros(0),
+    )
+    scene = Scene(
+        env=base.env,
+        seed=base.seed,
+        bounds_min=base.bounds_min,
+        bounds_max=base.bounds_max,
+        start=base.start,
+        goal=base.goal,
+        goal_radius=base.goal_radius,
+        obstacles=one,
+    )
+    # segment 0 passes 70 m from the sphere's surface; segment 1 is far away
+    path = np.array([[500.0, 1170.0, 300.0], [1500.0, 1170.0, 300.0], [2000.0, 2000.0, 300.0]])
+    assert not blocked(path, scene, 0, 20.0)  # needs max(50, 40) = 50 m
+    rep = blocked(path, scene, 0, 50.0)  # needs max(50, 100) = 100 m
+    assert rep.blocked and rep.segment == 0
+    assert rep.required_m == pytest.approx(100.0)
+    assert rep.clearance_m == pytest.approx(70.0, abs=0.1)
+    # from segment 1 on, only that segment counts and it is clear
+    assert not blocked(path, scene, 1, 50.0)
+    # later segments only need r_safe: the near one is fine as a later segment
+    assert not blocked(np.vstack([[0.0, 1170.0, 300.0], path]), scene, 0, 50.0)

@@ -110,13 +110,14 @@ def test_non_finite_input_is_refused() -> None:
     st.floats(-50.0, 50.0),
     st.tuples(finite, finite, finite),
 )
+@pytest.mark.parametrize("hold_s", [0.0, 0.02, 0.1])
 def test_commands_stay_within_limits_for_any_state(
-    v: float, g: float, c: float, u: tuple[float, float, float]
+    hold_s: float, v: float, g: float, c: float, u: tuple[float, float, float]
 ) -> None:
     air = AirframeParams()
     fleet = Fleet.of([air])
     V = np.array([[v, g, c]])
-    cmd = track_command(V, np.array([u]), fleet, GUARD)
+    cmd = track_command(V, np.array([u]), fleet, GUARD, gain=hold_gain(fleet, hold_s))
     vc = cmd.vc[0]
     assert np.isfinite(vc).all()
     assert air.v_min_m_s <= vc[0] <= air.v_max_m_s

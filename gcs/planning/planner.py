@@ -270,12 +270,13 @@ def plan(problem: Problem, params: PlannerParams, *, algorithm: Algorithm | str,
         if timed_out:
             break
     t_end = clock() if clock is not None else 0.0
-    if best is not None:
-        # Iterations not run (the straight line is already optimal, or the time budget ran
-        # out) are reported with 0 samples and the incumbent path, so there are always k.
-        while len(stats) < params.k:
-            stats.append(IterationStats(samples=0, nodes=0, restarts=0, time_s=0.0,
-                                        found=False, cost=best.cost, length_m=best.length))
+    # Iterations not run (the straight line is already optimal, the time budget ran out, or
+    # no path was found at all) are reported with 0 samples and the incumbent path (NaN
+    # without one), so there are always k.
+    while len(stats) < params.k:
+        stats.append(IterationStats(samples=0, nodes=0, restarts=0, time_s=0.0, found=False,
+                                    cost=best.cost if best else math.nan,
+                                    length_m=best.length if best else math.nan))
     empty = np.zeros((0, 3))
     if best is None:
         return PlanResult(status=status, algorithm=alg, path=empty, safety_radii=np.zeros(0),

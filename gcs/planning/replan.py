@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 from gcs.clearance import segment_clearance
 from gcs.planning.errors import PlanningInputError
 from gcs.planning.params import PlannerParams
+from gcs.planning.path import evaluate_path
 from gcs.planning.planner import Algorithm, PlanResult, plan
 from gcs.planning.problem import Problem
 from gcs.scene import Scene
@@ -74,6 +75,85 @@ def blocked(path: FloatArray, scene: Scene, from_index: int, spacing: float, *,
                          required_m=float(need[i]))
 
 
+_TURN_SEGMENTS_M = (250.0, 150.0, 400.0)
+"""Segment lengths tried for a turn-around prefix, m."""
+_TURN_DONE_DEG = 60.0
+"""A turn-around prefix ends once its course is this close to the goal's bearing, deg."""
+
+
+def _angle_deg(a: FloatArray, b: FloatArray) -> float:
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na < 1e-9 or nb < 1e-9:
+        return 0.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(a @ b) / (na * nb)))))
+
+
+def _turn_prefix(scene: Scene, start: FloatArray, u: FloatArray, side: float, seg_m: float,
+                 params: PlannerParams) -> FloatArray | None:
+    """A level turn from ``start`` (unit velocity ``u``) towards the goal's bearing.
+
+    Each segment turns 0.9 theta_max further to ``side`` (+1 left, -1 right) in the
+    horizontal plane, so every turn, the first one against the velocity included, stays
+    within theta_max (for a level or gently climbing velocity). Returns the waypoints
+    (start first) once the course is within 60 degrees of the goal's bearing, or None when
+    a segment leaves the box or comes closer than r_safe to an obstacle.
+    """
+    step = 0.9 * math.radians(params.theta_max_deg)
+    heading = math.atan2(float(u[1]), float(u[0]))
+    pts = [start]
+    tol = params.clearance_tol_m
+    for _ in range(int(math.ceil(math.pi / step)) + 1):
+        heading += side * step
+        d = np.array([math.cos(heading), math.sin(heading), 0.0])
+        nxt = pts[-1] + seg_m * d
+        if np.any(nxt < scene.bounds_min) or np.any(nxt > scene.bounds_max):
+            return None
+        clear = segment_clearance(pts[-1][None], nxt[None], scene.obstacles,
+                                  cap_m=params.r_safe_m + 2 * tol, tol_m=tol)[0] - tol
+        if clear < params.r_safe_m:
+            return None
+        pts.append(nxt)
+        to_goal = scene.goal - nxt
+        if _angle_deg(d[:2], to_goal[:2]) <= _TURN_DONE_DEG:
+            return np.array(pts)
+    return None
+
+
+def _replan_with_turn(scene: Scene, position: FloatArray, v: FloatArray,
+                      params: PlannerParams, rng: np.random.Generator,
+                      clock: Callable[[], float] | None, algorithm: Algorithm | str,
+                      ) -> PlanResult | None:
+    """Plan through a turn-around prefix (see :func:`_turn_prefix`), both sides, a few
+    segment lengths; the first whole path that passes the SPEC §5 check wins."""
+    u = v / float(np.linalg.norm(v))
+    to_goal = scene.goal - position
+    cross = float(u[0] * to_goal[1] - u[1] * to_goal[0])
+    sides = (1.0, -1.0) if cross >= 0 else (-1.0, 1.0)  # the shorter way round first
+    whole = Problem.from_scene(scene, start=position, velocity=v)
+    for seg_m in _TURN_SEGMENTS_M:
+        for side in sides:
+            prefix = _turn_prefix(scene, position, u, side, seg_m, params)
+            if prefix is None:
+                continue
+            last = prefix[-1] - prefix[-2]
+            try:
+                rest = plan(Problem.from_scene(scene, start=prefix[-1], velocity=last),
+                            params, algorithm=algorithm, rng=rng, clock=clock)
+            except PlanningInputError:
+                continue
+            if not rest.ok:
+                continue
+            path = np.vstack([prefix[:-1], rest.path])
+            report = evaluate_path(path, whole, params)
+            if not report.valid:
+                continue
+            return replace(rest, path=path, safety_radii=report.safety_radii_m,
+                           cost=report.cost, length_m=report.length_m,
+                           mean_turn_deg=report.mean_turn_deg,
+                           initial_direction=whole.initial_direction, trees=())
+    return None
+
+
 def replan(scene: Scene, *, position: FloatArray, velocity: FloatArray,
            params: PlannerParams = _DEFAULT, rng: np.random.Generator,
            clock: Callable[[], float] | None = None,
@@ -83,12 +163,30 @@ def replan(scene: Scene, *, position: FloatArray, velocity: FloatArray,
     The new path starts at ``position``; its first segment turns by <= theta_max from
     ``velocity`` (the tree's root carries the velocity direction, so the turn constraint and
     the turn cost (5) apply to theta_1), hence the switch to the new plan is flyable.
+
+    A leader flying away from the goal (more than 90 degrees off its bearing) cannot be
+    turned round by a tree whose every edge may turn only theta_max: then the path starts
+    with a level turn-around of segments each turning 0.9 theta_max (both sides, a few
+    segment lengths, the shorter way first) and the tree plans on from its end; the whole
+    path is re-checked against SPEC §5. Closer to the bearing the tree plans directly and
+    the turn-around is the fallback.
     Raises :class:`gcs.planning.errors.PlanningInputError` (or a subclass) for a
     non-finite state or a leader already within r_safe of an obstacle.
     """
     v = np.asarray(velocity, dtype=np.float64).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise PlanningInputError(f"velocity must be 3 finite numbers, got {v.tolist()}",
-                                 field="velocity")
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or float(np.linalg.norm(v)) < 1e-6:
+        raise PlanningInputError(f"velocity must be 3 finite numbers, not all zero, got "
+                                 f"{v.tolist()}", field="velocity")
     problem = Problem.from_scene(scene, start=position, velocity=v)
-    return plan(problem, params, algorithm=algorithm, rng=rng, clock=clock)
+    problem.check(params.r_safe_m)
+    pos = problem.start
+    away = _angle_deg(v[:2], (scene.goal - pos)[:2]) > 90.0
+    if away:
+        turned = _replan_with_turn(scene, pos, v, params, rng, clock, algorithm)
+        if turned is not None:
+            return turned
+    direct = plan(problem, params, algorithm=algorithm, rng=rng, clock=clock)
+    if direct.ok or away:
+        return direct
+    turned = _replan_with_turn(scene, pos, v, params, rng, clock, algorithm)
+    return direct if turned is None else turned
