@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent import guidance
 from agent.guidance import GuidanceParams, PathError, Polyline
@@ -126,3 +128,42 @@ def test_bad_params_and_inputs_are_rejected() -> None:
     with pytest.raises(PathError, match="backwards"):
         guidance.command(state, np.zeros(3), -1.0, GuidanceParams())
     assert math.isfinite(guidance.command(state, np.zeros(3), 0.0, GuidanceParams())[0][2])
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.floats(40.0, 160.0),
+    st.floats(-0.5, 0.5),
+    st.floats(-math.pi, math.pi),
+)
+def test_commands_within_limits_for_random_paths_and_states(
+    seed: int, v0: float, gamma0: float, chi0: float
+) -> None:
+    """Random polylines with turns <= 25 deg, random leader states: every command and rate
+    stays within the guidance limits, and the course command moves continuously."""
+    rng = np.random.default_rng(seed)
+    pts = [rng.uniform(-500, 500, 3)]
+    heading, climb = rng.uniform(-math.pi, math.pi), 0.0
+    for _ in range(4):
+        heading += math.radians(rng.uniform(-20, 20))
+        climb = float(np.clip(climb + math.radians(rng.uniform(-5, 5)), -0.2, 0.2))
+        d = np.array(
+            [
+                math.cos(climb) * math.cos(heading),
+                math.cos(climb) * math.sin(heading),
+                math.sin(climb),
+            ]
+        )
+        pts.append(pts[-1] + rng.uniform(400, 1500) * d)
+    path = Polyline.of(pts)
+    params = GuidanceParams()
+    x0 = np.array([*(pts[0] + rng.normal(0, 100, 3)), v0, gamma0, chi0])
+    cmds, rates, xs, _ = fly_leader(path, x0, 20.0, params)
+    assert np.isfinite(cmds).all() and np.isfinite(rates).all()
+    assert np.abs(cmds[:, 1]).max() <= params.gamma_max_rad + 1e-12
+    assert np.abs(rates[:, 2]).max() <= params.turn_rate_max_rad_s + 1e-12
+    assert np.abs(rates[:, 1]).max() <= params.gamma_rate_max_rad_s + 1e-12
+    assert np.abs(rates[:, 0]).max() <= params.speed_accel_max_m_s2 + 1e-12
+    dchi = np.abs(dynamics.wrap_angle(np.diff(cmds[:, 2])))
+    assert dchi.max() <= params.turn_rate_max_rad_s * 0.02 + 1e-12

@@ -49,7 +49,7 @@ def leader_jet(t: float) -> tuple[np.ndarray, ...]:
     return v, a, j
 
 
-def simulate_ideal(mode: str, T: float = 12.0, dt: float = 0.01):
+def simulate_ideal(T: float = 12.0, dt: float = 0.01):
     """Followers as double integrators r'' = u, the law evaluated at every RK4 stage."""
     topo = Topology.paper()
     gains = LawGains(lambda_x=1.0, lambda_v=2.0)
@@ -96,7 +96,7 @@ def simulate_ideal(mode: str, T: float = 12.0, dt: float = 0.01):
 
 @pytest.fixture(scope="module")
 def ideal_run():
-    return simulate_ideal("paper", T=12.0, dt=0.02)
+    return simulate_ideal(T=12.0, dt=0.02)
 
 
 def test_lyapunov_function_never_increases(ideal_run) -> None:
