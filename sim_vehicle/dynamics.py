@@ -223,8 +223,8 @@ def validate(x: FloatArray, vc: FloatArray, fleet: Fleet) -> None:
         raise ValueError(f"non-finite state or command for vehicles {bad}")
     bad_state = (x[:, 3] < 0.0) | (np.abs(x[:, 4]) >= np.pi / 2)
     if bad_state.any():
-        bad = np.flatnonzero(bad_state).tolist()
-        raise ValueError(f"states need v_g >= 0 and |gamma| < 90 deg; vehicles {bad}")
+        which = np.flatnonzero(bad_state).tolist()
+        raise ValueError(f"states need v_g >= 0 and |gamma| < 90 deg; vehicles {which}")
 
 
 def step(x: FloatArray, vc: FloatArray, fleet: Fleet, dt: float) -> FloatArray:

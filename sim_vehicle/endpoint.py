@@ -4,8 +4,9 @@ Connection URLs use pymavlink's forms:
 
 - ``udpout:HOST:PORT`` — send to a client listening there (as PX4 SITL does); replies
   from anywhere are accepted;
-- ``udpin:HOST:PORT`` — listen there and answer the last sender (nothing is sent before
-  a client has spoken);
+- ``udpin:HOST:PORT`` — listen there and answer the last sender of a valid frame (one
+  with a good CRC, for this vehicle or broadcast; garbage never takes the link; nothing
+  is sent before a client has spoken);
 - ``tcpin:HOST:PORT`` — TCP server (as ArduPilot SITL does); every connected client gets
   every frame.
 
@@ -108,6 +109,7 @@ class Endpoint:
 
     def __init__(self, url: EndpointUrl, sysid: int) -> None:
         self.url = url
+        self.sysid = sysid
         self.packer = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.inbox: Frames = []
         self.sent = 0
@@ -155,9 +157,25 @@ class Endpoint:
                 return
             except OSError:  # ICMP port unreachable of an earlier udpout send, etc.
                 return
-            if self.url.kind == "udpin":
-                self._peer = addr
-            self.inbox.extend(parse_datagram(data))
+            frames = parse_datagram(data)
+            if self.url.kind == "udpin" and self._speaks_to_us(frames):
+                self._peer = addr  # only a real client takes the link, never garbage
+            self.inbox.extend(frames)
+
+    def _speaks_to_us(self, frames: Frames) -> bool:
+        """Whether a datagram holds a frame with a valid CRC for this vehicle or for all.
+
+        Bad-CRC, truncated and unknown-id frames (whose CRC cannot be checked) do not
+        count, nor frames addressed to another system id.
+        """
+        for m in frames:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                continue
+            target = getattr(m, "target_system", 0)
+            if target in (0, self.sysid):
+                return True
+        return False
 
     def _accept(self) -> None:
         try:

@@ -43,8 +43,6 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_PARAM_TYPE_REAL32 = 9
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
 
 CMD_GET_HOME_POSITION = 410
 CMD_GET_MESSAGE_INTERVAL = 510
@@ -297,7 +295,7 @@ class VehicleLink:
         if not (_finite(lat, lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
             return None
         if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
-                     MAV_FRAME_GLOBAL_TERRAIN_ALT, MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):  # flat earth
+                     Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT):  # flat earth
             alt_amsl = self.home.alt_m + alt
         elif frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
             alt_amsl = alt
@@ -617,8 +615,10 @@ class VehicleLink:
         lat, lon, alt = view.geodetic[i]
         x, v = view.x[i], view.vel_enu[i]
         hdg = int(math.degrees(math.pi / 2 - x[5]) % 360.0)
-        return mav.MAVLink_vfr_hud_message(x[3], x[3], hdg, 60 if self.ap.armed else 0,
-                                           alt, v[2])
+        # airspeed is v_g (no wind); groundspeed is the horizontal speed v_g cos(gamma),
+        # the same as GPS_RAW_INT.vel
+        return mav.MAVLink_vfr_hud_message(x[3], x[3] * math.cos(x[4]), hdg,
+                                           60 if self.ap.armed else 0, alt, v[2])
 
     def _extended_sys_state(self) -> mav.MAVLink_message:
         return mav.MAVLink_extended_sys_state_message(0, int(self.ap.landed_state))

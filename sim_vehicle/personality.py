@@ -69,6 +69,8 @@ class Frame(IntEnum):
     LOCAL_OFFSET_NED = 7
     BODY_NED = 8
     BODY_OFFSET_NED = 9
+    GLOBAL_TERRAIN_ALT = 10
+    GLOBAL_TERRAIN_ALT_INT = 11
     BODY_FRD = 12
 
 
@@ -103,6 +105,9 @@ FORCE_ARM_DISARM_MAGIC = 21196.0
 SPEED_TYPE_AIRSPEED = 0
 HEADING_TYPE_COURSE_OVER_GROUND = 0
 HEADING_TYPE_HEADING = 1
+HEADING_TYPE_DEFAULT = 4
+"""MAV_CMD_GUIDED_CHANGE_HEADING param1 = 4: back to the mode's own heading (ends the
+override), as ArduPlane's ``handle_command_int_guided_slew_commands`` does."""
 STANDARD_GRAVITY_M_S2 = 9.80665
 
 
@@ -899,12 +904,20 @@ class Autopilot:
         if not self._in_guided():
             return MavResult.FAILED
         p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
+        g = self._guided
+        if math.isfinite(p1) and int(p1) == HEADING_TYPE_DEFAULT:
+            # ArduPlane checks the heading range first, then clears the override; the
+            # heading itself is unused here, so NaN (MAVSDK's "unused") is accepted
+            if math.isfinite(p2) and not 0.0 <= p2 < 360.0:
+                return MavResult.DENIED
+            g.chi_target = None
+            g.chi_now = None
+            return MavResult.ACCEPTED
         if not math.isfinite(p2) or not 0.0 <= p2 < 360.0:
             return MavResult.DENIED
         if not math.isfinite(p1) or int(p1) not in (HEADING_TYPE_COURSE_OVER_GROUND,
                                                     HEADING_TYPE_HEADING):
             return MavResult.DENIED
-        g = self._guided
         g.chi_target = heading_deg_to_chi(p2)
         # param3 = lateral acceleration limit, at least 0.05 m/s^2 (ArduPlane)
         g.chi_accel_m_s2 = max(p3, 0.05) if math.isfinite(p3) else 0.05
@@ -921,8 +934,9 @@ class Autopilot:
         if not abs(z) <= MAX_ALTITUDE_M or z in (-1.0, 0.0):  # ArduPlane refuses -1 and 0
             return MavResult.DENIED
         frame = Frame.GLOBAL_RELATIVE_ALT if cmd.frame is None else cmd.frame
-        if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT):
-            target = z
+        if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
+                     Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT):
+            target = z  # flat earth: terrain altitude is altitude above home
         elif frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
             target = z - self.config.home_alt_m
         else:

@@ -24,17 +24,23 @@ GCS_SYSID = 255
 NAN = math.nan
 
 
+PORT_RANGE = (20000, 32000)
+"""Where test ports are probed: below the Linux ephemeral range (32768-60999), so a
+port found free is not handed out by the kernel to some other socket a moment later."""
+
+
 def free_port_block(n: int, kind: int = socket.SOCK_DGRAM) -> int:
     """First of ``n`` consecutive loopback ports that are free now (UDP or TCP).
 
     Ports are probed by binding, starting from a per-process random base so that
-    parallel pytest-xdist workers do not pick the same block.
+    parallel pytest-xdist workers do not pick the same block. Where the test's own
+    client can bind first, use :func:`client_block` instead (no window at all).
     """
     import random
 
     rng = random.Random(os.getpid() ^ time.time_ns())
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - n)
+        base = rng.randrange(PORT_RANGE[0], PORT_RANGE[1] - n)
         socks = []
         try:
             for i in range(n):
@@ -117,6 +123,11 @@ class Client:
         self.remote = remote
         self.received: list[mav.MAVLink_message] = []
         self._unseen: list[mav.MAVLink_message] = []
+
+    @property
+    def port(self) -> int:
+        """The local port this client is bound to (where a ``udpout`` simulator sends)."""
+        return int(self.sock.getsockname()[1])
 
     def close(self) -> None:
         self.sock.close()
@@ -205,3 +216,22 @@ class Client:
                                                 mav.MAV_PARAM_TYPE_REAL32))
         pv = self.wait_for("PARAM_VALUE", lambda m: m.param_id == name)
         return float(pv.param_value)
+
+
+def client_block(n: int) -> list[Client]:
+    """``n`` clients bound to consecutive ports, bound before the simulator starts, so
+    no other process can take the ports in between; ``[0].port`` is the block's base."""
+    import random
+
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    for _ in range(200):
+        base = rng.randrange(PORT_RANGE[0], PORT_RANGE[1] - n)
+        clients: list[Client] = []
+        try:
+            for i in range(n):
+                clients.append(Client(base + i))
+            return clients
+        except OSError:
+            for c in clients:
+                c.close()
+    raise RuntimeError("no free port block")

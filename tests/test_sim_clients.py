@@ -13,13 +13,14 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 
 import pymap3d
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle.scenario import PAPER_TABLE_1
-from tests.sim_fixtures import NAN, Client, free_port_block, sim_process
+from tests.sim_fixtures import NAN, Client, client_block, free_port_block, sim_process
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -51,7 +52,7 @@ def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
     from mavsdk.asyncio.mavsdk import Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
-    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, RawGps, TelemetryAsync
     from mavsdk.component_type import ComponentType
 
     port = free_port_block(1)
@@ -71,7 +72,7 @@ def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:
             await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            system = await mavsdk.first_autopilot(timeout_s=15.0)
+            system = await mavsdk.first_autopilot(timeout_s=30.0)  # generous: CI may be busy
             assert system is not None
             tel, action, offboard = TelemetryAsync(system), ActionAsync(system), \
                 OffboardAsync(system)
@@ -101,15 +102,27 @@ def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
             # turning onto north takes at most pi / chi_rate_max = 5.2 s
             await wait_until(tel.subscribe_velocity_ned(),
                              lambda v: abs(v.north_m_s - 100) < 1 and abs(v.east_m_s) < 1, 10.0)
-            # a step in speed and climb is followed with the time constants 1/c = 0.1 s
+            # a step in speed and climb is followed with the time constants 1/c = 0.1 s,
+            # timed in simulated time: RawGps.timestamp_us is GPS_RAW_INT.time_usec
+            gps: list[RawGps] = []
+
+            async def record() -> None:
+                async for g in tel.subscribe_raw_gps():
+                    gps.append(g)
+
+            recorder = asyncio.ensure_future(record())
+            await asyncio.sleep(1.0)  # a few samples at the old speed (GPS_RAW_INT 5 Hz)
             await offboard.set_velocity_ned(VelocityNedYaw(120.0, 0.0, -10.0, 0.0))
-            t0 = time.monotonic()
             v = await wait_until(
                 tel.subscribe_velocity_ned(),
-                lambda v: abs(v.north_m_s - 120) < 1.0 and abs(v.down_m_s + 10) < 0.5, 5.0)
-            # 5 time constants (0.5 s) plus telemetry latency, with margin for a loaded machine
-            assert time.monotonic() - t0 < 2.5, "slower than 5 time constants plus latency"
+                lambda v: abs(v.north_m_s - 120) < 1.0 and abs(v.down_m_s + 10) < 0.5, 10.0)
             assert abs(v.east_m_s) < 1.0
+            await asyncio.sleep(0.5)
+            recorder.cancel()
+            t_left = max(g.timestamp_us for g in gps if abs(g.velocity_m_s - 100.0) < 0.2)
+            t_reached = min(g.timestamp_us for g in gps if abs(g.velocity_m_s - 120.0) < 1.0)
+            # 5 time constants (0.5 s) plus two GPS_RAW_INT periods (0.2 s), simulated
+            assert 0 < t_reached - t_left <= 900_000, "slower than 5 time constants"
             pos = await first(tel.subscribe_position())
             assert pos.relative_altitude_m > 60.0
             await offboard.stop()  # MAVSDK sends DO_SET_MODE AUTO.LOITER
@@ -122,11 +135,21 @@ def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
 # ----------------------------------------------------------------- pymavlink ArduPlane
 
 
+def _after_ack(received: list[mav.MAVLink_message], command: int) -> int:
+    """time_boot_ms of the last GLOBAL_POSITION_INT received before ``command``'s ACK."""
+    t = -1
+    for m in received:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            t = m.time_boot_ms
+        elif m.get_type() == "COMMAND_ACK" and m.command == command:
+            return t
+    raise AssertionError(f"no ACK of {command}")
+
+
 def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
-    port = free_port_block(1)
-    with sim_process(["--init", "paper", "--vehicles", "1", "--personality",
-                      "ardupilot-plane", "--speedup", "10",
-                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                                       "ardupilot-plane", "--speedup", "10",
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         hb = gcs.wait_for("HEARTBEAT")
         assert (hb.autopilot, hb.type, hb.custom_mode) == (
             mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_FIXED_WING, LOITER)
@@ -148,29 +171,70 @@ def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
         assert gcs.command_int(43001, 1, z=300.0) == mav.MAV_RESULT_DENIED
         # the commands: speed 120 m/s, course 180 deg (south), 300 m relative
         assert gcs.command_int(43000, 0, p1=0, p2=120, p3=0) == mav.MAV_RESULT_ACCEPTED
+        gcs.clear()
+        gcs.wait_for("GLOBAL_POSITION_INT")  # a clock reading before the ACK
         assert gcs.command_long(43002, 0, 180, 10) == mav.MAV_RESULT_ACCEPTED  # long form
+        t_ack = _after_ack(gcs.received, 43002)
         assert gcs.command_int(43001, 3, p3=0, z=300.0) == mav.MAV_RESULT_ACCEPTED
-        # rate-limited turn: at 10 m/s^2 and 120 m/s, |chi_dot| <= 0.083 rad/s
-        m = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 6000, 10)
-        assert not 175 <= _course_deg(m) <= 185, "turned faster than the lateral limit"
-        t_end = m.time_boot_ms + 60_000
-        m = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > t_end, 30)
+        # while climbing: VFR_HUD groundspeed is the horizontal v cos(gamma), airspeed v
+        hud = gcs.wait_for("VFR_HUD", lambda m: m.climb > 5.0, 10)
+        assert hud.groundspeed == pytest.approx(math.sqrt(hud.airspeed ** 2 - hud.climb ** 2),
+                                                rel=1e-4)
+        assert hud.groundspeed < hud.airspeed - 0.05
+        # the course over simulated time, from the ACK of CHANGE_HEADING on
+        t_end = t_ack + 60_000
+        gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > t_end, 30)
+        track = sorted({m.time_boot_ms: m for m in gcs.received
+                        if m.get_type() == "GLOBAL_POSITION_INT"
+                        and t_ack <= m.time_boot_ms <= t_end}.items())
+        assert len(track) > 1000  # 20 Hz for 60 s simulated
+        times = [t / 1000 for t, _ in track]
+        course = [math.radians(_course_deg(m)) for _, m in track]
+        speed = [math.hypot(m.vx, m.vy) / 100 for _, m in track]
+        # rate-limited turn: |chi_dot| <= a_lat / v all along (a_lat = 10 m/s^2), over
+        # every 0.25 s (5 samples: time_boot_ms is truncated to 1 ms, vx, vy to 1 cm/s)
+        for k in range(5, len(track)):
+            dchi = abs(math.remainder(course[k] - course[k - 5], 2 * math.pi))
+            rate = dchi / (times[k] - times[k - 5])
+            limit = 10.0 / min(speed[k - 5:k + 1])
+            assert rate <= limit * 1.02 + 1e-3, \
+                f"turned at {rate:.4f} rad/s > {limit:.4f} at t = {times[k]:.2f} s"
+        turned = abs(math.remainder(course[-1] - course[0], 2 * math.pi))
+        reached = next(k for k, c in enumerate(course)
+                       if abs(math.remainder(c - math.pi, 2 * math.pi)) < math.radians(1.0))
+        # and it does reach the target, no faster than the limit allows
+        assert times[reached] - times[0] >= (turned - math.radians(1.0)) / (10.0 / 100.0)
+        m = track[-1][1]
         assert _course_deg(m) == pytest.approx(180.0, abs=1.0)
+        assert all(abs(math.remainder(c - math.pi, 2 * math.pi)) < math.radians(1.0)
+                   for c in course[reached:])  # and holds it
         assert math.hypot(m.vx, m.vy) / 100 == pytest.approx(120.0, abs=0.5)
         assert m.relative_alt / 1000 == pytest.approx(300.0, abs=2.0)
         gcs.clear()
         hud = gcs.wait_for("VFR_HUD")
         assert hud.heading == pytest.approx(180, abs=1)
+        assert hud.groundspeed == pytest.approx(hud.airspeed, abs=0.05)  # level again
+        # CHANGE_ALTITUDE in the terrain frames (10, 11) is relative, as the setpoints
+        for frame, z in ((10, 320.0), (11, 340.0)):
+            assert gcs.command_int(43001, frame, p3=0, z=z) == mav.MAV_RESULT_ACCEPTED
+        gcs.wait_for("GLOBAL_POSITION_INT", lambda m: abs(m.relative_alt / 1000 - 340) < 1, 30)
+        # HEADING_TYPE_DEFAULT (4) ends the override: GUIDED loiters again, turning away
+        assert gcs.command_int(43002, 0, p1=4, p2=0) == mav.MAV_RESULT_ACCEPTED
+        gcs.clear()
+        gcs.wait_for("GLOBAL_POSITION_INT",
+                     lambda m: not 170 <= _course_deg(m) <= 190, 10)
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
         # the heading override never times out; a mode change ends it
         assert gcs.command_long(176, 1, LOITER) == mav.MAV_RESULT_ACCEPTED
         gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == LOITER)
 
 
 def test_arduplane_companion_heartbeat_loss_triggers_rtl() -> None:
-    port = free_port_block(1)
-    with sim_process(["--init", "paper", "--vehicles", "1", "--personality",
-                      "ardupilot-plane", "--speedup", "5",
-                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+    # speedup 1 and a heartbeat every 0.1 s: 1.9 s of wall-clock slack against the 2 s
+    # FS_LONG_TIMEOUT before a slow test process would trigger the failsafe by mistake
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                                       "ardupilot-plane", "--speedup", "1",
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
         assert gcs.param_set("FS_LONG_TIMEOUT", 2.0) == 2.0
         assert gcs.param_set("FS_LONG_TIMEOUT", 9999.0) == 2.0  # out of range: refused
@@ -178,9 +242,9 @@ def test_arduplane_companion_heartbeat_loss_triggers_rtl() -> None:
         gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
         gcs.clear()
         gcs.send(mav.MAVLink_request_data_stream_message(1, 1, 12, 20, 1))  # SYSTEM_TIME
-        for _ in range(10):  # 2 s wall = 10 s simulated of heartbeats at 5 Hz simulated
+        for _ in range(30):  # 3 s, longer than the timeout, of heartbeats at 10 Hz
             gcs.heartbeat()
-            gcs.poll(0.2)
+            gcs.poll(0.1)
         assert all(m.custom_mode == GUIDED for m in gcs.received if m.get_type() == "HEARTBEAT"
                    and m.get_srcSystem() == 1)
         gcs.clear()
@@ -236,10 +300,10 @@ def test_mavproxy_connects_and_reports_and_changes_the_mode(tmp_path) -> None:  
 
 
 def test_five_vehicles_on_five_endpoints_each_client_sees_only_its_vehicle() -> None:
-    base = free_port_block(5)
-    with sim_process(["--init", "paper", "--mavlink", f"udpout:127.0.0.1:{base}"]):
-        clients = [Client(base + i) for i in range(5)]
-        try:
+    clients = client_block(5)  # bound before the simulator starts sending there
+    try:
+        with sim_process(["--init", "paper",
+                          "--mavlink", f"udpout:127.0.0.1:{clients[0].port}"]):
             for c in clients:
                 c.wait_for("GLOBAL_POSITION_INT")
             for c in clients:
@@ -262,9 +326,9 @@ def test_five_vehicles_on_five_endpoints_each_client_sees_only_its_vehicle() -> 
                 assert c.command_long(512, 148, target=i + 1) == mav.MAV_RESULT_ACCEPTED
                 av = c.wait_for("AUTOPILOT_VERSION")
                 assert av.get_srcSystem() == i + 1
-        finally:
-            for c in clients:
-                c.close()
+    finally:
+        for c in clients:
+            c.close()
 
 
 # -------------------------------------------------------------- PX4 offboard rules
@@ -275,26 +339,42 @@ def _setpoint(c: Client, vn: float, ve: float, vd: float) -> None:
         0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0))
 
 
+OFFBOARD_SPEEDUP = 0.5
+"""Slow motion, so that the 0.5 s (simulated) gap that restarts a setpoint stream is a
+full second of wall clock: a test process that stalls briefly does not break it."""
+
+
+def _stream_east(c: Client, sim_s: float,
+                 until: Callable[[mav.MAVLink_message], bool] | None = None) -> None:
+    """Stream east-velocity setpoints at 40 Hz wall for ``sim_s`` simulated seconds, or
+    until a received message satisfies ``until`` (then ``sim_s`` is a timeout)."""
+    end = time.monotonic() + sim_s / OFFBOARD_SPEEDUP
+    while time.monotonic() < end:
+        _setpoint(c, 0.0, 100.0, 0.0)
+        if until is not None and any(until(m) for m in c.poll(0.025)):
+            return
+        if until is None:
+            c.poll(0.025)
+    assert until is None, "condition not reached while streaming"
+
+
 def test_px4_offboard_needs_a_stream_and_falls_back_to_hold_after_the_loss_timeout() -> None:
-    port = free_port_block(1)
-    with sim_process(["--init", "paper", "--vehicles", "1", "--speedup", "2",
-                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup",
+                                       str(OFFBOARD_SPEEDUP),
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         hb = gcs.wait_for("HEARTBEAT")
         assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_HOLD
         # no stream: refused
         assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
         # 0.5 s (simulated) of stream is not enough, > 1 s is
-        for _ in range(5):
-            _setpoint(gcs, 0.0, 100.0, 0.0)
-            gcs.poll(0.025)
+        _stream_east(gcs, 0.5)
         assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-        for _ in range(20):
-            _setpoint(gcs, 0.0, 100.0, 0.0)
-            gcs.poll(0.025)
+        _stream_east(gcs, 1.0)
         assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_ACCEPTED
-        for _ in range(80):  # 4 s simulated: turned east (course 90 deg)
-            _setpoint(gcs, 0.0, 100.0, 0.0)
-            gcs.poll(0.025)
+        # turned east (course 90 deg): at most pi / chi_rate_max = 5.2 s simulated
+        _stream_east(gcs, 10.0, lambda m: m.get_type() == "GLOBAL_POSITION_INT"
+                     and abs(_course_deg(m) - 90.0) < 0.5)
+        _stream_east(gcs, 0.5)
         assert [h.custom_mode for h in gcs.received if h.get_type() == "HEARTBEAT"][-1] \
             == PX4_OFFBOARD
         gcs.clear()
@@ -303,7 +383,7 @@ def test_px4_offboard_needs_a_stream_and_falls_back_to_hold_after_the_loss_timeo
         # stop streaming: after COM_OF_LOSS_T = 1 s (simulated) it holds
         gcs.clear()
         t_last = m.time_boot_ms
-        gcs.wait_for("HEARTBEAT", lambda h: h.custom_mode == PX4_HOLD, 5)
+        gcs.wait_for("HEARTBEAT", lambda h: h.custom_mode == PX4_HOLD, 10)
         # the failsafe fired COM_OF_LOSS_T = 1 s (simulated) after the last setpoint
         t_hold = _time_of_text(gcs.received, "offboard lost", "GLOBAL_POSITION_INT")
         assert 900 <= t_hold - t_last <= 1_300
@@ -357,6 +437,46 @@ def test_udpin_endpoint_answers_the_last_sender() -> None:
         gcs.wait_for("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
 
 
+def test_udpin_garbage_from_another_socket_does_not_take_the_link() -> None:
+    port = free_port_block(1)
+    with sim_process(["--init", "paper", "--vehicles", "1", "--mavlink",
+                      f"udpin:127.0.0.1:{port}"]), \
+            Client(remote=("127.0.0.1", port)) as a, Client(remote=("127.0.0.1", port)) as b:
+        a.heartbeat()
+        a.wait_for("GLOBAL_POSITION_INT")
+        # B sends garbage, a frame with a wrong CRC, a truncated frame, an unknown message
+        # id and a valid frame for another system id: none of them is a client speaking
+        # to this vehicle, so the link stays with A
+        other = mav.MAVLink(None, srcSystem=254, srcComponent=190)
+        good = bytes(mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, *[NAN] * 5)
+                     .pack(other))
+        wrong_crc = bytearray(good)
+        wrong_crc[-1] ^= 0xFF
+        unknown = bytearray(bytes(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+                                  .pack(other)))
+        unknown[7:10] = b"\x55\x55\x00"  # msgid 21845: not in the dialect, CRC uncheckable
+        for_other = bytes(mav.MAVLink_command_long_message(7, 1, 400, 0, 0, 0, *[NAN] * 5)
+                          .pack(other))
+        for junk in (b"\x00garbage" * 20, bytes(wrong_crc), good[:12], bytes(unknown),
+                     for_other, b"\xfd" + bytes(range(40))):
+            for _ in range(20):
+                b.send_raw(junk)
+                time.sleep(0.005)
+        a.clear()
+        got = a.poll(1.0)  # 1 s of telemetry after the garbage: all of it still to A
+        assert [m for m in got if m.get_type() == "GLOBAL_POSITION_INT"]
+        assert not b.poll(0.3), "a socket that sent only garbage got the telemetry"
+        # the wrong-CRC disarm command changed nothing
+        hb = a.wait_for("HEARTBEAT")
+        assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        # a valid frame from B does take the link (udpin answers the last real sender)
+        b.heartbeat()
+        b.wait_for("GLOBAL_POSITION_INT")
+        a.poll(0.3)
+        a.clear()
+        assert not [m for m in a.poll(0.5) if m.get_type() == "GLOBAL_POSITION_INT"]
+
+
 def test_cli_rejects_a_bad_url_with_a_clear_error() -> None:
     proc = subprocess.run([sys.executable, "-m", "sim_vehicle", "--vehicles", "1",
                            "--mavlink", "serial:/dev/null"], capture_output=True, text=True,
@@ -366,9 +486,9 @@ def test_cli_rejects_a_bad_url_with_a_clear_error() -> None:
 
 
 def test_geodesy_of_global_position_matches_pymap3d() -> None:
-    port = free_port_block(1)
-    with sim_process(["--init", "paper", "--vehicles", "1", "--home", "10.0,20.0,100.0",
-                      "--mavlink", f"udpout:127.0.0.1:{port}"]), Client(port) as gcs:
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--home",
+                                       "10.0,20.0,100.0",
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         lp = gcs.wait_for("LOCAL_POSITION_NED")
         gp = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms == lp.time_boot_ms)
         lat, lon, alt = pymap3d.enu2geodetic(lp.y, lp.x, -lp.z, 10.0, 20.0, 100.0)

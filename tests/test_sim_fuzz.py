@@ -19,7 +19,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from tests.sim_fixtures import Client, free_port_block, sim_process, write_init
+from tests.sim_fixtures import Client, client_block, sim_process, write_init
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
@@ -145,14 +145,13 @@ def _params(c: Client, sysid: int) -> dict[str, float]:
 
 def test_fuzzed_vehicle_keeps_flying_answering_and_matches_its_untouched_twin(
         tmp_path) -> None:  # type: ignore[no-untyped-def]
-    base = free_port_block(2)
     twin = {"position_m": [0, 0, 300], "speed_m_s": 100, "chi_rad": 0.5}
     init = write_init(tmp_path / "twins.json", [twin, twin])
     rng = random.Random(20240607)
     ids = sorted(mav.mavlink_map)
-    with sim_process(["--init", str(init), "--log-level", "INFO", "--mavlink",
-                      f"udpout:127.0.0.1:{base}"]) as sim, \
-            Client(base) as fuzzed, Client(base + 1) as control:
+    fuzzed, control = client_block(2)  # bound before the simulator sends there
+    with fuzzed, control, sim_process(["--init", str(init), "--log-level", "INFO",
+                                       "--mavlink", f"udpout:127.0.0.1:{fuzzed.port}"]) as sim:
         for c, sysid in ((fuzzed, 1), (control, 2)):
             c.wait_for("HEARTBEAT")
             # LOCAL_POSITION_NED at every step (100 Hz), so both report the same instants

@@ -242,6 +242,36 @@ def test_arduplane_guided_change_commands_failed_and_denied_cases() -> None:
     assert h.x[0, 5] == pytest.approx(-math.pi / 2, abs=1e-3)
 
 
+def test_arduplane_heading_type_default_cancels_the_override() -> None:
+    # ArduPlane's handle_command_int_guided_slew_commands: HEADING_TYPE_DEFAULT (4)
+    # clears the heading override and returns ACCEPTED (the heading range is checked first)
+    h = Harness("ardupilot-plane")
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 4, 0, 0) is MavResult.FAILED  # not GUIDED
+    assert h.command(Cmd.DO_SET_MODE, 1, 15) is MavResult.ACCEPTED
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 0, 180, 10) is MavResult.ACCEPTED
+    h.fly(40.0)
+    assert h.x[0, 5] == pytest.approx(-math.pi / 2, abs=1e-3)  # holding course 180
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 4, 400, 0) is MavResult.DENIED
+    assert h.ap._guided.chi_target is not None  # a refusal changed nothing
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 4, NAN, NAN) is MavResult.ACCEPTED
+    assert h.ap._guided.chi_target is None and h.ap.mode.name == "GUIDED"
+    courses: list[float] = []
+    h.fly(20.0, lambda h: courses.append(h.x[0, 5]))
+    # back to GUIDED's own loiter: the course turns away from the held 180 deg
+    assert np.ptp(np.unwrap(courses)) > 1.0
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 4, 90, 0) is MavResult.ACCEPTED  # again: ok
+
+
+@pytest.mark.parametrize("frame", [Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT])
+def test_arduplane_change_altitude_accepts_terrain_frames_as_relative(frame: Frame) -> None:
+    h = Harness("ardupilot-plane", home_alt_m=400.0)
+    assert h.command(Cmd.DO_SET_MODE, 1, 15) is MavResult.ACCEPTED
+    assert h.command(Cmd.GUIDED_CHANGE_ALTITUDE, 0, 0, 0, 0, 0, 0, 250.0,
+                     frame=frame) is MavResult.ACCEPTED
+    h.fly(40.0)
+    assert h.x[0, 2] == pytest.approx(250.0, abs=0.5)  # flat earth: above home, not AMSL
+
+
 def test_arduplane_slow_altitude_rate_reproduces_the_observed_quirk() -> None:
     h = Harness("ardupilot-plane")
     assert h.command(Cmd.DO_SET_MODE, 1, 15) is MavResult.ACCEPTED
