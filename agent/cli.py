@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from agent.cliargs import positive_int
 from agent.topology import Topology, TopologyError, follower_name
 
 
@@ -54,20 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _positive(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the control benchmark (shared with ``swarm-gcs bench control``)."""
     p.add_argument(
-        "--sizes", type=_positive, nargs="+", default=[5, 50, 500], help="follower counts"
+        "--sizes", type=positive_int, nargs="+", default=[5, 50, 500], help="follower counts"
     )
-    p.add_argument("--repeats", type=_positive, default=300, help="timed repetitions per cell")
+    p.add_argument("--repeats", type=positive_int, default=300, help="timed repetitions per cell")
     p.add_argument("--seed", type=int, default=0, help="seed of the random swarms")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     p.set_defaults(func=_bench)

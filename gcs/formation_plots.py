@@ -24,38 +24,38 @@ def _color(i: int) -> str:
     return COLORS[i % len(COLORS)]
 
 
-def plot_positions(log: FlightLog, path: Path) -> Path:
-    """Fig. 19: three-axis positions of every vehicle."""
+def _three_panels(
+    log: FlightLog, series: list[tuple[np.ndarray, str]], title: str, legend_loc: str, path: Path
+) -> Path:
+    """Three stacked time series, one line per vehicle."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
-    for k, name in enumerate(("x (east) [m]", "y (north) [m]", "z (up) [m]")):
-        for i in range(log.x.shape[1]):
-            axes[k].plot(log.t, log.x[:, i, k], color=_color(i), lw=1.2, label=_label(i))
+    for k, (data, name) in enumerate(series):
+        for i in range(data.shape[1]):
+            axes[k].plot(log.t, data[:, i], color=_color(i), lw=1.1, label=_label(i))
         axes[k].set_ylabel(name)
         axes[k].grid(alpha=0.3)
-    axes[0].legend(ncol=5, fontsize=8, loc="upper left")
+    axes[0].legend(ncol=5, fontsize=8, loc=legend_loc)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"Three-axis positions ({log.mode} mode)")
+    fig.suptitle(f"{title} ({log.mode} mode)")
     return _save(fig, path)
+
+
+def plot_positions(log: FlightLog, path: Path) -> Path:
+    """Fig. 19: three-axis positions of every vehicle."""
+    names = ("x (east) [m]", "y (north) [m]", "z (up) [m]")
+    series = [(log.x[:, :, k], name) for k, name in enumerate(names)]
+    return _three_panels(log, series, "Three-axis positions", "upper left", path)
 
 
 def plot_commands(log: FlightLog, path: Path) -> Path:
     """Fig. 20: guidance commands v_g^c, gamma^c, chi^c of every vehicle."""
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     chi = np.unwrap(log.vc[:, :, 2], axis=0)
-    series = (
+    series = [
         (log.vc[:, :, 0], "$v_g^c$ [m/s]"),
         (np.degrees(log.vc[:, :, 1]), r"$\gamma^c$ [deg]"),
         (np.degrees(chi), r"$\chi^c$ [deg]"),
-    )
-    for k, (data, name) in enumerate(series):
-        for i in range(data.shape[1]):
-            axes[k].plot(log.t, data[:, i], color=_color(i), lw=1.0, label=_label(i))
-        axes[k].set_ylabel(name)
-        axes[k].grid(alpha=0.3)
-    axes[0].legend(ncol=5, fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"Track-layer guidance commands ({log.mode} mode)")
-    return _save(fig, path)
+    ]
+    return _three_panels(log, series, "Track-layer guidance commands", "upper right", path)
 
 
 def plot_spacing(log: FlightLog, path: Path) -> Path:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.cliargs import non_negative_int
 from gcs.offline import FlightLog, OfflineScenario, fly, metrics, perturbed_initial
 
 SCHEMA = "swarmlink.formation/1"
@@ -146,14 +147,6 @@ def _fmt(value: object, spec: str) -> str:
     return "n/a" if value is None else format(value, spec)
 
 
-def _seed(text: str) -> int:
-    """argparse type: a seed >= 0."""
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
 def command(args: argparse.Namespace) -> int:
     modes = ["paper", "distributed"] if args.mode == "both" else [args.mode]
     out = Path(args.out)
@@ -176,7 +169,7 @@ def register(sub: Any) -> None:
     p.add_argument("--mode", choices=("paper", "distributed", "both"), default="both")
     p.add_argument(
         "--seed",
-        type=_seed,
+        type=non_negative_int,
         default=0,
         help="0: the paper's table 1 states; other: seeded perturbation of the followers",
     )

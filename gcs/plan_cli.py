@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.cliargs import non_negative_int, positive_int
 from gcs.planning import (
     Algorithm,
     PlannerParams,
@@ -104,22 +105,6 @@ def _write_json(doc: object, target: str) -> None:
         Path(target).write_text(text + "\n", encoding="utf-8")
 
 
-def _non_negative_int(text: str) -> int:
-    """argparse type: a whole number >= 0 (seeds)."""
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1 (trial counts)."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def plan_main(args: argparse.Namespace) -> int:
     """``swarm-gcs plan``: plan once and report (exit 0 ok, 1 no path, 2 bad input)."""
     params = PlannerParams()
@@ -152,7 +137,7 @@ def register_plan(subparsers: Any) -> argparse.ArgumentParser:
         "plan", help="plan the leader's path once in a seeded scene",
         description="Plan once with the improved RRT* (algorithm 1) or a baseline.")
     p.add_argument("--env", choices=ENVS, required=True, help="scene environment")
-    p.add_argument("--seed", type=_non_negative_int, required=True,
+    p.add_argument("--seed", type=non_negative_int, required=True,
                    help="scene and planner seed (>= 0)")
     p.add_argument("--algorithm", choices=ALGORITHMS, required=True, help="planner")
     p.add_argument("--json", metavar="FILE|-", default=None,
@@ -288,7 +273,7 @@ def register_bench_plan(bench_subparsers: Any) -> argparse.ArgumentParser:
         "plan", help="table 2: every planner on seeded scenes, beside the paper's figures",
         description="Run every algorithm on N seeded scenes per environment and print "
                     "table 2 (ours / paper).")
-    p.add_argument("--trials", type=_positive_int, default=20,
+    p.add_argument("--trials", type=positive_int, default=20,
                    help="seeded scenes per environment (>= 1)")
     p.add_argument("--envs", nargs="+", choices=ENVS, default=list(ENVS), metavar="ENV",
                    help=f"environments (default: all of {', '.join(ENVS)})")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -183,16 +184,7 @@ def test_replan_from_a_moving_state_respects_the_turn_limit() -> None:
         cone_base_radii=o.cone_base_radii,
         cone_heights=o.cone_heights,
     )
-    changed = Scene(
-        env=scene.env,
-        seed=scene.seed,
-        bounds_min=scene.bounds_min,
-        bounds_max=scene.bounds_max,
-        start=scene.start,
-        goal=scene.goal,
-        goal_radius=scene.goal_radius,
-        obstacles=moved,
-    )
+    changed = replace(scene, obstacles=moved)
     path_now = np.vstack([pos, r.path[1:]])
     rep = blocked(path_now, changed, 0, 25.0)
     assert rep.blocked and rep.segment is not None and rep.clearance_m < rep.required_m
@@ -625,16 +617,7 @@ def test_blocked_applies_the_spacing_rule_to_the_current_segment_only() -> None:
         cone_base_radii=np.zeros(0),
         cone_heights=np.zeros(0),
     )
-    scene = Scene(
-        env=base.env,
-        seed=base.seed,
-        bounds_min=base.bounds_min,
-        bounds_max=base.bounds_max,
-        start=base.start,
-        goal=base.goal,
-        goal_radius=base.goal_radius,
-        obstacles=one,
-    )
+    scene = replace(base, obstacles=one)
     # segment 0 passes 70 m from the sphere's surface; segment 1 is far away
     path = np.array([[500.0, 1170.0, 300.0], [1500.0, 1170.0, 300.0], [2000.0, 2000.0, 300.0]])
     assert not blocked(path, scene, 0, 20.0)  # needs max(50, 40) = 50 m
