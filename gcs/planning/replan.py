@@ -77,6 +77,9 @@ def blocked(path: FloatArray, scene: Scene, from_index: int, spacing: float, *,
 
 _TURN_SEGMENTS_M = (250.0, 150.0, 400.0)
 """Segment lengths tried for a turn-around prefix, m."""
+_TURN_CLIMBS_DEG = (0.0, 8.0, -8.0)
+"""Flight-path angles tried for a turn-around prefix (level first), deg: with the 0.9
+theta_max course step every turn stays within theta_max (23.8 deg for 8 deg at 25)."""
 _TURN_DONE_DEG = 60.0
 """A turn-around prefix ends once its course is this close to the goal's bearing, deg."""
 
@@ -89,12 +92,13 @@ def _angle_deg(a: FloatArray, b: FloatArray) -> float:
 
 
 def _turn_prefix(scene: Scene, start: FloatArray, u: FloatArray, side: float, seg_m: float,
-                 params: PlannerParams) -> FloatArray | None:
-    """A level turn from ``start`` (unit velocity ``u``) towards the goal's bearing.
+                 climb_rad: float, params: PlannerParams) -> FloatArray | None:
+    """A turn from ``start`` (unit velocity ``u``) towards the goal's bearing.
 
-    Each segment turns 0.9 theta_max further to ``side`` (+1 left, -1 right) in the
-    horizontal plane, so every turn, the first one against the velocity included, stays
-    within theta_max (for a level or gently climbing velocity). Returns the waypoints
+    Each segment turns 0.9 theta_max further to ``side`` (+1 left, -1 right) in course, at
+    the flight-path angle ``climb_rad``, so every turn, the first one against the velocity
+    included, stays within theta_max (for a level or gently climbing velocity; the whole
+    path is checked anyway). Returns the waypoints
     (start first) once the course is within 60 degrees of the goal's bearing, or None when
     a segment leaves the box or comes closer than r_safe to an obstacle.
     """
@@ -104,7 +108,8 @@ def _turn_prefix(scene: Scene, start: FloatArray, u: FloatArray, side: float, se
     tol = params.clearance_tol_m
     for _ in range(int(math.ceil(math.pi / step)) + 1):
         heading += side * step
-        d = np.array([math.cos(heading), math.sin(heading), 0.0])
+        cg = math.cos(climb_rad)
+        d = np.array([cg * math.cos(heading), cg * math.sin(heading), math.sin(climb_rad)])
         nxt = pts[-1] + seg_m * d
         if np.any(nxt < scene.bounds_min) or np.any(nxt > scene.bounds_max):
             return None
@@ -123,34 +128,35 @@ def _replan_with_turn(scene: Scene, position: FloatArray, v: FloatArray,
                       params: PlannerParams, rng: np.random.Generator,
                       clock: Callable[[], float] | None, algorithm: Algorithm | str,
                       ) -> PlanResult | None:
-    """Plan through a turn-around prefix (see :func:`_turn_prefix`), both sides, a few
-    segment lengths; the first whole path that passes the SPEC §5 check wins."""
+    """Plan through a turn-around prefix (see :func:`_turn_prefix`): level, then climbing,
+    then descending; a few segment lengths; both sides, the shorter way first. The first
+    whole path that passes the SPEC §5 check wins."""
     u = v / float(np.linalg.norm(v))
     to_goal = scene.goal - position
     cross = float(u[0] * to_goal[1] - u[1] * to_goal[0])
     sides = (1.0, -1.0) if cross >= 0 else (-1.0, 1.0)  # the shorter way round first
     whole = Problem.from_scene(scene, start=position, velocity=v)
-    for seg_m in _TURN_SEGMENTS_M:
-        for side in sides:
-            prefix = _turn_prefix(scene, position, u, side, seg_m, params)
-            if prefix is None:
-                continue
-            last = prefix[-1] - prefix[-2]
-            try:
-                rest = plan(Problem.from_scene(scene, start=prefix[-1], velocity=last),
-                            params, algorithm=algorithm, rng=rng, clock=clock)
-            except PlanningInputError:
-                continue
-            if not rest.ok:
-                continue
-            path = np.vstack([prefix[:-1], rest.path])
-            report = evaluate_path(path, whole, params)
-            if not report.valid:
-                continue
-            return replace(rest, path=path, safety_radii=report.safety_radii_m,
-                           cost=report.cost, length_m=report.length_m,
-                           mean_turn_deg=report.mean_turn_deg,
-                           initial_direction=whole.initial_direction, trees=())
+    candidates = [(c, m, s) for c in _TURN_CLIMBS_DEG for m in _TURN_SEGMENTS_M for s in sides]
+    for climb_deg, seg_m, side in candidates:
+        prefix = _turn_prefix(scene, position, u, side, seg_m, math.radians(climb_deg), params)
+        if prefix is None:
+            continue
+        last = prefix[-1] - prefix[-2]
+        try:
+            rest = plan(Problem.from_scene(scene, start=prefix[-1], velocity=last),
+                        params, algorithm=algorithm, rng=rng, clock=clock)
+        except PlanningInputError:
+            continue
+        if not rest.ok:
+            continue
+        path = np.vstack([prefix[:-1], rest.path])
+        report = evaluate_path(path, whole, params)
+        if not report.valid:
+            continue
+        return replace(rest, path=path, safety_radii=report.safety_radii_m,
+                       cost=report.cost, length_m=report.length_m,
+                       mean_turn_deg=report.mean_turn_deg,
+                       initial_direction=whole.initial_direction, trees=())
     return None
 
 
