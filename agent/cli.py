@@ -68,5 +68,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    code: int = args.func(args)
+    try:
+        code: int = args.func(args)
+    except KeyboardInterrupt:  # SIGINT: stop cleanly, no traceback
+        print("swarm-agent: interrupted", file=sys.stderr)
+        return 130
     return code

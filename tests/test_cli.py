@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -100,3 +102,24 @@ def test_benchmarks_print_a_table_and_json(prog: tuple[str, ...], tmp_path: Path
     assert all(r["median_us_per_step"] > 0 for r in rows)
     if "gcs" in prog:
         assert any(r["what"] == "dynamics RK4 step" for r in rows)
+
+
+def test_long_running_formation_stops_cleanly_on_sigint(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "formation", "--out", str(tmp_path), "--mode", "paper"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        assert proc.stderr is not None
+        assert "flying paper mode" in proc.stderr.readline()  # it is at work
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130
+    assert "interrupted" in err and "Traceback" not in err
