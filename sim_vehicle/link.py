@@ -347,9 +347,15 @@ class VehicleLink:
         msg_id = cmd.params[0]
         if not math.isfinite(msg_id) or not 0 <= msg_id < 2**24:
             return MavResult.DENIED
-        interval = self._intervals.get(int(msg_id), 0.0)
-        self._extra(mav.MAVLink_message_interval_message(
-            int(msg_id), int(interval * 1e6) if interval > 0 else -1))
+        # MESSAGE_INTERVAL.interval_us: > 0 the interval in force, -1 not streamed,
+        # 0 not available (a message this simulator cannot send)
+        mid = int(msg_id)
+        interval = 1.0 if mid == MSG_HEARTBEAT else self._intervals.get(mid, 0.0)
+        if interval > 0:
+            value = int(round(interval * 1e6))
+        else:
+            value = -1 if mid in self._builder_table else 0
+        self._extra(mav.MAVLink_message_interval_message(mid, value))
         return MavResult.ACCEPTED
 
     def _cmd_request_message(self, cmd: Command, now_s: float) -> MavResult:

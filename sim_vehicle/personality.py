@@ -842,6 +842,8 @@ class Autopilot:
         return self._set_mode(self.personality.mode_by_name(self.personality.land_mode), now_s)
 
     def _cmd_change_speed(self, cmd: Command, now_s: float) -> MavResult:
+        if isinstance(self.personality, ArduPlane):
+            return self._cmd_change_speed_arduplane(cmd)
         speed = cmd.params[1]
         if not math.isfinite(speed):
             return MavResult.DENIED
@@ -850,6 +852,30 @@ class Autopilot:
         if not self.airframe.v_min_m_s <= speed <= self.airframe.v_max_m_s:
             return MavResult.DENIED
         self.values[self.personality.p_cruise] = speed
+        return MavResult.ACCEPTED
+
+    def _cmd_change_speed_arduplane(self, cmd: Command) -> MavResult:
+        """ArduPlane's MAV_CMD_DO_CHANGE_SPEED: only in a mode that uses it (GUIDED here;
+        AUTO is not simulated), else FAILED; p1 = 0 or 2 airspeed in AIRSPEED_MIN..MAX;
+        p2 = -2 returns to AIRSPEED_CRUISE; anything refused by ``do_change_speed``
+        (other speed types, NaN, <= 0, outside the limits) -> FAILED. The new speed is a
+        GUIDED target (as GUIDED_CHANGE_SPEED with no slew): AIRSPEED_CRUISE is not
+        changed, and a mode change forgets it."""
+        if not self._in_guided():
+            return MavResult.FAILED
+        p1, speed = cmd.params[0], cmd.params[1]
+        g = self._guided
+        if speed == -2.0:
+            g.speed_target = None
+            g.speed_now = None
+            return MavResult.ACCEPTED
+        if not (math.isfinite(p1) and int(p1) in (SPEED_TYPE_AIRSPEED, 2)) \
+                or not math.isfinite(speed) \
+                or not (speed > 0 and self.airframe.v_min_m_s <= speed <= self.airframe.v_max_m_s):
+            return MavResult.FAILED
+        g.speed_target = speed
+        g.speed_accel = 0.0
+        g.speed_now = self._last_command[0]
         return MavResult.ACCEPTED
 
     def _cmd_reposition(self, cmd: Command, now_s: float) -> MavResult:

@@ -498,3 +498,202 @@ def test_geodesy_of_global_position_matches_pymap3d() -> None:
         att = gcs.wait_for("ATTITUDE")
         # loitering clockwise: banked right, yaw rate positive
         assert att.roll > 0.1 and att.yawspeed > 0.0
+
+
+# --------------------------------------------------- message rates, setpoints, attitude
+
+
+def _rate_hz(received: list[mav.MAVLink_message], kind: str, t_from: int, t_to: int) -> float:
+    """Rate of ``kind`` in simulated time (time_boot_ms) within [t_from, t_to]."""
+    times = sorted({m.time_boot_ms for m in received if m.get_type() == kind
+                    and t_from <= m.time_boot_ms <= t_to})
+    assert len(times) >= 5, (kind, times)
+    return (len(times) - 1) / ((times[-1] - times[0]) / 1000)
+
+
+def _interval_us(c: Client, msg_id: int) -> int:
+    assert c.command_long(510, msg_id) == mav.MAV_RESULT_ACCEPTED
+    return int(c.wait_for("MESSAGE_INTERVAL", lambda m: m.message_id == msg_id).interval_us)
+
+
+def _sim_ms(c: Client) -> int:
+    """Current simulated time, from a requested SYSTEM_TIME (ArduPlane streams nothing
+    unasked)."""
+    c.send(mav.MAVLink_command_long_message(1, 1, 512, 0, 2, NAN, NAN, NAN, NAN, NAN, NAN))
+    return int(c.wait_for("SYSTEM_TIME").time_boot_ms)
+
+
+def _wait_sim(c: Client, t_ms: int) -> None:
+    """Receive until simulated time ``t_ms`` has passed (polled with SYSTEM_TIME)."""
+    while _sim_ms(c) < t_ms:
+        c.poll(0.1)
+
+
+def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> None:
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                                       "ardupilot-plane", "--speedup", "10",
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        gcs.wait_for("HEARTBEAT")
+        # nothing streams until asked; GET says "not streamed" (-1), heartbeat 1 s
+        assert not [m for m in gcs.poll(0.3) if m.get_type() in ("ATTITUDE",
+                                                                 "GLOBAL_POSITION_INT")]
+        assert _interval_us(gcs, 30) == -1
+        assert _interval_us(gcs, 33) == -1
+        assert _interval_us(gcs, 0) == 1_000_000
+        assert _interval_us(gcs, 9999) == 0  # a message it cannot send: not available
+        # ATTITUDE at 5 Hz, GLOBAL_POSITION_INT at 2 Hz
+        assert gcs.command_long(511, 30, 200_000) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_long(511, 33, 500_000) == mav.MAV_RESULT_ACCEPTED
+        assert _interval_us(gcs, 30) == 200_000
+        assert _interval_us(gcs, 33) == 500_000
+        t0 = _sim_ms(gcs)
+        _wait_sim(gcs, t0 + 21_000)
+        att = _rate_hz(gcs.received, "ATTITUDE", t0 + 500, t0 + 20_500)
+        gpi = _rate_hz(gcs.received, "GLOBAL_POSITION_INT", t0 + 500, t0 + 20_500)
+        assert att == pytest.approx(5.0, rel=0.2)
+        assert gpi == pytest.approx(2.0, rel=0.2)
+        # -1 stops ATTITUDE (GLOBAL_POSITION_INT goes on)
+        assert gcs.command_long(511, 30, -1) == mav.MAV_RESULT_ACCEPTED
+        t_stop = _sim_ms(gcs)
+        gcs.clear()
+        _wait_sim(gcs, t_stop + 5_000)
+        assert not [m for m in gcs.received if m.get_type() == "ATTITUDE"
+                    and m.time_boot_ms > t_stop + 100]
+        assert _rate_hz(gcs.received, "GLOBAL_POSITION_INT", t_stop + 500,
+                        t_stop + 5_000) == pytest.approx(2.0, rel=0.2)
+        assert _interval_us(gcs, 30) == -1
+        # 0 restores the default: ArduPlane's default is no stream
+        assert gcs.command_long(511, 33, 0) == mav.MAV_RESULT_ACCEPTED
+        t_def = _sim_ms(gcs)
+        gcs.clear()
+        _wait_sim(gcs, t_def + 3_000)
+        assert not [m for m in gcs.received if m.get_type() == "GLOBAL_POSITION_INT"
+                    and m.time_boot_ms > t_def + 100]
+        assert _interval_us(gcs, 33) == -1
+
+
+def test_px4_set_message_interval_zero_restores_the_default_rate() -> None:
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup", "5",
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        gcs.wait_for("HEARTBEAT")
+        assert _interval_us(gcs, 30) == 50_000  # PX4 streams ATTITUDE at 20 Hz by default
+        assert gcs.command_long(511, 30, 200_000) == mav.MAV_RESULT_ACCEPTED
+        assert _interval_us(gcs, 30) == 200_000
+        t0 = _sim_ms(gcs)
+        _wait_sim(gcs, t0 + 10_500)
+        assert _rate_hz(gcs.received, "ATTITUDE", t0 + 300, t0 + 10_300) == \
+            pytest.approx(5.0, rel=0.2)
+        assert gcs.command_long(511, 30, 0) == mav.MAV_RESULT_ACCEPTED
+        assert _interval_us(gcs, 30) == 50_000
+        t1 = _sim_ms(gcs)
+        gcs.clear()
+        _wait_sim(gcs, t1 + 5_500)
+        assert _rate_hz(gcs.received, "ATTITUDE", t1 + 300, t1 + 5_300) == \
+            pytest.approx(20.0, rel=0.2)
+
+
+def _stream_global_velocity(c: Client, v_ned: tuple[float, float, float], sim_s: float,
+                            speedup: float) -> None:
+    """SET_POSITION_TARGET_GLOBAL_INT, velocity only (type_mask 3527), at ~40 Hz wall."""
+    end = time.monotonic() + sim_s / speedup
+    while time.monotonic() < end:
+        c.send(mav.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3527, 0, 0, 0.0, *v_ned,
+            0, 0, 0, 0, 0))
+        c.poll(0.025)
+
+
+def _check_velocity(c: Client, v_ned: tuple[float, float, float], mode: int) -> None:
+    """The last velocity received while streaming is the setpoint's; the mode held."""
+    lpn = [m for m in c.received if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert (lpn.vx, lpn.vy, lpn.vz) == pytest.approx(v_ned, abs=1.0)
+    modes = {m.custom_mode for m in c.received if m.get_type() == "HEARTBEAT"}
+    assert modes == {mode}
+
+
+@pytest.mark.parametrize("pers", ["px4", "ardupilot-plane"])
+def test_set_mode_message_and_global_int_velocity_setpoints(pers: str) -> None:
+    """The SET_MODE message (not the command) changes the mode and is acknowledged (as
+    DO_SET_MODE, as ArduPilot does); SET_POSITION_TARGET_GLOBAL_INT velocity is followed
+    in PX4 OFFBOARD and ArduPlane GUIDED."""
+    speedup = 2.0
+    plane = pers == "ardupilot-plane"
+    target_mode = GUIDED if plane else PX4_OFFBOARD
+    v_ned = (60.0, -80.0, -4.0)  # 100 m/s north-west-ish, climbing
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                                       pers, "--speedup", str(speedup),
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        gcs.wait_for("HEARTBEAT")
+        assert gcs.command_long(511, 32, 20_000) == mav.MAV_RESULT_ACCEPTED
+        # an unknown custom mode is refused, nothing changes
+        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777))
+        ack = gcs.wait_for("COMMAND_ACK", lambda m: m.command == 176)
+        assert ack.result == mav.MAV_RESULT_DENIED
+        if not plane:  # PX4: OFFBOARD only once setpoints stream
+            _stream_global_velocity(gcs, v_ned, 1.5, speedup)
+        gcs.clear()
+        gcs.send(mav.MAVLink_set_mode_message(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                              target_mode))
+        ack = gcs.wait_for("COMMAND_ACK", lambda m: m.command == 176)
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        assert (ack.target_system, ack.target_component) == (255, 190)
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == target_mode)
+        gcs.clear()
+        _stream_global_velocity(gcs, v_ned, 12.0, speedup)
+        _check_velocity(gcs, v_ned, target_mode)
+        # a new velocity is followed too: east, level
+        gcs.clear()
+        _stream_global_velocity(gcs, (0.0, 100.0, 0.0), 12.0, speedup)
+        _check_velocity(gcs, (0.0, 100.0, 0.0), target_mode)
+
+
+def test_attitude_and_vfr_hud_agree_with_velocity_and_gps_on_the_wire() -> None:
+    """While turning and climbing (PX4 OFFBOARD velocity): ATTITUDE yaw = atan2(vy, vx) and
+    pitch = gamma = atan2(-vz, |v_h|) of LOCAL_POSITION_NED at the same instant; VFR_HUD
+    groundspeed = GPS_RAW_INT vel = |v_h|, heading = cog, climb = -vz, airspeed = |v|."""
+    speedup = 2.0
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup",
+                                       str(speedup),
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        gcs.wait_for("HEARTBEAT")
+        v_ned = (70.0, -70.0, -8.0)
+        # all four at every step (100 Hz): the same instants
+        for msg_id in (32, 30, 74, 24):
+            assert gcs.command_long(511, msg_id, 10_000) == mav.MAV_RESULT_ACCEPTED
+        _stream_global_velocity(gcs, v_ned, 1.5, speedup)
+        gcs.clear()
+        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_ACCEPTED
+        _stream_global_velocity(gcs, v_ned, 6.0, speedup)  # turning and climbing
+        lpn = {m.time_boot_ms: m for m in gcs.received if m.get_type() == "LOCAL_POSITION_NED"}
+        att = {m.time_boot_ms: m for m in gcs.received if m.get_type() == "ATTITUDE"}
+        gps = {m.time_usec // 1000: m for m in gcs.received if m.get_type() == "GPS_RAW_INT"}
+        common = sorted(set(lpn) & set(att) & set(gps))
+        assert len(common) > 200
+        yaws = set()
+        for t in common:
+            p, a, g = lpn[t], att[t], gps[t]
+            vh = math.hypot(p.vx, p.vy)
+            assert math.remainder(a.yaw - math.atan2(p.vy, p.vx), 2 * math.pi) == \
+                pytest.approx(0.0, abs=1e-4), t
+            assert a.pitch == pytest.approx(math.atan2(-p.vz, vh), abs=1e-4), t
+            assert g.vel / 100 == pytest.approx(vh, abs=0.011)
+            cog = math.degrees(math.atan2(p.vy, p.vx)) % 360.0
+            assert math.remainder(g.cog / 100 - cog, 360.0) == pytest.approx(0.0, abs=0.011)
+            yaws.add(round(math.degrees(a.yaw)))
+        assert len(yaws) > 20  # it was turning
+        assert any(lpn[t].vz < -1.0 for t in common)  # and climbing
+        # VFR_HUD has no time stamp: pair it with the LOCAL_POSITION_NED of its step
+        last = None
+        pairs = 0
+        for m in gcs.received:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                last = m
+            elif m.get_type() == "VFR_HUD" and last is not None:
+                vh = math.hypot(last.vx, last.vy)
+                assert m.groundspeed == pytest.approx(vh, abs=0.05)
+                assert m.airspeed == pytest.approx(math.hypot(vh, last.vz), abs=0.05)
+                assert m.climb == pytest.approx(-last.vz, abs=0.05)
+                hdg = math.degrees(math.atan2(last.vy, last.vx)) % 360.0
+                assert abs(math.remainder(m.heading - hdg, 360.0)) <= 1.5
+                pairs += 1
+        assert pairs > 200

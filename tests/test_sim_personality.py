@@ -329,7 +329,10 @@ def test_unknown_and_nan_commands_never_change_state(pers: str) -> None:
     assert h.command(Cmd.DO_SET_MODE, 1, 99999) is MavResult.DENIED
     assert h.command(Cmd.COMPONENT_ARM_DISARM, NAN) is MavResult.DENIED
     assert h.command(Cmd.COMPONENT_ARM_DISARM, 0.5) is MavResult.DENIED
-    assert h.command(Cmd.DO_CHANGE_SPEED, 0, 1e9) is MavResult.DENIED
+    # ArduPlane answers FAILED for any speed its do_change_speed refuses (and outside
+    # GUIDED); PX4 DENIED
+    assert h.command(Cmd.DO_CHANGE_SPEED, 0, 1e9) is (
+        MavResult.FAILED if pers == "ardupilot-plane" else MavResult.DENIED)
     assert h.command(Cmd.NAV_TAKEOFF, *[NAN] * 6, 1e30) is MavResult.DENIED
     assert (h.ap.mode, h.ap.armed) == (mode, armed)
 
@@ -393,3 +396,21 @@ def test_px4_data_link_loss_action_is_configurable() -> None:
     h.ap.companion_heartbeat(h.t)
     h.fly(15.0)
     assert h.ap.mode.name == "AUTO.LOITER"
+
+
+def test_arduplane_do_change_speed_is_failed_outside_guided_and_for_rejected_speeds() -> None:
+    h = Harness("ardupilot-plane")
+    cruise = h.ap.values["AIRSPEED_CRUISE"]
+    # LOITER does not use it: FAILED, nothing changes
+    assert h.command(Cmd.DO_CHANGE_SPEED, 0, cruise + 5) is MavResult.FAILED
+    assert h.command(Cmd.DO_SET_MODE, 1, 15) is MavResult.ACCEPTED
+    v_max = h.ap.airframe.v_max_m_s
+    for p1, p2 in ((0, v_max + 1), (0, 0.0), (0, -1.0), (0, NAN), (NAN, cruise),
+                   (3, cruise), (0, math.inf)):
+        assert h.command(Cmd.DO_CHANGE_SPEED, p1, p2) is MavResult.FAILED, (p1, p2)
+    assert h.ap._guided.speed_target is None
+    assert h.command(Cmd.DO_CHANGE_SPEED, 0, cruise + 5) is MavResult.ACCEPTED
+    assert h.ap._guided.speed_target == cruise + 5
+    assert h.ap.values["AIRSPEED_CRUISE"] == cruise  # the parameter is not changed
+    assert h.command(Cmd.DO_CHANGE_SPEED, 0, -2) is MavResult.ACCEPTED  # back to cruise
+    assert h.ap._guided.speed_target is None
