@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from agent.cliargs import positive_int
+from agent.cliargs import positive_int, run
 from agent.topology import Topology, TopologyError, follower_name
 
 
@@ -67,10 +67,4 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        code: int = args.func(args)
-    except KeyboardInterrupt:  # SIGINT: stop cleanly, no traceback
-        print("swarm-agent: interrupted", file=sys.stderr)
-        return 130
-    return code
+    return run(build_parser(), argv)

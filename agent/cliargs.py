@@ -1,8 +1,10 @@
-"""argparse value types shared by the command lines (``swarm-agent``, ``swarm-gcs``)."""
+"""argparse value types and the entry-point runner shared by ``swarm-agent`` and ``swarm-gcs``."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Sequence
 
 
 def positive_int(text: str) -> int:
@@ -19,3 +21,18 @@ def non_negative_int(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
+
+
+def run(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
+    """Parse ``argv`` and call the chosen subcommand's ``func(args) -> exit code``.
+
+    SIGINT (KeyboardInterrupt) ends the command cleanly with exit code 130 and one line on
+    stderr instead of a traceback.
+    """
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted", file=sys.stderr)
+        return 130
+    return code

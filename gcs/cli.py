@@ -9,9 +9,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 
+from agent.cliargs import run
 from gcs import formation_run, plan_cli
 
 
@@ -41,10 +41,4 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        code: int = args.func(args)
-    except KeyboardInterrupt:  # SIGINT: stop cleanly, no traceback
-        print("swarm-gcs: interrupted", file=sys.stderr)
-        return 130
-    return code
+    return run(build_parser(), argv)
