@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -74,13 +75,13 @@ class GuidanceParams:
         if self.gamma_max_rad >= math.pi / 2:
             raise PathError("gamma_max must be below 90 degrees")
 
-    @property
+    @cached_property
     def rate_max(self) -> FloatArray:
         return np.array(
             [self.speed_accel_max_m_s2, self.gamma_rate_max_rad_s, self.turn_rate_max_rad_s]
         )
 
-    @property
+    @cached_property
     def accel_max(self) -> FloatArray:
         return np.array(
             [self.speed_jerk_max_m_s3, self.gamma_accel_max_rad_s2, self.turn_accel_max_rad_s2]

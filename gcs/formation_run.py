@@ -14,6 +14,7 @@ import numpy as np
 
 from agent.cliargs import non_negative_int
 from gcs.offline import FlightLog, OfflineScenario, fly, metrics, perturbed_initial
+from sim_vehicle import dynamics
 
 SCHEMA = "swarmlink.formation/1"
 
@@ -54,15 +55,7 @@ def write_csv(logs: list[FlightLog], path: Path) -> None:
         w.writerow(CSV_COLUMNS)
         for log in logs:
             x = log.x
-            cg = np.cos(x[:, :, 4])
-            vel = np.stack(
-                (
-                    x[:, :, 3] * cg * np.cos(x[:, :, 5]),
-                    x[:, :, 3] * cg * np.sin(x[:, :, 5]),
-                    x[:, :, 3] * np.sin(x[:, :, 4]),
-                ),
-                axis=-1,
-            )
+            vel = dynamics.velocity(x.reshape(-1, 6)).reshape(x.shape[0], x.shape[1], 3)
             for k in range(log.t.size):
                 for i in range(x.shape[1]):
                     if i == 0:

@@ -32,26 +32,14 @@ from agent.formation import (
     make_reference,
     shape_offsets,
 )
-from agent.frames import AngleJet, frame_jet, rotate
+from agent.frames import AngleJet, frame_jet
 from agent.law import MODES, LawGains, local_law, paper_law
 from agent.topology import Topology
 from agent.track import SingularityGuard, hold_gain, kinematic_jet, track_command
 from sim_vehicle import dynamics
-from sim_vehicle.dynamics import AirframeParams, Fleet
+from sim_vehicle.dynamics import PAPER_TABLE1, AirframeParams, Fleet
 
 FloatArray = npt.NDArray[np.float64]
-
-PAPER_TABLE1 = np.array(
-    [
-        # x, y, z (m), v_g (m/s), gamma (rad), chi (rad)
-        [50.0, 50.0, 150.0, 100.0, 0.0, 0.0],  # UAV0, leader
-        [30.0, 40.0, 130.0, 80.0, 0.0, 0.2],  # UAV1
-        [60.0, 20.0, 130.0, 90.0, 0.01, 0.3],  # UAV2
-        [50.0, 30.0, 140.0, 110.0, -0.02, 0.15],  # UAV3
-        [10.0, 50.0, 110.0, 100.0, 0.05, -0.2],  # UAV4
-    ]
-)
-"""The paper's table 1: initial states of the leader UAV0 and followers UAV1-4."""
 
 
 def scripted_path() -> tuple[FloatArray, FloatArray]:
@@ -249,9 +237,7 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
         rec_t.append(t)
         rec_x.append(x.copy())
         rec_vc.append(vc)
-        rec_err.append(
-            np.linalg.norm(rel - d_goal * rotate(np.broadcast_to(R, (n, 3, 3)), slots), axis=1)
-        )
+        rec_err.append(np.linalg.norm(rel - d_goal * (slots @ R.T), axis=1))
         rec_trk.append(np.linalg.norm(rel - out.offsets.delta, axis=1))
         rec_sp.append(np.linalg.norm(rel, axis=1))
         rec_dt.append(d_goal)

@@ -39,6 +39,18 @@ FloatArray = npt.NDArray[np.float64]
 STATE_DIM = 6
 COMMAND_DIM = 3
 
+PAPER_TABLE1 = np.array(
+    [
+        # x, y, z (m), v_g (m/s), gamma (rad), chi (rad)
+        [50.0, 50.0, 150.0, 100.0, 0.0, 0.0],  # UAV0, leader
+        [30.0, 40.0, 130.0, 80.0, 0.0, 0.2],  # UAV1
+        [60.0, 20.0, 130.0, 90.0, 0.01, 0.3],  # UAV2
+        [50.0, 30.0, 140.0, 110.0, -0.02, 0.15],  # UAV3
+        [10.0, 50.0, 110.0, 100.0, 0.05, -0.2],  # UAV4
+    ]
+)
+"""The paper's table 1 in the state layout above: the leader UAV0, then followers UAV1-4."""
+
 
 def wrap_angle(angle: FloatArray | float) -> FloatArray:
     """Wrap angles (rad) to (-pi, pi]."""

@@ -26,7 +26,7 @@ from enum import Enum, IntEnum
 
 import numpy as np
 
-from sim_vehicle.dynamics import AirframeParams, w_inverse
+from sim_vehicle.dynamics import AirframeParams, w_inverse, wrap_angle
 
 # ---------------------------------------------------------------------------
 # MAVLink constants used by the semantics (values of the MAVLink common dialect)
@@ -518,8 +518,7 @@ def acceleration_feedforward(track: tuple[float, float, float],
 
 def wrap_pi(a: float) -> float:
     """Wrap an angle to (-pi, pi]."""
-    r = math.remainder(a, 2.0 * math.pi)
-    return math.pi if r == -math.pi else r
+    return float(wrap_angle(a))
 
 
 def heading_deg_to_chi(heading_deg: float) -> float:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from sim_vehicle.dynamics import AirframeParams
+from sim_vehicle.dynamics import PAPER_TABLE1, AirframeParams
 from sim_vehicle.personality import SimError
 
 
@@ -65,14 +65,11 @@ class VehicleInit:
                 raise SimError(f"|gamma| {self.gamma_rad} above gamma_max {af.gamma_max_rad}")
 
 
-PAPER_TABLE_1: tuple[tuple[tuple[float, float, float], float, float, float], ...] = (
-    ((50.0, 50.0, 150.0), 100.0, 0.0, 0.0),  # UAV0, the leader
-    ((30.0, 40.0, 130.0), 80.0, 0.0, 0.2),  # UAV1
-    ((60.0, 20.0, 130.0), 90.0, 0.01, 0.3),  # UAV2
-    ((50.0, 30.0, 140.0), 110.0, -0.02, 0.15),  # UAV3
-    ((10.0, 50.0, 110.0), 100.0, 0.05, -0.2),  # UAV4
+PAPER_TABLE_1: tuple[tuple[tuple[float, float, float], float, float, float], ...] = tuple(
+    ((e, n, u), v, g, c) for e, n, u, v, g, c in PAPER_TABLE1.tolist()
 )
-"""The paper's table 1: position (m, G), speed (m/s), gamma (rad), chi (rad)."""
+"""The paper's table 1 (:data:`sim_vehicle.dynamics.PAPER_TABLE1`) as position (m, G),
+speed (m/s), gamma (rad), chi (rad)."""
 
 
 def paper_init() -> list[VehicleInit]:

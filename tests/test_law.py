@@ -12,8 +12,7 @@ from agent import estimator
 from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, make_reference, shape_offsets
 from agent.law import LawGains, local_law, lyapunov, paper_law
 from agent.topology import Topology
-from gcs.offline import PAPER_TABLE1
-from sim_vehicle.dynamics import velocity
+from sim_vehicle.dynamics import PAPER_TABLE1, velocity
 
 
 def leader_jet(t: float) -> tuple[np.ndarray, ...]:

@@ -24,7 +24,17 @@ PURE_CORES = [
     "gcs/clearance.py",
     *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "gcs" / "planning").glob("*.py")),
 ]
-ALLOWED = {"numpy", "numba", "math", "dataclasses", "typing", "collections", "enum", "__future__"}
+ALLOWED = {
+    "numpy",
+    "numba",
+    "math",
+    "dataclasses",
+    "functools",
+    "typing",
+    "collections",
+    "enum",
+    "__future__",
+}
 """Outside the project, what a pure core may import."""
 PROJECT = {"agent", "gcs", "sim_vehicle"}
 PURE_MODULES = {
