@@ -1,8 +1,8 @@
 """``swarm-sim``: N track-layer vehicles (eq. 1-3) that speak MAVLink like autopilots.
 
     swarm-sim --vehicles N --mavlink URL [--personality {px4,ardupilot-plane}]
-              [--init FILE|paper] [--home LAT,LON,ALT] [--speedup X] [--seed S]
-              [--rate-hz R]
+              [--firmware {4.6,4.7}] [--link {onboard,gcs}] [--init FILE|paper]
+              [--home LAT,LON,ALT] [--speedup X] [--seed S] [--rate-hz R]
     swarm-sim bench [--vehicles 1,10,50,100,200] [--seconds S] [--realtime N] [--json FILE]
 
 URL is ``udpout:HOST:PORT``, ``udpin:HOST:PORT`` or ``tcpin:HOST:PORT``; vehicle i uses
@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, help="number of vehicles (default: all of --init)")
     p.add_argument("--mavlink", required=True, help="endpoint URL of vehicle 0")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="px4")
+    p.add_argument("--firmware", choices=("4.6", "4.7"), default="4.7",
+                   help="ArduPlane firmware whose quirks to reproduce (default 4.7)")
+    p.add_argument("--link", choices=("onboard", "gcs"), default="onboard",
+                   help="PX4 stream rates of the onboard link (SITL port 14540+i, default) "
+                        "or of a normal GCS link")
     p.add_argument("--init", help="'paper' (table 1, airborne) or a JSON file; default: "
                                   "N vehicles parked at home, disarmed")
     p.add_argument("--home", type=_home, default=DEFAULT_HOME,
@@ -68,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         url = EndpointUrl.parse(args.mavlink)
         inits = resolve_init(args.init, args.vehicles)
-        config = ServerConfig(url=url, personality=args.personality, home=args.home,
+        config = ServerConfig(url=url, personality=args.personality, firmware=args.firmware,
+                              link=args.link, home=args.home,
                               speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed)
         server = Server(config, inits)
     except (SimError, EndpointError) as exc:

@@ -88,6 +88,8 @@ ARDUPILOT_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 32768 | 2097152
 """SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control,
 motor outputs, AHRS."""
+PREARM_CHECK = 0x10000000
+"""MAV_SYS_STATUS_PREARM_CHECK: healthy when the vehicle would arm."""
 
 
 class FleetView:
@@ -208,6 +210,10 @@ class VehicleLink:
         if autopilot.personality.streams_by_default:
             for msg_id, hz in PX4_DEFAULT_RATES_HZ.items():
                 self._set_interval(msg_id, 1.0 / hz, 0.0)
+        else:  # ArduPlane: SRx stream groups at their 1 Hz defaults from boot
+            for group in ARDUPILOT_STREAM_GROUPS.values():
+                for msg_id in group:
+                    self._set_interval(msg_id, 1.0, 0.0)
         self._handlers: dict[str, Callable[[mav.MAVLink_message, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -334,14 +340,20 @@ class VehicleLink:
         if interval_us == -1:
             self._set_interval(int(msg_id), 0.0, now_s)
         elif interval_us == 0:
-            hz = PX4_DEFAULT_RATES_HZ.get(int(msg_id), 0.0) \
-                if self.ap.personality.streams_by_default else 0.0
-            self._set_interval(int(msg_id), 1.0 / hz if hz > 0 else 0.0, now_s)
+            self._set_interval(int(msg_id), self._default_interval_s(int(msg_id)), now_s)
         elif interval_us > 0:
             self._set_interval(int(msg_id), interval_us * 1e-6, now_s)
         else:
             return MavResult.DENIED
         return MavResult.ACCEPTED
+
+    def _default_interval_s(self, msg_id: int) -> float:
+        """Interval of ``msg_id`` at boot, s (0: not streamed)."""
+        if self.ap.personality.streams_by_default:
+            hz = PX4_DEFAULT_RATES_HZ.get(msg_id, 0.0)
+            return 1.0 / hz if hz > 0 else 0.0
+        in_group = any(msg_id in g for g in ARDUPILOT_STREAM_GROUPS.values())
+        return 1.0 if in_group else 0.0
 
     def _cmd_get_interval(self, cmd: Command, now_s: float) -> MavResult:
         msg_id = cmd.params[0]
@@ -566,8 +578,19 @@ class VehicleLink:
             ap.personality.vehicle_type, ap.personality.autopilot, ap.base_mode, ap.custom_mode,
             MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY, 3)
 
+    def _armable(self) -> bool:
+        view, _ = self._v()
+        armable = getattr(self.ap, "armable", None)
+        if callable(armable):
+            return bool(armable(view.time_s))
+        return view.time_s >= self.ap.values["SIM_ARM_DELAY"]
+
     def _sys_status(self) -> mav.MAVLink_message:
-        return mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 200, 12600, 500, 100,
+        # PREARM_CHECK present and enabled always, healthy once armable (MAVSDK's
+        # health().is_armable reads the health bit)
+        present = SENSORS | PREARM_CHECK
+        health = present if self._armable() else SENSORS
+        return mav.MAVLink_sys_status_message(present, present, health, 200, 12600, 500, 100,
                                               0, 0, 0, 0, 0, 0)
 
     def _system_time(self) -> mav.MAVLink_message:

@@ -43,6 +43,10 @@ class ServerConfig:
     """Endpoint of vehicle 0; vehicle i uses port + i and system id i + 1."""
     personality: str = "px4"
     """``px4`` or ``ardupilot-plane``."""
+    firmware: str = "4.7"
+    """ArduPlane firmware whose behaviour to reproduce: ``4.6`` or ``4.7``."""
+    link: str = "onboard"
+    """PX4 stream rates: ``onboard`` (SITL port 14540 + i) or ``gcs`` (a normal link)."""
     home: Home = DEFAULT_HOME
     """Geodetic origin of G (default: PX4 SITL's Zurich home)."""
     speedup: float = 1.0
@@ -58,6 +62,10 @@ class ServerConfig:
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and not math.isnan(self.speedup)):
             raise SimError(f"speedup must be > 0, got {self.speedup}")
+        if self.firmware not in ("4.6", "4.7"):
+            raise SimError(f"firmware must be 4.6 or 4.7, got {self.firmware!r}")
+        if self.link not in ("onboard", "gcs"):
+            raise SimError(f"link must be onboard or gcs, got {self.link!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
             raise SimError(f"rate must be within [1, 2000] Hz, got {self.rate_hz}")
 

@@ -154,8 +154,9 @@ def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
         assert (hb.autopilot, hb.type, hb.custom_mode) == (
             mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_FIXED_WING, LOITER)
         assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
-        # ArduPilot streams nothing until asked
-        assert not [m for m in gcs.poll(0.3) if m.get_type() == "GLOBAL_POSITION_INT"]
+        # ArduPlane streams its default groups at ~1 Hz from boot (SRx defaults,
+        # AUTOPILOT_FACTS: observed on SITL port 5760); 0.5 s wall = 5 s simulated
+        assert [m for m in gcs.poll(0.5) if m.get_type() == "GLOBAL_POSITION_INT"]
         gcs.send(mav.MAVLink_request_data_stream_message(1, 1, 0, 20, 1))
         gcs.wait_for("GLOBAL_POSITION_INT")
         # GUIDED_CHANGE_* outside GUIDED -> FAILED
@@ -534,11 +535,9 @@ def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> 
                                        "ardupilot-plane", "--speedup", "10",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
-        # nothing streams until asked; GET says "not streamed" (-1), heartbeat 1 s
-        assert not [m for m in gcs.poll(0.3) if m.get_type() in ("ATTITUDE",
-                                                                 "GLOBAL_POSITION_INT")]
-        assert _interval_us(gcs, 30) == -1
-        assert _interval_us(gcs, 33) == -1
+        # the SRx default groups stream at 1 Hz from boot (AUTOPILOT_FACTS); heartbeat 1 s
+        assert _interval_us(gcs, 30) == 1_000_000
+        assert _interval_us(gcs, 33) == 1_000_000
         assert _interval_us(gcs, 0) == 1_000_000
         assert _interval_us(gcs, 9999) == 0  # a message it cannot send: not available
         # ATTITUDE at 5 Hz, GLOBAL_POSITION_INT at 2 Hz
@@ -562,14 +561,14 @@ def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> 
         assert _rate_hz(gcs.received, "GLOBAL_POSITION_INT", t_stop + 500,
                         t_stop + 5_000) == pytest.approx(2.0, rel=0.2)
         assert _interval_us(gcs, 30) == -1
-        # 0 restores the default: ArduPlane's default is no stream
+        # 0 restores the default: the SRx rate of its group, 1 Hz (not "off")
         assert gcs.command_long(511, 33, 0) == mav.MAV_RESULT_ACCEPTED
         t_def = _sim_ms(gcs)
         gcs.clear()
-        _wait_sim(gcs, t_def + 3_000)
-        assert not [m for m in gcs.received if m.get_type() == "GLOBAL_POSITION_INT"
-                    and m.time_boot_ms > t_def + 100]
-        assert _interval_us(gcs, 33) == -1
+        _wait_sim(gcs, t_def + 10_600)
+        assert _rate_hz(gcs.received, "GLOBAL_POSITION_INT", t_def + 500,
+                        t_def + 10_500) == pytest.approx(1.0, rel=0.2)
+        assert _interval_us(gcs, 33) == 1_000_000
 
 
 def test_px4_set_message_interval_zero_restores_the_default_rate() -> None:
