@@ -82,6 +82,11 @@ class ObstacleSet:
     """(C,) cone base radii, m, > 0."""
     cone_heights: FloatArray = field(default_factory=lambda: np.zeros(0))
     """(C,) cone heights (apex z), m, > 0."""
+    ground_z: float | None = None
+    """Height of the ground plane, m, or None for no ground. The ground is an obstacle
+    surface like the others (SPEC §5: z >= r_safe): its signed distance is z - ground_z
+    (a segment's is min(z_a, z_b) - ground_z, exact). Scenes from
+    :func:`gcs.scene.make_scene` set it to the box floor, z = 0, where the cones stand."""
 
     def __post_init__(self) -> None:
         sc = np.asarray(self.sphere_centers, dtype=np.float64).reshape(-1, 3)
@@ -103,6 +108,11 @@ class ObstacleSet:
                 raise ValueError(f"ObstacleSet.{name} contains non-finite values")
         if np.any(sr <= 0) or np.any(ca <= 0) or np.any(ch <= 0):
             raise ValueError("obstacle radii and heights must be > 0")
+        if self.ground_z is not None:
+            g = self.ground_z
+            if isinstance(g, bool) or not isinstance(g, int | float) or not math.isfinite(g):
+                raise ValueError(f"ObstacleSet.ground_z={g!r} must be a finite number or None")
+            object.__setattr__(self, "ground_z", float(g))
         object.__setattr__(self, "sphere_centers", _ro(sc))
         object.__setattr__(self, "sphere_radii", _ro(sr))
         object.__setattr__(self, "cone_base_centers", _ro(cb))
@@ -137,6 +147,12 @@ class ObstacleSet:
     @property
     def n_cones(self) -> int:
         return int(self.cone_heights.shape[0])
+
+    @property
+    def ground(self) -> float:
+        """The ground height as the kernels take it: ``ground_z``, or -inf without ground
+        (then z - ground is +inf and never the minimum)."""
+        return -math.inf if self.ground_z is None else float(self.ground_z)
 
     @property
     def cone_bound_centers(self) -> FloatArray:
@@ -203,9 +219,12 @@ def point_cone_sdf(points: FloatArray, obstacles: ObstacleSet) -> FloatArray:
 
 
 def point_clearance(points: FloatArray, obstacles: ObstacleSet) -> FloatArray:
-    """(N, 3) points -> (N,) signed distance to the nearest obstacle surface (inf if none)."""
+    """(N, 3) points -> (N,) signed distance to the nearest obstacle surface, the ground
+    included when the set has one (inf if none)."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.full(p.shape[0], np.inf)
+    if obstacles.ground_z is not None:
+        out = p[:, 2] - obstacles.ground_z
     if obstacles.n_spheres:
         out = np.minimum(out, point_sphere_sdf(p, obstacles.sphere_centers,
                                                obstacles.sphere_radii).min(axis=1))
@@ -404,10 +423,13 @@ def segment_clearance(a: FloatArray, b: FloatArray, obstacles: ObstacleSet, *,
 
     ``a`` and ``b`` broadcast ((M, 3) with (3,) is fine). Values above ``cap_m`` read
     ``cap_m``; values at or below ``floor_m`` are only known to be there; see
-    :func:`segment_cone_sdf` for the accuracy.
+    :func:`segment_cone_sdf` for the accuracy. The ground (if any) counts:
+    min(z_a, z_b) - ground_z, exact.
     """
     a2, b2 = _as_segments(a, b)
     out = np.full(a2.shape[0], cap_m)
+    if obstacles.ground_z is not None:
+        np.minimum(out, np.minimum(a2[:, 2], b2[:, 2]) - obstacles.ground_z, out=out)
     if obstacles.n_spheres:
         s = segment_sphere_sdf(a2, b2, obstacles.sphere_centers, obstacles.sphere_radii)
         np.minimum(out, s.min(axis=1), out=out)
@@ -427,7 +449,8 @@ def segment_clearance_lb(a: FloatArray, b: FloatArray, obstacles: ObstacleSet, *
     ``cap_m``. Same bounds as :func:`segment_cone_sdf` (bounding sphere, apex height, the
     slanted face's supporting cone in closed form, the apex's polar region), without the
     refinement, on the whole (M, C) grid: on the planner's small batches the cost is per
-    numpy call, not per element.
+    numpy call, not per element. The ground (if any) counts exactly, as in
+    :func:`segment_clearance`.
     """
     a2, b2 = _as_segments(a, b)
     M = a2.shape[0]
@@ -437,6 +460,8 @@ def segment_clearance_lb(a: FloatArray, b: FloatArray, obstacles: ObstacleSet, *
     S = obstacles.n_spheres
     C = obstacles.n_cones
     out = np.full(M, cap_m)
+    if obstacles.ground_z is not None:
+        np.minimum(out, np.minimum(a2[:, 2], b2[:, 2]) - obstacles.ground_z, out=out)
     if S + C == 0 or M == 0:
         return out
     dist = _segment_point_distance(a2, d, dd, centers) - radii[None, :]

@@ -3,7 +3,9 @@
 Frame G (ENU, metres). The three environments differ only in the number of spheres:
 simple / general / complex = 10 / 15 / 20 spheres of radius 200 m (sphere volume share
 6.70 / 10.05 / 13.40 % of the 2500 x 2500 x 800 m box), always with 8 cones standing on
-z = 0. Sphere centres are uniform in the box; cone sizes are not in the paper and are drawn
+z = 0, which is also the ground: an obstacle surface like the others
+(``ObstacleSet.ground_z = 0``; SPEC §5: a valid path keeps z >= r_safe). Sphere centres are
+uniform in the box; cone sizes are not in the paper and are drawn
 from :class:`SceneConfig` ranges. Rejection sampling keeps every obstacle surface at least
 ``keep_out_m`` away from the start and from the target centre, so no obstacle covers either.
 
@@ -211,6 +213,7 @@ def make_scene(env: str, seed: int, *, config: SceneConfig | None = None,
         cone_base_centers=np.array(cb).reshape(-1, 2),
         cone_base_radii=np.array(ca),
         cone_heights=np.array(ch),
+        ground_z=float(cfg.box_min_m[2]),  # the ground is an obstacle surface (SPEC §5)
     )
     return Scene(env=env, seed=int(seed), bounds_min=np.array(cfg.box_min_m),
                  bounds_max=np.array(cfg.box_max_m), start=np.array(cfg.start_m),
@@ -287,7 +290,8 @@ def step(scene: Scene, rng: np.random.Generator, *,
     if moved_s.size == 0 and moved_c.size == 0:
         return StepResult(scene=scene, moved_spheres=(), moved_cones=())
     new_obs = ObstacleSet(sphere_centers=centers, sphere_radii=o.sphere_radii,
-                          cone_base_centers=cb, cone_base_radii=ca, cone_heights=ch)
+                          cone_base_centers=cb, cone_base_radii=ca, cone_heights=ch,
+                          ground_z=o.ground_z)
     return StepResult(scene=replace(scene, obstacles=new_obs),
                       moved_spheres=tuple(int(i) for i in moved_s),
                       moved_cones=tuple(int(i) for i in moved_c))

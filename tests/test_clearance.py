@@ -24,7 +24,7 @@ from gcs.scene import make_scene
 TOL = 0.01
 
 
-def _obstacles(seed: int) -> ObstacleSet:
+def _obstacles(seed: int, ground_z: float | None = None) -> ObstacleSet:
     rng = np.random.default_rng(seed)
     return ObstacleSet(
         sphere_centers=rng.uniform([0, 0, 0], [2500, 2500, 800], (6, 3)),
@@ -32,7 +32,13 @@ def _obstacles(seed: int) -> ObstacleSet:
         cone_base_centers=rng.uniform(0, 2500, (5, 2)),
         cone_base_radii=rng.uniform(100, 450, 5),
         cone_heights=rng.uniform(100, 700, 5),
+        ground_z=ground_z,
     )
+
+
+def _ground_of(seed: int) -> float | None:
+    """Half the kernel tests run with a ground plane (z = 0 or 40 m), half without."""
+    return None if seed % 2 == 0 else 40.0 * (seed // 2)
 
 
 def _brute_cone_point(p: np.ndarray, bx: float, by: float, a: float, h: float) -> float:
@@ -168,16 +174,16 @@ def _random_segments(rng: np.random.Generator, m: int) -> tuple[np.ndarray, np.n
 
 @pytest.mark.parametrize("seed", range(4))
 def test_kernel_lower_bound_matches_numpy(seed: int) -> None:
-    o = _obstacles(seed)
+    o = _obstacles(seed, _ground_of(seed))
     spheres, cones = o.packed
     a, b = _random_segments(np.random.default_rng(seed), 400)
     for cap in (np.inf, 100.0):
         ref = segment_clearance_lb(a, b, o, cap_m=cap)
-        got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, cap, -np.inf)
+        got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, o.ground, cap, -np.inf)
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)
     # With a floor the kernel may stop early, but only below the floor.
     ref = segment_clearance_lb(a, b, o)
-    got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, np.inf, 50.0)
+    got = kernels.segment_clearance_lb_pairs(a, b, spheres, cones, o.ground, np.inf, 50.0)
     above = ref >= 50.0
     np.testing.assert_allclose(got[above], ref[above], rtol=0, atol=1e-6)
     assert np.all(got[~above] < 50.0)
@@ -185,26 +191,59 @@ def test_kernel_lower_bound_matches_numpy(seed: int) -> None:
 
 @pytest.mark.parametrize("seed", range(4))
 def test_kernel_exact_clearance_matches_numpy(seed: int) -> None:
-    o = _obstacles(seed)
+    o = _obstacles(seed, _ground_of(seed))
     spheres, cones = o.packed
+    g = o.ground
     a, b = _random_segments(np.random.default_rng(10 + seed), 400)
     ref = segment_clearance(a, b, o, tol_m=TOL)
-    got = kernels.segment_clearance_pairs(a, b, spheres, cones, np.inf, TOL)
+    got = kernels.segment_clearance_pairs(a, b, spheres, cones, g, np.inf, TOL)
     # Both are attained values within TOL above the true minimum.
     np.testing.assert_allclose(got, ref, rtol=0, atol=TOL + 1e-9)
-    capped = kernels.segment_clearance_pairs(a, b, spheres, cones, 150.0, TOL)
+    capped = kernels.segment_clearance_pairs(a, b, spheres, cones, g, 150.0, TOL)
     np.testing.assert_allclose(capped, np.minimum(ref, 150.0), rtol=0, atol=TOL + 1e-9)
-    assert np.all(kernels.segment_clearance_lb_pairs(a, b, spheres, cones, np.inf, -np.inf)
+    assert np.all(kernels.segment_clearance_lb_pairs(a, b, spheres, cones, g, np.inf, -np.inf)
                   <= got + 1e-6)
 
 
-def test_kernel_point_clearance_matches_numpy() -> None:
-    o = _obstacles(5)
+@pytest.mark.parametrize("ground_z", [None, 0.0, 60.0])
+def test_kernel_point_clearance_matches_numpy(ground_z: float | None) -> None:
+    o = _obstacles(5, ground_z)
     spheres, cones = o.packed
     p = np.random.default_rng(5).uniform([0, 0, -50], [2500, 2500, 800], (500, 3))
-    np.testing.assert_allclose(kernels.point_clearance(p, spheres, cones),
+    np.testing.assert_allclose(kernels.point_clearance(p, spheres, cones, o.ground),
                                point_clearance(p, o), rtol=0, atol=1e-9)
     e_s, e_c = ObstacleSet().packed
-    assert kernels.point_clearance(p[:2], e_s, e_c).tolist() == [np.inf, np.inf]
-    assert kernels.segment_clearance_pairs(p[:2], p[2:4], e_s, e_c, 5.0, TOL).tolist() == [
+    inf = -np.inf
+    assert kernels.point_clearance(p[:2], e_s, e_c, inf).tolist() == [np.inf, np.inf]
+    assert kernels.segment_clearance_pairs(p[:2], p[2:4], e_s, e_c, inf, 5.0, TOL).tolist() == [
         5.0, 5.0]
+
+
+def test_ground_is_an_obstacle_surface() -> None:
+    """With a ground plane, clearance is min(obstacle sdf, z - ground_z) for points and the
+    dense minimum along segments (exact: the ground distance is linear along a segment)."""
+    g = 30.0
+    bare = _obstacles(7)
+    o = _obstacles(7, g)
+    rng = np.random.default_rng(7)
+    p = rng.uniform([0, 0, -40], [2500, 2500, 800], (300, 3))
+    np.testing.assert_allclose(point_clearance(p, o),
+                               np.minimum(point_clearance(p, bare), p[:, 2] - g), atol=1e-9)
+    a, b = _random_segments(rng, 60)
+    t = np.linspace(0.0, 1.0, 2001)[:, None]
+    dense = np.array([point_clearance(x + t * (y - x), o).min() for x, y in zip(a, b,
+                                                                               strict=True)])
+    exact = segment_clearance(a, b, o, tol_m=TOL)
+    lb = segment_clearance_lb(a, b, o)
+    # The exact value is attained on the segment; dense sampling of 2001 points over at
+    # most ~2 km misses the minimum by at most the half spacing (~0.5 m).
+    assert np.all(exact >= dense - 1.0) and np.all(exact <= dense + TOL + 1e-6)
+    assert np.all(lb <= exact + 1e-6)
+    low = np.minimum(a[:, 2], b[:, 2]) - g
+    assert np.all(exact <= low + 1e-9) and np.all(lb <= low + 1e-9)
+    # A segment skimming the ground far from everything reads its height above it.
+    far = ObstacleSet(ground_z=0.0)
+    s = segment_clearance(np.array([[0.0, 0.0, 80.0]]), np.array([[900.0, 0.0, 45.0]]), far)
+    assert s[0] == pytest.approx(45.0)
+    with pytest.raises(ValueError, match="ground_z"):
+        ObstacleSet(ground_z=float("nan"))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -36,11 +39,26 @@ def test_scene_matches_spec(env: str, seed: int) -> None:
     assert np.all(clear >= SceneConfig().keep_out_m - 1e-9)
 
 
-def test_sphere_volume_share_is_the_papers() -> None:
-    box = 2500 * 2500 * 800
-    for env, share in (("simple", 6.70), ("general", 10.05), ("complex", 13.40)):
-        vol = ENV_SPHERES[env] * 4 / 3 * np.pi * 200.0**3
-        assert round(100 * vol / box, 2) == pytest.approx(share, abs=0.01)
+@pytest.mark.parametrize(("env", "share"), [("simple", 6.70), ("general", 10.05),
+                                            ("complex", 13.40)])
+def test_sphere_volume_share_is_the_papers(env: str, share: float) -> None:
+    """The generated scenes' spheres, over their own box, make the paper's volume share
+    (nominal: sum of 4/3 pi r^3, as the paper counts it); the volume they really cover in
+    the box (Monte Carlo, 40000 points) cannot exceed it (overlaps and parts outside the
+    box only remove volume) and the ground of every scene is the box floor."""
+    rng = np.random.default_rng(0)
+    for seed in range(5):
+        s = make_scene(env, seed)
+        o = s.obstacles
+        box = float(np.prod(s.bounds_max - s.bounds_min))
+        nominal = 100.0 * float(np.sum(4.0 / 3.0 * np.pi * o.sphere_radii**3)) / box
+        assert nominal == pytest.approx(share, abs=0.005), (env, seed)
+        pts = rng.uniform(s.bounds_min, s.bounds_max, (40_000, 3))
+        d = np.linalg.norm(pts[:, None, :] - o.sphere_centers[None], axis=2)
+        covered = 100.0 * float(np.mean(np.any(d <= o.sphere_radii[None], axis=1)))
+        sigma = 100.0 * math.sqrt(share / 100 * (1 - share / 100) / pts.shape[0])
+        assert covered <= nominal + 4 * sigma, (env, seed, covered)
+        assert o.ground_z == float(s.bounds_min[2]) == 0.0
 
 
 def test_unknown_env_is_a_clear_error() -> None:
@@ -85,7 +103,10 @@ def test_step_moving_cones_and_bad_inputs() -> None:
     r = step(s, np.random.default_rng(0), sigma0=1.0, move_cones=True,
              keep_out_points=[[100.0, 100.0, 100.0]])
     assert r.moved_cones == tuple(range(8))
-    assert point_clearance(np.array([100.0, 100.0, 100.0]), r.scene.obstacles)[0] >= 250.0 - 1e-9
+    # The keep-out applies to the moved obstacles (the ground, 100 m below, does not move).
+    assert r.scene.obstacles.ground_z == 0.0
+    no_ground = replace(r.scene.obstacles, ground_z=None)
+    assert point_clearance(np.array([100.0, 100.0, 100.0]), no_ground)[0] >= 250.0 - 1e-9
     with pytest.raises(SceneError):
         step(s, np.random.default_rng(0), sigma0=1.5)
     with pytest.raises(SceneError):

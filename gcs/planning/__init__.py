@@ -5,14 +5,27 @@ against its numpy reference); randomness and (optionally) a clock are injected. 
 
 - :func:`plan` — one planning round (k iterations) of ``improved`` (algorithm 1),
   ``informed`` (Informed-RRT*) or ``target-bias`` (eq. 4);
-- :func:`blocked` and :func:`replan` — online replanning from (position, velocity);
-- :func:`evaluate_path` — the SPEC §5 validity check and metrics (cost (5), turns, R);
+- :func:`plan_from_state` (a mission's first plan) and :func:`replan` — plans from the
+  leader's (position, velocity) with a straight lead-in; :func:`blocked` — is the
+  remaining path blocked;
+- :func:`evaluate_path` — the SPEC §5 validity check (with the leg rule and the margin
+  when set) and metrics (cost (5), turns, R); :func:`safety_radii` — R of a path against
+  a (changed) scene;
+- :func:`warm_up` — call at process start: no plan in flight pays for JIT compilation;
 - :class:`PlannerParams`, :class:`Problem`, :class:`PlanResult` and the errors.
 """
 
 from gcs.planning.errors import GoalBlockedError, PlanningInputError, StartBlockedError
 from gcs.planning.params import PlannerParams
-from gcs.planning.path import PathReport, edge_cost, evaluate_path, turn_angles
+from gcs.planning.path import (
+    PathReport,
+    edge_cost,
+    evaluate_path,
+    leg_shortfalls,
+    path_clearances,
+    safety_radii,
+    turn_angles,
+)
 from gcs.planning.planner import (
     Algorithm,
     IterationStats,
@@ -22,7 +35,8 @@ from gcs.planning.planner import (
     plan,
 )
 from gcs.planning.problem import Problem
-from gcs.planning.replan import BlockedReport, blocked, replan
+from gcs.planning.replan import BlockedReport, blocked, lead_in, plan_from_state, replan
+from gcs.planning.warmup import warm_up
 
 __all__ = [
     "Algorithm",
@@ -39,8 +53,14 @@ __all__ = [
     "blocked",
     "edge_cost",
     "evaluate_path",
+    "lead_in",
+    "leg_shortfalls",
     "make_sampler",
+    "path_clearances",
     "plan",
+    "plan_from_state",
     "replan",
+    "safety_radii",
     "turn_angles",
+    "warm_up",
 ]

@@ -85,19 +85,26 @@ def _njit_inline(fn: F) -> F:
     return cast(F, numba.njit(cache=True, inline="always")(fn))
 
 
-PRM_FIELDS = ("min_segment_m", "cos_max", "theta_max_rad", "l_se_m", "w1", "w2", "w3",
-              "d0_m", "r_safe_m", "clearance_tol_m", "cap_m")
-"""Order of the packed parameter vector ``prm``."""
-_MIN_SEG, _COS_MAX, _THETA, _LSE, _W1, _W2, _W3, _D0, _RSAFE, _TOL, _CAP = range(11)
+PRM_FIELDS = ("min_leg_m", "cos_max", "theta_max_rad", "l_se_m", "w1", "w2", "w3",
+              "d0_m", "required_clearance_m", "clearance_tol_m", "cap_m", "min_root_leg_m",
+              "min_goal_leg_m", "ground_m")
+"""Order of the packed parameter vector ``prm``: ``min_leg_m`` is the shortest edge from a
+node with a direction (:attr:`PlannerParams.min_interior_leg_m`), ``min_root_leg_m`` from a
+root without one and ``min_goal_leg_m`` into X_end (:attr:`PlannerParams.min_end_leg_m`);
+``required_clearance_m`` is r_safe + track_margin; ``ground_m`` the ground height (-inf:
+none)."""
+(_MIN_SEG, _COS_MAX, _THETA, _LSE, _W1, _W2, _W3, _D0, _RSAFE, _TOL, _CAP, _MIN_ROOT,
+ _MIN_GOAL, _GROUND) = range(14)
 _EPS = 1e-12  # as in tree.py: a rewire must lower a cost by more than this
 
 
 def pack_params(params: PlannerParams, l_se_m: float, cos_max: float,
-                cap_m: float) -> FloatArray:
+                cap_m: float, ground: float = -math.inf) -> FloatArray:
     """The ``prm`` vector (order :data:`PRM_FIELDS`)."""
-    return np.array([params.min_segment_m, cos_max, params.theta_max_rad, l_se_m, params.w1,
-                     params.w2, params.w3, params.d0_m, params.r_safe_m,
-                     params.clearance_tol_m, cap_m], dtype=np.float64)
+    return np.array([params.min_interior_leg_m, cos_max, params.theta_max_rad, l_se_m,
+                     params.w1, params.w2, params.w3, params.d0_m,
+                     params.required_clearance_m, params.clearance_tol_m, cap_m,
+                     params.min_end_leg_m, params.min_end_leg_m, ground], dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- clearance
@@ -158,18 +165,22 @@ def _cone_lower_bound(ax: float, ay: float, az: float, dx: float, dy: float, dz:
 
 @_njit
 def segment_lb(ax: float, ay: float, az: float, bx: float, by: float, bz: float,
-               spheres: FloatArray, cones: FloatArray, cap: float, floor: float) -> float:
+               spheres: FloatArray, cones: FloatArray, ground: float, cap: float,
+               floor: float) -> float:
     """Certified lower bound of the clearance of segment a -> b, min(., cap).
 
-    Same bounds as :func:`gcs.clearance.segment_clearance_lb`: exact for spheres; for a
-    cone the max of (bounding sphere, apex height z_min - h, the slanted face's supporting
-    cone minimised in closed form, raised to the apex distance in the apex's polar region).
+    Same bounds as :func:`gcs.clearance.segment_clearance_lb`: exact for spheres and the
+    ground (min(z_a, z_b) - ground; ground = -inf: none); for a cone the max of (bounding
+    sphere, apex height z_min - h, the slanted face's supporting cone minimised in closed
+    form, raised to the apex distance in the apex's polar region).
     Returns as soon as the value drops below ``floor`` (then it is only known to be below).
     """
     dx, dy, dz = bx - ax, by - ay, bz - az
     dd = dx * dx + dy * dy + dz * dz
     inv_dd = 1.0 / max(dd, 1e-300)
-    out: float = cap
+    out: float = min(cap, min(az, bz) - ground)
+    if out < floor:
+        return out
     for i in range(spheres.shape[0]):
         v = _point_segment(ax, ay, az, dx, dy, dz, inv_dd, spheres[i, 0], spheres[i, 1],
                            spheres[i, 2]) - spheres[i, 3]
@@ -188,13 +199,14 @@ def segment_lb(ax: float, ay: float, az: float, bx: float, by: float, bz: float,
 
 @_njit
 def segment_clearance_lb_pairs(a: FloatArray, b: FloatArray, spheres: FloatArray,
-                               cones: FloatArray, cap: float, floor: float) -> FloatArray:
+                               cones: FloatArray, ground: float, cap: float,
+                               floor: float) -> FloatArray:
     """(M, 3), (M, 3) -> (M,): :func:`segment_lb` of every segment a_i -> b_i."""
     m = a.shape[0]
     out = np.empty(m)
     for i in range(m):
         out[i] = segment_lb(a[i, 0], a[i, 1], a[i, 2], b[i, 0], b[i, 1], b[i, 2], spheres,
-                            cones, cap, floor)
+                            cones, ground, cap, floor)
     return out
 
 
@@ -224,9 +236,11 @@ _GRID = 17  # as gcs.clearance._GRID: points per refinement pass
 
 @_njit
 def segment_clearance_exact(ax: float, ay: float, az: float, bx: float, by: float,
-                            bz: float, spheres: FloatArray, cones: FloatArray, cap: float,
-                            tol: float) -> float:
+                            bz: float, spheres: FloatArray, cones: FloatArray,
+                            ground: float, cap: float, tol: float) -> float:
     """min(clearance of segment a -> b, cap), as :func:`gcs.clearance.segment_clearance`.
+
+    The ground (height ``ground``, -inf: none) counts exactly: min(z_a, z_b) - ground.
 
     Spheres in closed form; a cone's value is attained on the segment (never below the true
     minimum) and within ``tol`` of it: the closed-form lower bound (as :func:`segment_lb`)
@@ -236,7 +250,7 @@ def segment_clearance_exact(ax: float, ay: float, az: float, bx: float, by: floa
     dx, dy, dz = bx - ax, by - ay, bz - az
     dd = dx * dx + dy * dy + dz * dz
     inv_dd = 1.0 / max(dd, 1e-300)
-    out: float = cap
+    out: float = min(cap, min(az, bz) - ground)
     for i in range(spheres.shape[0]):
         v = _point_segment(ax, ay, az, dx, dy, dz, inv_dd, spheres[i, 0], spheres[i, 1],
                            spheres[i, 2]) - spheres[i, 3]
@@ -281,13 +295,14 @@ def segment_clearance_exact(ax: float, ay: float, az: float, bx: float, by: floa
 
 @_njit
 def segment_clearance_pairs(a: FloatArray, b: FloatArray, spheres: FloatArray,
-                            cones: FloatArray, cap: float, tol: float) -> FloatArray:
+                            cones: FloatArray, ground: float, cap: float,
+                            tol: float) -> FloatArray:
     """(M, 3), (M, 3) -> (M,): :func:`segment_clearance_exact` of every segment a_i -> b_i."""
     m = a.shape[0]
     out = np.empty(m)
     for i in range(m):
         out[i] = segment_clearance_exact(a[i, 0], a[i, 1], a[i, 2], b[i, 0], b[i, 1], b[i, 2],
-                                         spheres, cones, cap, tol)
+                                         spheres, cones, ground, cap, tol)
     return out
 
 
@@ -304,9 +319,10 @@ def _edge(prm: FloatArray, length: float, turn: float, clear: float) -> float:
 @_njit
 def _plan_clear(ax: float, ay: float, az: float, bx: float, by: float, bz: float,
                 spheres: FloatArray, cones: FloatArray, prm: FloatArray) -> float:
-    """Planning clearance: lower bound minus tol (values < r_safe: only known invalid)."""
+    """Planning clearance: lower bound minus tol, the ground included (values below the
+    required clearance r_safe + track_margin: only known invalid)."""
     tol = float(prm[_TOL])
-    return segment_lb(ax, ay, az, bx, by, bz, spheres, cones, prm[_CAP],
+    return segment_lb(ax, ay, az, bx, by, bz, spheres, cones, prm[_GROUND], prm[_CAP],
                       prm[_RSAFE] + tol) - tol
 
 
@@ -325,6 +341,7 @@ def extend_first(X: FloatArray, n: int, pos: FloatArray, dirv: FloatArray,
     length, turn at the node, clearance) of the segment node -> X_end.
     """
     min_seg, cos_max, r_safe = prm[_MIN_SEG], prm[_COS_MAX], prm[_RSAFE]
+    min_root = prm[_MIN_ROOT]
     w1, w2, lse, theta = prm[_W1], prm[_W2], prm[_LSE], prm[_THETA]
     length = np.empty(n)
     U = np.empty((n, 3))
@@ -345,8 +362,13 @@ def extend_first(X: FloatArray, n: int, pos: FloatArray, dirv: FloatArray,
             U[j, 0], U[j, 1], U[j, 2] = u0, u1, u2
             clear_all[j] = math.nan
             c_at = dirv[j, 0] * u0 + dirv[j, 1] * u1 + dirv[j, 2] * u2
-            # Step 5: turn at the candidate parent <= theta_max (root without direction: free)
-            if ln < min_seg or (has_dir[j] and not c_at >= cos_max):
+            # Step 5: turn at the candidate parent <= theta_max (root without direction: free);
+            # leg rule: >= 2 R_t tan(theta_max / 2) after a node with a direction (a fillet
+            # at both ends), >= R_t tan(theta_max / 2) from a root without one.
+            if has_dir[j]:
+                if ln < min_seg or not c_at >= cos_max:
+                    continue
+            elif ln < min_root:
                 continue
             turn = math.acos(min(c_at, 1.0)) if has_dir[j] else 0.0
             # Step 6 needs f_start-j + f_j-new; its threat term is >= 0, so a candidate that
@@ -385,11 +407,12 @@ def extend_first(X: FloatArray, n: int, pos: FloatArray, dirv: FloatArray,
 def _try_goal(k: int, pos: FloatArray, dirv: FloatArray, cost: FloatArray,
               spheres: FloatArray, cones: FloatArray, prm: FloatArray, goal: FloatArray,
               goal_out: FloatArray) -> None:
-    """Step 8: connect X_end to node k (turn at k <= theta_max, clearance >= r_safe)."""
+    """Step 8: connect X_end to node k (turn at k <= theta_max, clearance >= r_safe +
+    track_margin, last leg >= R_t tan(theta_max / 2))."""
     goal_out[0] = 0.0
     dx, dy, dz = goal[0] - pos[k, 0], goal[1] - pos[k, 1], goal[2] - pos[k, 2]
     ln = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if ln < prm[_MIN_SEG]:
+    if ln < prm[_MIN_GOAL]:
         return
     c_t = (dx * dirv[k, 0] + dy * dirv[k, 1] + dz * dirv[k, 2]) / ln
     if c_t < prm[_COS_MAX]:
@@ -412,7 +435,9 @@ def _rewire(k: int, length: FloatArray, U: FloatArray, clear_all: FloatArray,
             seg_len: FloatArray, seg_turn: FloatArray, seg_clear: FloatArray,
             spheres: FloatArray, cones: FloatArray, prm: FloatArray) -> None:
     """Step 7: re-parent nodes j < k through the new node k where that lowers their cost;
-    veto a j whose children (not rewired themselves) would break theta_max or get dearer."""
+    veto a j whose children (not rewired themselves) would break theta_max or get dearer.
+    The new edge k -> j obeys the interior leg rule (``min_leg_m``); j's edges to its
+    children keep their lengths, which obeyed it when they were made."""
     n = k
     if n < 2:
         return
@@ -653,13 +678,15 @@ def ellipsoid_filter(X: FloatArray, f1: FloatArray, f2: FloatArray, L: float) ->
 
 
 @_njit
-def point_clearance(points: FloatArray, spheres: FloatArray, cones: FloatArray) -> FloatArray:
-    """(N, 3) -> (N,) exact signed distance to the nearest obstacle surface (inf if none),
-    as :func:`gcs.clearance.point_clearance`."""
+def point_clearance(points: FloatArray, spheres: FloatArray, cones: FloatArray,
+                    ground: float) -> FloatArray:
+    """(N, 3) -> (N,) exact signed distance to the nearest obstacle surface, the ground at
+    height ``ground`` (-inf: none) included (inf if none), as
+    :func:`gcs.clearance.point_clearance`."""
     out = np.full(points.shape[0], math.inf)
     for q in range(points.shape[0]):
         x, y, z = points[q, 0], points[q, 1], points[q, 2]
-        v = math.inf
+        v = z - ground
         for i in range(spheres.shape[0]):
             v = min(v, math.sqrt((x - spheres[i, 0]) ** 2 + (y - spheres[i, 1]) ** 2
                                  + (z - spheres[i, 2]) ** 2) - spheres[i, 3])
@@ -729,12 +756,14 @@ def compile_all() -> None:
         return
     spheres = np.array([[500.0, 500.0, 300.0, 200.0]])
     cones = np.array([[1500.0, 1500.0, 300.0, 400.0, 1500.0, 1500.0, 87.5, 312.5]])
-    prm = np.array([1.0, 0.9, 0.43, 3000.0, 1 / 3, 1 / 3, 1 / 3, 100.0, 50.0, 0.05, 100.05])
+    prm = np.array([1.0, 0.9, 0.43, 3000.0, 1 / 3, 1 / 3, 1 / 3, 100.0, 50.0, 0.05, 100.05,
+                    1.0, 1.0, 0.0])
     a = np.array([[0.0, 0.0, 100.0]])
     b = np.array([[2000.0, 2000.0, 100.0]])
-    segment_clearance_lb_pairs(a, b, spheres, cones, math.inf, -math.inf)
-    segment_clearance_pairs(a, b, spheres, cones, math.inf, 0.01)
-    segment_lb(0.0, 0.0, 100.0, 2000.0, 2000.0, 100.0, spheres, cones, math.inf, -math.inf)
+    segment_clearance_lb_pairs(a, b, spheres, cones, 0.0, math.inf, -math.inf)
+    segment_clearance_pairs(a, b, spheres, cones, 0.0, math.inf, 0.01)
+    segment_lb(0.0, 0.0, 100.0, 2000.0, 2000.0, 100.0, spheres, cones, 0.0, math.inf,
+               -math.inf)
     cap = 4
     pos = np.zeros((cap, 3))
     dirv = np.zeros((cap, 3))
@@ -754,7 +783,7 @@ def compile_all() -> None:
     steer_proposals(out, pos, 2, hi, 300.0, 0.5, lo, hi)
     ellipsoid_filter(out, lo, hi, 5000.0)
     ellipsoid_samples(np.ones((2, 3)), np.full(2, 0.5), lo, hi, 5000.0, lo, hi)
-    clear = point_clearance(out, spheres, cones)
+    clear = point_clearance(out, spheres, cones, 0.0)
     idx = np.zeros(2, dtype=np.intp)
     valid_midpoints(spheres[:, :3].copy(), spheres[:, 3].copy(), idx, idx, out, clear, lo, 6,
                     50.0, lo, hi, lo, hi, math.inf)

@@ -80,6 +80,25 @@ class PlannerParams:
     """Accuracy of segment-to-cone distances; clearances are certified as value - tol, m."""
     min_segment_m: float = 1.0
     """Shortest segment accepted, m (degenerate directions are rejected)."""
+    turn_radius_m: float = 0.0
+    """Turn radius R_t of the leader's flown track, m (cruise speed / turn rate). The flown
+    track is the polyline with a circular fillet of radius R_t at every vertex; a fillet at
+    a vertex turning theta takes the tangent length t = R_t tan(theta / 2) of both legs.
+    Flyability rule (enforced by the tree on every edge it connects or rewires): interior
+    legs >= 2 R_t tan(theta_max / 2), the first leg of a plan without a velocity and the
+    last leg (into the goal) >= R_t tan(theta_max / 2), so fillets never overlap. 0: no
+    vehicle (the paper's planning benchmark)."""
+    track_margin_m: float = 0.0
+    """Margin e_max for the guidance's distance between the flown track and the polyline
+    (corner cutting R_t (1 / cos(theta / 2) - 1), cross-track error, transients), m. The
+    tree and the validator require leader clearance >= r_safe + track_margin_m (ground
+    included), and the safety radius of segment i is R_i = clip(d_i - track_margin_m,
+    r_safe, R'_safe), the clearance the flown track keeps. 0: the paper's benchmark."""
+    lead_in_latency_s: float = 0.0
+    """Time from the leader state a plan starts from until the guidance flies the new plan,
+    s. A plan from a state (:func:`gcs.planning.plan_from_state`, :func:`replan`) starts
+    with a straight lead-in along the velocity of length R_t tan(theta_max / 2) +
+    |v| lead_in_latency_s; the tree is rooted at its end with the velocity direction."""
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -90,6 +109,11 @@ class PlannerParams:
         for name in ("r_safe_m", "r_safe_max_m", "d0_m", "r_m", "L0_m", "step_m",
                      "time_budget_s", "clearance_tol_m", "min_segment_m"):
             positive(name)
+        for name in ("turn_radius_m", "track_margin_m", "lead_in_latency_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    and v >= 0):
+                raise ValueError(f"PlannerParams.{name}={v!r} must be finite and >= 0")
         if self.r_safe_max_m < self.r_safe_m:
             raise ValueError(f"PlannerParams.r_safe_max_m={self.r_safe_max_m} must be >= "
                              f"r_safe_m={self.r_safe_m}")
@@ -125,6 +149,32 @@ class PlannerParams:
     def theta_max_rad(self) -> float:
         """theta_max in radians."""
         return math.radians(self.theta_max_deg)
+
+    @property
+    def required_clearance_m(self) -> float:
+        """Leader clearance a plan must keep from every obstacle surface and the ground:
+        r_safe + track_margin_m, m."""
+        return self.r_safe_m + self.track_margin_m
+
+    def tangent_m(self, theta_rad: float) -> float:
+        """Tangent length R_t tan(theta / 2) of a fillet turning ``theta_rad``, m."""
+        return self.turn_radius_m * math.tan(0.5 * theta_rad)
+
+    @property
+    def min_interior_leg_m(self) -> float:
+        """Shortest interior leg: max(min_segment_m, 2 R_t tan(theta_max / 2)), m."""
+        return max(self.min_segment_m, 2.0 * self.tangent_m(self.theta_max_rad))
+
+    @property
+    def min_end_leg_m(self) -> float:
+        """Shortest last leg (into the goal) and first leg of a plan without a velocity:
+        max(min_segment_m, R_t tan(theta_max / 2)), m (one fillet only)."""
+        return max(self.min_segment_m, self.tangent_m(self.theta_max_rad))
+
+    def lead_in_m(self, speed_mps: float) -> float:
+        """Lead-in length for a leader at ``speed_mps``: R_t tan(theta_max / 2) +
+        speed * lead_in_latency_s, m (0: no lead-in)."""
+        return self.tangent_m(self.theta_max_rad) + speed_mps * self.lead_in_latency_s
 
     def to_dict(self) -> dict[str, object]:
         """Every parameter, named as in the ``swarmlink.plan/1`` ``params`` object."""

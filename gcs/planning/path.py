@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.clearance import segment_clearance
+from gcs.clearance import ObstacleSet, segment_clearance
 from gcs.planning import kernels
 from gcs.planning.params import PlannerParams
 from gcs.planning.problem import Problem
+from gcs.scene import Scene
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["PathReport", "edge_cost", "evaluate_path", "turn_angles"]
+__all__ = ["PathReport", "edge_cost", "evaluate_path", "leg_shortfalls", "path_clearances",
+           "safety_radii", "turn_angles"]
 
 
 def edge_cost(length_m: FloatArray, turn_rad: FloatArray, clearance_m: FloatArray,
@@ -44,6 +46,62 @@ def turn_angles(path: FloatArray, initial_direction: FloatArray | None) -> Float
     return out
 
 
+def leg_shortfalls(path: FloatArray, initial_direction: FloatArray | None,
+                   params: PlannerParams) -> FloatArray:
+    """(N-1,) how much each leg is shorter than its two fillets need, m (<= 0: flyable).
+
+    Per-vertex leg rule: l_i >= R_t (tan(theta_i / 2) + tan(theta_{i+1} / 2)), where
+    theta_i is the turn at the leg's first vertex (against ``initial_direction`` for the
+    first leg; 0 without one) and theta_{i+1} the turn at its last vertex (0 at the goal).
+    The tree's uniform rule (interior legs >= 2 R_t tan(theta_max / 2), end legs >= R_t
+    tan(theta_max / 2)) implies it. With R_t = 0 it is minus the lengths.
+    """
+    p = np.asarray(path, dtype=np.float64)
+    lengths = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    turns = turn_angles(p, initial_direction)
+    t = params.turn_radius_m * np.tan(0.5 * turns)  # tangent length at each leg's start
+    need = t + np.append(t[1:], 0.0)
+    out: FloatArray = need - lengths
+    return out
+
+
+def path_clearances(path: FloatArray, obstacles: ObstacleSet, params: PlannerParams, *,
+                    reference: bool = False) -> FloatArray:
+    """(N-1,) exact clearance d_i of each segment of ``path`` to ``obstacles`` (the ground
+    included), certified (value - clearance_tol_m, never above the truth), capped at
+    max(R'_safe + track_margin, d0), m: what the validator, cost (5) and the safety radii
+    use. ``reference=True``: the numpy :func:`gcs.clearance.segment_clearance`, else the
+    kernel :func:`gcs.planning.kernels.segment_clearance_pairs`."""
+    p = np.asarray(path, dtype=np.float64)
+    tol = params.clearance_tol_m
+    top = max(params.r_safe_max_m + params.track_margin_m, params.d0_m)
+    if reference:
+        clear = segment_clearance(p[:-1], p[1:], obstacles, cap_m=top + tol, tol_m=tol) - tol
+    else:
+        spheres, cones = obstacles.packed
+        clear = kernels.segment_clearance_pairs(np.ascontiguousarray(p[:-1]),
+                                                np.ascontiguousarray(p[1:]), spheres, cones,
+                                                obstacles.ground, top + tol, tol) - tol
+    out: FloatArray = np.minimum(clear, top)
+    return out
+
+
+def safety_radii(path: FloatArray, obstacles: ObstacleSet | Scene,
+                 params: PlannerParams) -> FloatArray:
+    """(N-1,) safety radius sequence R of ``path`` against ``obstacles`` (or a scene's),
+    e.g. after an obstacle moved: R_i = clip(d_i - track_margin_m, r_safe, R'_safe) with
+    d_i the exact segment clearance (ground included), the clearance the flown track keeps
+    (the guidance stays within track_margin of the polyline). A segment whose d_i is below
+    r_safe + track_margin reads r_safe here: check it with :func:`gcs.planning.blocked`."""
+    obs = obstacles.obstacles if isinstance(obstacles, Scene) else obstacles
+    p = np.asarray(path, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 2 or not np.all(np.isfinite(p)):
+        raise ValueError("path must be a finite (N >= 2, 3) array")
+    d = path_clearances(p, obs, params)
+    out: FloatArray = np.clip(d - params.track_margin_m, params.r_safe_m, params.r_safe_max_m)
+    return out
+
+
 @dataclass(frozen=True, kw_only=True)
 class PathReport:
     """Metrics of a path and whether it is valid by SPEC §5."""
@@ -61,9 +119,12 @@ class PathReport:
     turns_rad: FloatArray
     """(N-1,) turn per segment."""
     clearances_m: FloatArray
-    """(N-1,) clearance per segment, capped at R'_safe (certified: value - tol)."""
+    """(N-1,) clearance per segment d_i, ground included, capped at
+    max(R'_safe + track_margin, d0) (certified: value - tol)."""
     safety_radii_m: FloatArray
-    """(N-1,) safety radius sequence R: clearance clipped to [r_safe, R'_safe]."""
+    """(N-1,) safety radius sequence R: clip(d_i - track_margin, r_safe, R'_safe)."""
+    leg_shortfall_m: FloatArray = field(default_factory=lambda: np.zeros(0))
+    """(N-1,) see :func:`leg_shortfalls` (<= 0 everywhere on a valid path)."""
 
 
 def _close(a: FloatArray, b: FloatArray) -> bool:
@@ -76,7 +137,11 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
                   reference: bool = False) -> PathReport:
     """Check ``path`` (N, 3) against SPEC §5 and compute its metrics.
 
-    Segment clearances are exact (within ``clearance_tol_m``, never above the true value):
+    Checks: end points, box, segment length, turns <= theta_max (the first against the
+    problem's initial direction), clearance >= r_safe + track_margin from every obstacle
+    and the ground, and (with a turn radius) the per-vertex leg rule of
+    :func:`leg_shortfalls`. Segment clearances are exact (within ``clearance_tol_m``,
+    never above the true value):
     :func:`gcs.planning.kernels.segment_clearance_pairs`, or with ``reference=True`` the
     numpy :func:`gcs.clearance.segment_clearance` it is tested against. Either is
     independent of the lower bound the tree uses.
@@ -108,24 +173,24 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
     if sharp.size:
         problems.append(f"segments {sharp.tolist()} turn more than {params.theta_max_deg} deg: "
                         f"{np.degrees(turns[sharp]).round(2).tolist()}")
-    tol = params.clearance_tol_m
-    cap = params.r_safe_max_m + tol
-    if reference:
-        clear = segment_clearance(p[:-1], p[1:], problem.obstacles, cap_m=cap, tol_m=tol) - tol
-    else:
-        spheres, cones = problem.obstacles.packed
-        clear = kernels.segment_clearance_pairs(np.ascontiguousarray(p[:-1]),
-                                                np.ascontiguousarray(p[1:]), spheres, cones,
-                                                cap, tol) - tol
-    clear = np.minimum(clear, params.r_safe_max_m)
-    close = np.nonzero(clear < params.r_safe_m)[0]
+    short_legs = leg_shortfalls(p, problem.initial_direction, params)
+    unflyable = np.nonzero(short_legs > 1e-6)[0]
+    if params.turn_radius_m > 0 and unflyable.size:
+        problems.append(f"legs {unflyable.tolist()} are shorter than their fillets need "
+                        f"(R_t {params.turn_radius_m} m) by "
+                        f"{np.round(short_legs[unflyable], 2).tolist()} m")
+    clear = path_clearances(p, problem.obstacles, params, reference=reference)
+    need = params.required_clearance_m
+    close = np.nonzero(clear < need)[0]
     if close.size:
         problems.append(f"segments {close.tolist()} come within "
-                        f"{np.round(clear[close], 2).tolist()} m of an obstacle "
-                        f"(< r_safe {params.r_safe_m} m)")
+                        f"{np.round(clear[close], 2).tolist()} m of an obstacle or the ground "
+                        f"(< r_safe + margin {need} m)")
     cost = float(edge_cost(lengths, turns, clear, problem.straight_length, params).sum())
     counted = turns if problem.initial_direction is not None else turns[1:]
     mean_turn = float(np.degrees(counted.mean())) if counted.size else 0.0
     return PathReport(valid=not problems, problems=tuple(problems), length_m=float(lengths.sum()),
                       cost=cost, mean_turn_deg=mean_turn, turns_rad=turns, clearances_m=clear,
-                      safety_radii_m=np.clip(clear, params.r_safe_m, params.r_safe_max_m))
+                      safety_radii_m=np.clip(clear - params.track_margin_m, params.r_safe_m,
+                                             params.r_safe_max_m),
+                      leg_shortfall_m=short_legs)

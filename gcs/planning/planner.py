@@ -77,6 +77,10 @@ class PlanStatus(StrEnum):
     """No path within the round's wall-time budget."""
     INVALID_OUTPUT = "invalid_output"
     """A path was built but failed the final SPEC §5 check (a bug guard; never returned)."""
+    LEAD_IN_BLOCKED = "lead_in_blocked"
+    """A plan from a state: the straight lead-in along the velocity leaves the box or comes
+    closer than r_safe + track_margin to an obstacle or the ground (no flyable plan starts
+    there; the caller's fallback applies)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,17 +212,25 @@ def plan(problem: Problem, params: PlannerParams, *, algorithm: Algorithm | str,
     """One planning round (k iterations) of ``algorithm``.
 
     Raises a :class:`gcs.planning.errors.PlanningInputError` for an unplannable request
-    (NaN, outside the box, start or goal within r_safe of an obstacle). Otherwise returns a
-    :class:`PlanResult`; ``status`` is OK only with a path that passed the SPEC §5 check.
+    (NaN, outside the box, start or goal within r_safe + track_margin of an obstacle or
+    the ground). Otherwise returns a :class:`PlanResult`; ``status`` is OK only with a path
+    that passed the SPEC §5 check (and the leg rule, with a turn radius).
     ``clock`` (e.g. ``time.perf_counter``) enables wall-time accounting and the time budget.
+
+    ``time_s`` is everything the caller waits for, from entry to return: the problem
+    check, loading the numba kernels (~0 once :func:`gcs.planning.warm_up` ran at process
+    start; a cold first call compiles for seconds), the sampler and tree set-up, the k
+    iterations and the final checks. The time budget starts after the kernels are loaded,
+    so a process that skipped the warm-up is slow but does not time out for it.
     """
+    t_start = clock() if clock is not None else 0.0
     alg = Algorithm(algorithm)
-    problem.check(params.r_safe_m)
-    kernels.compile_all()  # first call in a process: JIT load/compile, before the clock
+    problem.check(params.required_clearance_m)
+    kernels.compile_all()  # no-op once loaded (warm_up at process start)
+    t_loaded = clock() if clock is not None else 0.0
     sampler = make_sampler(alg, params)
     tree = Tree(problem, params)
-    t_start = clock() if clock is not None else 0.0
-    deadline = t_start + params.time_budget_s
+    deadline = t_loaded + params.time_budget_s
     l_se = problem.straight_length
     L = params.ellipse_factor * l_se  # step 2, round 1
     best: _Found | None = None

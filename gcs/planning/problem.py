@@ -76,7 +76,9 @@ class Problem:
         return bool(np.all(p >= self.bounds_min) and np.all(p <= self.bounds_max))
 
     def check(self, r_safe_m: float) -> None:
-        """Raise a :class:`PlanningInputError` subclass if this problem cannot be planned."""
+        """Raise a :class:`PlanningInputError` subclass if this problem cannot be planned:
+        start or goal outside the box, or closer than ``r_safe_m`` (the planner passes
+        r_safe + track_margin) to an obstacle surface or the ground."""
         for name in ("start", "goal"):
             p = getattr(self, name)
             if not self.inside(p):
@@ -86,13 +88,15 @@ class Problem:
         c_start = float(point_clearance(self.start, self.obstacles)[0])
         if c_start < r_safe_m:
             raise StartBlockedError(
-                f"start {self.start.tolist()} is {c_start:.1f} m from an obstacle surface "
-                f"(< r_safe {r_safe_m} m)", clearance_m=c_start, r_safe_m=r_safe_m)
+                f"start {self.start.tolist()} is {c_start:.1f} m from an obstacle surface or "
+                f"the ground (< required clearance {r_safe_m} m)", clearance_m=c_start,
+                r_safe_m=r_safe_m)
         c_goal = float(point_clearance(self.goal, self.obstacles)[0])
         if c_goal < r_safe_m:
             raise GoalBlockedError(
-                f"goal {self.goal.tolist()} is {c_goal:.1f} m from an obstacle surface "
-                f"(< r_safe {r_safe_m} m)", clearance_m=c_goal, r_safe_m=r_safe_m)
+                f"goal {self.goal.tolist()} is {c_goal:.1f} m from an obstacle surface or "
+                f"the ground (< required clearance {r_safe_m} m)", clearance_m=c_goal,
+                r_safe_m=r_safe_m)
         if self.straight_length < 1e-6 or not math.isfinite(self.straight_length):
             raise PlanningInputError("start and goal coincide", field="goal")
 

@@ -253,7 +253,7 @@ def midpoint_table(problem: Problem) -> MidpointTable:
     along = r1 + (dist - r1 - r2) / 2.0
     pts = c1 + v * (along / dist)[:, None]
     spheres, cones = o.packed
-    clear = kernels.point_clearance(pts, spheres, cones)  # = gcs.clearance.point_clearance
+    clear = kernels.point_clearance(pts, spheres, cones, o.ground)  # = clearance.point_clearance
     return MidpointTable(first=i, second=j, points=pts, clear=clear, centers=centers,
                          radii=radii)
 
@@ -262,15 +262,15 @@ def valid_midpoints(problem: Problem, center: FloatArray, params: PlannerParams,
                     ellipsoid: Ellipsoid | None, *, n_near: int = 6,
                     table: MidpointTable | None = None) -> FloatArray:
     """The gap midpoints between pairs of the ``n_near`` obstacles nearest to ``center`` that
-    have clearance >= r_safe and lie in the box and in ``ellipsoid``: what heuristic
-    sampling may propose. (K, 3)."""
+    have clearance >= r_safe + track_margin (the ground included) and lie in the box and in
+    ``ellipsoid``: what heuristic sampling may propose. (K, 3)."""
     t = table if table is not None else midpoint_table(problem)
     if t.points.shape[0] == 0:
         return np.zeros((0, 3))
     surf = np.linalg.norm(t.centers - center, axis=1) - t.radii
     near = np.zeros(surf.shape[0], dtype=bool)
     near[np.argsort(surf)[: max(2, n_near)]] = True
-    ok = near[t.first] & near[t.second] & (t.clear >= params.r_safe_m)
+    ok = near[t.first] & near[t.second] & (t.clear >= params.required_clearance_m)
     pts = t.points[ok]
     keep = np.all((pts >= problem.bounds_min) & (pts <= problem.bounds_max), axis=1)
     if ellipsoid is not None:
@@ -285,9 +285,10 @@ def valid_midpoints(problem: Problem, center: FloatArray, params: PlannerParams,
 class MidpointSampler:
     """Heuristic sampling: a random valid gap midpoint near X_center (algorithm 1 step 4).
 
-    Only midpoints with clearance >= r_safe, inside the box and inside the current ellipsoid
-    are proposed (:func:`valid_midpoints`); NaN rows if there is none. The table of all
-    pairwise midpoints is built once per tree (the obstacles do not move during a plan).
+    Only midpoints with clearance >= r_safe + track_margin, inside the box and inside the
+    current ellipsoid are proposed (:func:`valid_midpoints`); NaN rows if there is none.
+    The table of all pairwise midpoints is built once per tree (the obstacles do not move
+    during a plan).
     """
 
     params: PlannerParams
@@ -308,8 +309,8 @@ class MidpointSampler:
             # valid_midpoints (the numpy reference) in one kernel call
             valid = kernels.valid_midpoints(t.centers, t.radii, t.first, t.second, t.points,
                                             t.clear, center, self.n_near,
-                                            self.params.r_safe_m, tree.box_min, tree.box_max,
-                                            f1, f2, L)
+                                            self.params.required_clearance_m, tree.box_min,
+                                            tree.box_max, f1, f2, L)
             state.midpoints = (tree.version, valid)
         if valid.shape[0] == 0:
             return np.full((count, 3), np.nan)

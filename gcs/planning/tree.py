@@ -4,14 +4,22 @@ turn and clearance constraints, least-cost parent (eq. 5), rewiring, goal connec
 Algorithm 1 steps implemented here:
 
 - step 5: connect X_new to every tree node; a node is a candidate when the turn at the
-  node, between its incoming segment and the new segment, is <= theta_max and the new
-  segment keeps >= r_safe from every obstacle;
+  node, between its incoming segment and the new segment, is <= theta_max, the new
+  segment keeps >= r_safe + track_margin from every obstacle and the ground, and it obeys
+  the leg rule (>= 2 R_t tan(theta_max / 2) from a node with a direction, >= R_t
+  tan(theta_max / 2) from a root without one; see :class:`PlannerParams.turn_radius_m`);
 - step 6: the parent is the candidate of least f_start-i + f_i-new (cost (5));
 - step 7: rewiring / parent reselection: a node whose cost drops when reached through X_new
   is re-parented, provided the turn at X_new and at the node (towards each of its children)
-  stays <= theta_max and none of its children gets more expensive; costs are then
-  propagated down the tree;
-- step 8: try to connect X_end to X_new (turn at X_new, clearance).
+  stays <= theta_max, the new edge obeys the interior leg rule and none of its children
+  gets more expensive; costs are then propagated down the tree;
+- step 8: try to connect X_end to X_new (turn at X_new, clearance, last leg >= R_t
+  tan(theta_max / 2)).
+
+So every edge of every tree, hence of every returned path, obeys the leg rule: interior
+legs >= 2 R_t tan(theta_max / 2) and the end legs >= R_t tan(theta_max / 2), which implies
+the per-vertex rule l_i >= R_t (tan(theta_i / 2) + tan(theta_{i+1} / 2)) that
+:func:`gcs.planning.path.evaluate_path` checks.
 
 Steps 5-7 run in one numba kernel per batch (:func:`gcs.planning.kernels.extend_first`);
 ``Tree(..., reference=True)`` runs the vectorised numpy implementation instead, the
@@ -51,7 +59,7 @@ class Tree:
     ``seg_len``, ``seg_turn``, ``seg_clear``: the incoming segment's length, turn at the
     parent and clearance (the certified lower bound of
     :func:`gcs.clearance.segment_clearance_lb` minus ``clearance_tol_m``, capped near d0:
-    the threat term of (5) needs no more).
+    the threat term of (5) needs no more; the ground is included).
 
     ``reference=True`` selects the numpy implementation of steps 5-7 (slower; the tests'
     reference for the numba kernels).
@@ -74,12 +82,16 @@ class Tree:
         self.l_se = problem.straight_length
         self.theta_max = params.theta_max_rad
         self.cos_max = math.cos(self.theta_max) - 1e-12
-        self.cap_m = max(params.d0_m, params.r_safe_m) + params.clearance_tol_m
+        self.r_req = params.required_clearance_m
+        """Clearance every edge needs: r_safe + track_margin (ground included), m."""
+        self.cap_m = max(params.d0_m, self.r_req) + params.clearance_tol_m
         gx, gy, gz = problem.goal.tolist()
         self.goal_xyz = (float(gx), float(gy), float(gz))
         self.reference = reference
         self._spheres, self._cones = problem.obstacles.packed
-        self._prm = kernels.pack_params(params, self.l_se, self.cos_max, self.cap_m)
+        self._ground = problem.obstacles.ground
+        self._prm = kernels.pack_params(params, self.l_se, self.cos_max, self.cap_m,
+                                        self._ground)
         # Writable contiguous copies for the kernels (numba compiles read-only arrays as a
         # separate type).
         self._goal_out = np.zeros(5)  # kernel's step 8 for node _goal_node (see extend_first)
@@ -169,8 +181,11 @@ class Tree:
         length = np.sqrt(np.einsum("bij,bij->bi", D, D))
         U = D / np.maximum(length, 1e-300)[:, :, None]
         cos_at = np.einsum("ij,bij->bi", self.dirv[:n], U)
-        # Step 5: turn at the candidate parent <= theta_max (a root without direction: free).
-        ok = (length >= p.min_segment_m) & ((cos_at >= self.cos_max) | ~self.has_dir[None, :n])
+        # Step 5: turn at the candidate parent <= theta_max (a root without direction: free),
+        # leg rule (interior after a node with a direction, end leg from a bare root).
+        min_len = np.where(self.has_dir[:n], p.min_interior_leg_m, p.min_end_leg_m)
+        ok = (length >= min_len[None, :]) & ((cos_at >= self.cos_max)
+                                              | ~self.has_dir[None, :n])
         bi, ji = np.nonzero(ok)
         if bi.size == 0:
             return None
@@ -183,7 +198,7 @@ class Tree:
                                            np.vstack([Xv[bi], Xv]))
         clear = both_clear[: bi.size]
         self._goal_clear = both_clear[bi.size:]
-        good = clear >= p.r_safe_m
+        good = clear >= self.r_req
         if not good.any():
             return None
         b = int(bi[np.argmax(good)])  # first proposal with a valid parent
@@ -232,7 +247,7 @@ class Tree:
         cos_k = -(U[:n] @ dk)
         turn_k = np.arccos(np.clip(cos_k, -1.0, 1.0))
         base = self.cost[k] + p.w1 * length[:n] / self.l_se + p.w2 * turn_k / self.theta_max
-        cand = (cos_k >= self.cos_max) & (length[:n] >= p.min_segment_m) & (
+        cand = (cos_k >= self.cos_max) & (length[:n] >= p.min_interior_leg_m) & (
             base < self.cost[:n] - _EPS)
         cand[0] = False
         cand[self.parent[k]] = False
@@ -244,7 +259,7 @@ class Tree:
             clear_all[missing] = self._clearance(self.pos[k], self.pos[missing])
         cj = clear_all[j]
         new_cost = base[j] + p.w3 * np.maximum(1.0 - cj / p.d0_m, 0.0)
-        keep = (cj >= p.r_safe_m) & (new_cost < self.cost[j] - _EPS)
+        keep = (cj >= self.r_req) & (new_cost < self.cost[j] - _EPS)
         j, new_cost, cj = j[keep], new_cost[keep], cj[keep]
         if j.size == 0:
             return
@@ -310,7 +325,7 @@ class Tree:
         x = self.pos[k]
         dx, dy, dz = float(g[0] - x[0]), float(g[1] - x[1]), float(g[2] - x[2])
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if length < p.min_segment_m:
+        if length < p.min_end_leg_m:
             return None
         d = self.dirv[k]
         cos_t = (dx * float(d[0]) + dy * float(d[1]) + dz * float(d[2])) / length
@@ -320,13 +335,13 @@ class Tree:
         if not self.reference:
             gx, gy, gz = self.goal_xyz
             clear = kernels.segment_lb(gx, gy, gz, float(x[0]), float(x[1]), float(x[2]),
-                                       self._spheres, self._cones, self.cap_m,
-                                       -math.inf) - p.clearance_tol_m
+                                       self._spheres, self._cones, self._ground,
+                                       self.cap_m, -math.inf) - p.clearance_tol_m
         elif self._goal_clear_k[0] == k:
             clear = self._goal_clear_k[1]  # computed with the batch in extend_first
         else:
             clear = float(self._clearance(g, x[None, :])[0])
-        if clear < p.r_safe_m:
+        if clear < self.r_req:
             return None
         edge = (p.w1 * length / self.l_se + p.w2 * turn / self.theta_max
                 + p.w3 * max(1.0 - clear / p.d0_m, 0.0))  # eq. (5)
