@@ -1,9 +1,11 @@
 """``swarm-gcs``: the ground station's command line.
 
-- ``swarm-gcs formation --out DIR [--mode paper|distributed|both] [--seed N]``
+- ``swarm-gcs formation --out DIR [--mode paper|distributed|both] [--seed N]
+  [--env simple|general|complex [--algorithm ALG] [--dynamic]]``
 - ``swarm-gcs plan --env ENV --seed N --algorithm ALG [--json FILE|-] [--plot FILE.png]``
 - ``swarm-gcs bench control [--sizes ...] [--json FILE]``
 - ``swarm-gcs bench plan [--trials N] [--envs ...] [--algorithms ...] [--json FILE] [--plots DIR]``
+- ``swarm-gcs bench flight [--envs ...] [--seeds N] [--modes ...] [--dynamic] [--json FILE]``
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 from collections.abc import Sequence
 
 from agent.cliargs import run
-from gcs import formation_run, plan_cli
+from gcs import bench_flight, formation_run, plan_cli
 
 
 def _bench_control(args: argparse.Namespace) -> int:
@@ -34,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan_cli.register_plan(sub)
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
     plan_cli.register_bench_plan(bench)
+    bench_flight.register_bench_flight(bench)
     p = bench.add_parser("control", help="control law + conversion and dynamics step cost")
     add_bench_arguments(p)
     p.set_defaults(func=_bench_control)

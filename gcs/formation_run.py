@@ -1,4 +1,10 @@
-"""``swarm-gcs formation``: fly the paper's swarm offline and write JSON, CSV and plots."""
+"""``swarm-gcs formation``: fly the paper's swarm offline and write JSON, CSV and plots.
+
+Without ``--env`` the leader flies the scripted path (:func:`gcs.offline.scripted_path`)
+and ``formation.json`` is written; with ``--env`` the mission is planned through the
+seeded scene and flown (:mod:`gcs.mission_flight`), and the mission record
+(:mod:`gcs.record`) with fig. 14-21 is written, per mode in ``DIR/MODE/`` for
+``--mode both``."""
 
 from __future__ import annotations
 
@@ -13,7 +19,11 @@ from typing import Any
 import numpy as np
 
 from agent.cliargs import non_negative_int
+from gcs.mission_flight import MissionConfig, MissionLog
 from gcs.offline import FlightLog, OfflineScenario, fly, metrics, perturbed_initial
+from gcs.plan_cli import ALGORITHMS, ENVS
+from gcs.planning import PlanningInputError
+from gcs.scene import Scene, SceneError, make_scene
 from sim_vehicle import dynamics
 
 SCHEMA = "swarmlink.formation/1"
@@ -140,8 +150,82 @@ def _fmt(value: object, spec: str) -> str:
     return "n/a" if value is None else format(value, spec)
 
 
+def mission_config(*, algorithm: str, dynamic: bool) -> MissionConfig:
+    """The offline mission's configuration (table 1 exactly; planner from the airframe)."""
+    return MissionConfig(algorithm=algorithm, dynamic=dynamic)
+
+
+def fly_missions(env: str, seed: int, modes: list[str], cfg: MissionConfig,
+                 ) -> tuple[Scene, list[MissionLog]]:
+    """Plan and fly one seeded scene in each mode; a static mission plans once for both."""
+    from gcs.mission_flight import fly_mission, mission_planner_params
+    from gcs.planning import replan
+
+    scene = make_scene(env, seed)
+    initial = None
+    if not cfg.dynamic:  # both modes fly the same first plan
+        sc = cfg.vehicles
+        v0 = dynamics.velocity(sc.initial[:1])[0]
+        initial = replan(scene, position=sc.initial[0, :3], velocity=v0,
+                         params=cfg.planner or mission_planner_params(sc),
+                         rng=np.random.default_rng([seed, 2]), clock=time.perf_counter,
+                         algorithm=cfg.algorithm)
+    logs = [fly_mission(scene, cfg, mode, seed=seed, clock=time.perf_counter, initial=initial)
+            for mode in modes]
+    return scene, logs
+
+
+def write_mission(out: Path, log: MissionLog, cfg: MissionConfig, *, env: str, seed: int,
+                  plots: bool = True) -> dict[str, Any]:
+    """The mission record (gcs.record) and fig. 14-21 of one flight into ``out``."""
+    from gcs.mission_flight import mission_report
+    from gcs.record import FILES, Trajectory, write_record
+
+    report = mission_report(log, cfg, env=env, seed=seed)
+    f = log.flight
+    plot_files: list[Path] = []
+    if plots:
+        from gcs.mission_plots import plot_mission
+
+        plot_files = plot_mission(log, cfg, out)
+    report["files"] = [*FILES, *(p.name for p in plot_files)]
+    write_record(out, report=report, scene=log.scene0, events=log.events, plans=log.plans,
+                 trajectory=Trajectory(f.t, f.x, f.vc, f.spacing_error))
+    return report
+
+
+def mission_command(args: argparse.Namespace, modes: list[str]) -> int:
+    out = Path(args.out)
+    cfg = mission_config(algorithm=args.algorithm, dynamic=args.dynamic)
+    print(f"planning and flying {args.env} seed {args.seed} ({', '.join(modes)}) ...",
+          file=sys.stderr, flush=True)
+    try:
+        _, logs = fly_missions(args.env, args.seed, modes, cfg)
+    except (SceneError, PlanningInputError) as exc:
+        print(f"swarm-gcs formation: {exc}", file=sys.stderr)
+        return 2
+    ok = True
+    for log in logs:
+        target = out / log.mode if len(modes) > 1 else out
+        r = write_mission(target, log, cfg, env=args.env, seed=args.seed)
+        ok = ok and bool(r["success"])
+        c = r["min_obstacle_clearance_m"]
+        print(f"{log.mode:>11}: success {r['success']}, flight {r['flight_time_s']:.1f} s, "
+              f"plans {len(r['replans'])}, clearance leader {c['leader']:.1f} m / followers "
+              f"{c['followers']:.1f} m, min separation {r['min_separation_m']:.1f} m, spacing "
+              f"error RMS {_fmt(r['spacing_error_rms_m'], '.2f')} m"
+              + "".join(f"\n    {why}" for why in r["failures"]))
+        print(f"wrote {target / 'report.json'} and the record beside it")
+    return 0 if ok else 1
+
+
 def command(args: argparse.Namespace) -> int:
     modes = ["paper", "distributed"] if args.mode == "both" else [args.mode]
+    if args.env is not None:
+        return mission_command(args, modes)
+    if args.dynamic or args.algorithm != "improved":
+        print("swarm-gcs formation: --dynamic and --algorithm need --env", file=sys.stderr)
+        return 2
     out = Path(args.out)
     report = run(out, modes, args.seed)
     for mode, m in report["modes"].items():
@@ -164,6 +248,17 @@ def register(sub: Any) -> None:
         "--seed",
         type=non_negative_int,
         default=0,
-        help="0: the paper's table 1 states; other: seeded perturbation of the followers",
+        help="with --env: the scene's seed; without: 0 = the paper's table 1 states, "
+        "other = seeded perturbation of the followers",
+    )
+    p.add_argument(
+        "--env",
+        choices=ENVS,
+        default=None,
+        help="plan through this seeded scene and fly the mission (default: the scripted path)",
+    )
+    p.add_argument("--algorithm", choices=ALGORITHMS, default="improved", help="with --env")
+    p.add_argument(
+        "--dynamic", action="store_true", help="with --env: obstacles change in flight (SPEC §5)"
     )
     p.set_defaults(func=command)

@@ -233,7 +233,7 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
         vc = np.vstack((vc_lead[None, :], cmd.vc))
         # Record.
         rel = r_f - x[0, :3]
-        R = _leader_frame(x[0])
+        R = leader_frame(x[0])
         rec_t.append(t)
         rec_x.append(x.copy())
         rec_vc.append(vc)
@@ -267,7 +267,8 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
     )
 
 
-def _leader_frame(x0: FloatArray) -> FloatArray:
+def leader_frame(x0: FloatArray) -> FloatArray:
+    """The leader's frame O_r -> G (3, 3) from its state [x, y, z, v_g, gamma, chi]."""
     z = np.zeros(1)
     angles = AngleJet(np.array([x0[4]]), z, z, np.array([x0[5]]), z, z)
     R: FloatArray = frame_jet(angles).R[0]

@@ -65,6 +65,69 @@ def test_formation_rejects_a_bad_mode_or_seed(tmp_path: Path) -> None:
     assert not (tmp_path / "x").exists()
 
 
+def test_mission_formation_rejects_a_bad_env_seed_or_option(tmp_path: Path) -> None:
+    for bad, says in (
+        (["--env", "moon"], "invalid choice"),
+        (["--env", "simple", "--seed", "-3"], "must be >= 0"),
+        (["--env", "simple", "--seed", "x"], "invalid"),
+        (["--env", "simple", "--algorithm", "astar"], "invalid choice"),
+        (["--dynamic"], "need --env"),  # the scripted flight has no scene to change
+    ):
+        out = tmp_path / "x"
+        res = run("gcs", "formation", "--out", str(out), *bad)
+        assert res.returncode == 2, (bad, res.stderr)
+        assert says in res.stderr, (bad, res.stderr)
+        assert not out.exists()
+
+
+def test_mission_formation_writes_the_record(tmp_path: Path) -> None:
+    out = tmp_path / "mission"
+    res = run("gcs", "formation", "--env", "simple", "--seed", "0", "--mode", "paper",
+              "--out", str(out))
+    assert res.returncode in (0, 1), res.stderr  # 1: flown, but a bound was broken
+    report = json.loads((out / "report.json").read_text())
+    assert res.returncode == (0 if report["success"] else 1)
+    for key in ("success", "env", "seed", "mode", "flight_time_s", "replans",
+                "min_obstacle_clearance_m", "min_separation_m", "spacing_error_rms_m",
+                "spacing_error_max_m"):
+        assert key in report
+    assert (report["env"], report["seed"], report["mode"]) == ("simple", 0, "paper")
+    assert report["replans"][0]["reason"] == "initial"
+    assert set(report["min_obstacle_clearance_m"]) == {"leader", "followers"}
+    scene = json.loads((out / "scene.json").read_text())
+    assert len(scene["spheres"]) == 10 and len(scene["cones"]) == 8
+    for name in [f for f in report["files"] if f.endswith(".png")]:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert {"fig14_flight_3d.png", "fig15_flight_xy.png", "fig21_spacing_paper.png"} <= set(
+        report["files"]
+    )
+    with (out / "trajectory.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:3] == ["t", "vehicle", "x"]
+    assert {r[1] for r in rows[1:]} == {"0", "1", "2", "3", "4"}
+    leader = [r for r in rows[1:] if r[1] == "0"]
+    assert float(leader[-1][0]) == pytest.approx(report["flight_time_s"], abs=0.02)
+    assert str(out / "report.json") in res.stdout
+
+
+def test_bench_flight_prints_a_table_and_json(tmp_path: Path) -> None:
+    out = tmp_path / "flight.json"
+    res = run("gcs", "bench", "flight", "--envs", "simple", "--seeds", "1", "--modes",
+              "paper", "--json", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "| simple | paper |" in res.stdout and "simple seed 0 paper" in res.stderr
+    doc = json.loads(out.read_text())
+    cell = doc["table"]["simple"]["paper"]
+    flight = doc["flights"][0]
+    assert cell["flights"] == 1 and cell["success"] == int(flight["success"])
+    assert cell["min_leader_clearance_m"] == flight["min_obstacle_clearance_m"]["leader"]
+    assert cell["min_separation_m"] == flight["min_separation_m"]
+    res = run("gcs", "bench", "flight", "--envs", "moon")
+    assert res.returncode == 2
+    res = run("gcs", "bench", "flight", "--seeds", "0")
+    assert res.returncode == 2 and "must be >= 1" in res.stderr
+
+
 def test_bench_rejects_empty_sizes() -> None:
     res = run("agent", "bench", "--sizes", "0")
     assert res.returncode == 2 and "must be >= 1" in res.stderr

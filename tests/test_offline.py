@@ -47,13 +47,22 @@ def test_distributed_mode_converges_too(distributed_log: FlightLog) -> None:
     assert m["steady_rms_spacing_error_m"] < 0.3
 
 
-def test_no_collisions_after_the_formation_is_reached(paper_log: FlightLog) -> None:
-    after = paper_log.t > 10.0
-    pos = paper_log.x[after, :, :3]
-    dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
-    dist[:, np.arange(5), np.arange(5)] = np.inf
-    # the closest slots are d_FR = 25 m apart from the leader, 35 m from each other
-    assert dist.min() > 20.0
+def test_no_collisions_after_the_formation_is_reached(
+    paper_log: FlightLog, distributed_log: FlightLog
+) -> None:
+    # SPEC §6: no two vehicles closer than the minimum separation, 10 m, at any instant:
+    # the whole flight, the join-up from the table-1 states (where the minimum is) included.
+    min_separation_m = 10.0
+    for log in (paper_log, distributed_log):
+        pos = log.x[:, :, :3]
+        dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+        dist[:, np.arange(5), np.arange(5)] = np.inf
+        assert dist.min() >= min_separation_m, (log.mode, float(dist.min()))
+        assert metrics(log)["min_separation_m"] == pytest.approx(float(dist.min()))
+        # Formation reached: the closest slots are d_FR >= 25 m from the leader and
+        # 25 sqrt(2) = 35 m from each other; 1 m spacing error leaves > 20 m.
+        after = log.t > 10.0
+        assert dist[after].min() > 20.0, log.mode
 
 
 def test_commands_stay_within_the_airframe_limits(paper_log: FlightLog) -> None:

@@ -1,0 +1,618 @@
+"""Offline mission flight over a seeded scene (SPEC §5-§6, issue 8 item 4). Pure: no I/O.
+
+The leader plans through the scene from its table-1 state (position and velocity, so the
+first turn is measured against its heading), the 1 + 4 swarm flies the plan with the
+agent's cores exactly as :func:`gcs.offline.fly` wires them, and with ``dynamic`` set the
+scene changes while the swarm flies:
+
+- **Obstacle changes** (SPEC §5): every ``change_period_s`` each sphere is re-initialised
+  with probability ``sigma0`` (:func:`gcs.scene.step`), never onto the swarm: the new
+  surface keeps ``keep_out_m`` from every vehicle and from the leader's straight-ahead
+  positions over the next ``keep_out_ahead_s`` seconds (the swarm cannot dodge what
+  appears inside its reaction distance: planning latency plus a turn).
+- **Re-check** on every change: the remaining path (from the leader's projection on it)
+  is checked for the formation with :func:`gcs.planning.blocked` (leader clearance and
+  the spacing in force). Blocked: replan from the leader's current state (new plan id,
+  :func:`agent.guidance.switch`, spacing schedule rebuilt from the new R). Not blocked:
+  the safety radii R of the remaining segments are recomputed, so an obstacle that moved
+  closer narrows the spacing ahead.
+- **Latency**: a plan asked for at t is flown from t + its planning time (measured by the
+  injected clock, or ``replan_latency_s``); the leader keeps flying the old plan
+  meanwhile, which the plan's lead-in along the velocity covers.
+- **Fallback** when a replan fails: (1) a wider search: up to ``replan_attempts`` rounds,
+  each with twice the sample and time budget of the previous; (2) if all fail, loiter:
+  a level circle of radius ``loiter_radius_m`` tangent to the leader's velocity, on the
+  side whose circle keeps r_safe + the track margin from every obstacle (the larger
+  clearance first), retrying the plan every ``retry_period_s``; (3) if neither circle is
+  clear, hold the current plan up to the segment before the blocked one and retry (the
+  blocked segment is never entered knowingly: the flight then ends as a failure when it
+  would be, and the report says why).
+
+The flight ends when the leader is inside the target sphere or at ``time_limit_s``.
+Clearance is measured at every control step against the obstacles in force at that
+instant, the ground (z = 0) included.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from agent import estimator, guidance
+from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, shape_offsets
+from agent.law import MODES, local_law, paper_law
+from agent.track import hold_gain, track_command
+from gcs.clearance import point_clearance, segment_clearance
+from gcs.offline import FlightLog, OfflineScenario, leader_frame, leader_reference
+from gcs.planning import PlannerParams, PlanningInputError, PlanResult, blocked, replan
+from gcs.scene import Scene, SceneError
+from gcs.scene import step as scene_step
+from sim_vehicle import dynamics
+from sim_vehicle.dynamics import Fleet
+
+FloatArray = npt.NDArray[np.float64]
+Clock = Callable[[], float]
+PlanFn = Callable[[Scene, FloatArray, FloatArray, PlannerParams, np.random.Generator,
+                   "Clock | None", str], PlanResult]
+"""(scene, position, velocity, params, rng, clock, algorithm) -> one planning result."""
+
+__all__ = [
+    "MissionConfig",
+    "MissionLog",
+    "ObstacleEvent",
+    "PlanRecord",
+    "default_plan_fn",
+    "fly_mission",
+    "loiter_path",
+    "mission_planner_params",
+    "mission_report",
+    "segment_radii",
+    "spacing_target",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionConfig:
+    """One offline mission: the swarm, the planner, the dynamic scene and the bounds."""
+
+    algorithm: str = "improved"
+    """Planner: improved, informed or target-bias."""
+    dynamic: bool = False
+    """Change obstacles while flying (SPEC §5)."""
+    change_period_s: float = 5.0
+    """Period of the obstacle-change tick, s (each tick every sphere moves with sigma0)."""
+    sigma0: float = 0.05
+    """Probability that a sphere is re-initialised at a tick (paper: sigma < sigma0)."""
+    keep_out_m: float = 300.0
+    """A re-initialised sphere's surface keeps this far from every vehicle, m."""
+    keep_out_ahead_s: float = 5.0
+    """... and from the leader's straight-ahead positions over this horizon, s."""
+    time_limit_s: float = 150.0
+    """The flight ends unsuccessfully at this time, s."""
+    leader_clearance_m: float = 50.0
+    """Success needs the leader >= this from every obstacle surface and the ground, m."""
+    follower_clearance_m: float = 25.0
+    """Success needs every follower >= this from every obstacle surface and the ground, m."""
+    min_separation_m: float = 10.0
+    """Success needs every two vehicles >= this apart, m."""
+    join_up_s: float = 10.0
+    """Spacing-error statistics leave out the join-up from the table-1 states, s."""
+    replan_latency_s: float | None = None
+    """Delay from asking for a plan to flying it, s; None: its measured planning time."""
+    replan_attempts: int = 3
+    """Planning rounds per replan (each next one with twice the budgets) before loitering."""
+    retry_period_s: float = 2.0
+    """While loitering (or holding), the plan is retried this often, s."""
+    loiter_radius_m: float = 700.0
+    """Radius of the fallback loiter circle, m (>= the guidance's turn radius)."""
+    vehicles: OfflineScenario = field(default_factory=OfflineScenario)
+    """Initial states, topology, gains, airframe, guidance and spacing limits (its
+    ``path`` and ``safety_radii`` are not used: the planner provides them)."""
+    planner: PlannerParams | None = None
+    """Planner parameters; None: :func:`mission_planner_params` of ``vehicles``."""
+
+    def __post_init__(self) -> None:
+        for name in ("change_period_s", "time_limit_s", "retry_period_s", "loiter_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"MissionConfig.{name}={v} must be finite and > 0")
+        for name in ("keep_out_m", "keep_out_ahead_s", "leader_clearance_m",
+                     "follower_clearance_m", "min_separation_m", "join_up_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"MissionConfig.{name}={v} must be finite and >= 0")
+        if not 0.0 <= self.sigma0 <= 1.0:
+            raise ValueError(f"MissionConfig.sigma0={self.sigma0} must be in [0, 1]")
+        if self.replan_attempts < 1:
+            raise ValueError("MissionConfig.replan_attempts must be >= 1")
+        if self.replan_latency_s is not None and not (
+                math.isfinite(self.replan_latency_s) and self.replan_latency_s >= 0):
+            raise ValueError("MissionConfig.replan_latency_s must be None or finite >= 0")
+
+
+def _guidance_bound_m(g: guidance.GuidanceParams) -> float:
+    """The guidance's documented track bound e_max, m (0 until the guidance states one)."""
+    bound = getattr(guidance, "track_error_bound_m", None)
+    return float(bound(g)) if callable(bound) else 0.0
+
+
+def mission_planner_params(vehicles: OfflineScenario,
+                           base: PlannerParams | None = None) -> PlannerParams:
+    """The one place a mission's PlannerParams are built from the airframe and guidance.
+
+    Turn radius R_t = cruise speed / the guidance's turn-rate limit; track margin = the
+    guidance's bound on the distance between the flown track and the polyline; r_safe and
+    R'_safe are the scenario's (see the geometry contract in the README). Fields the
+    planner does not have (yet) are left out.
+    """
+    p = base or PlannerParams()
+    g = vehicles.guidance
+    wanted: dict[str, Any] = {
+        "r_safe_m": vehicles.r_safe_m,
+        "r_safe_max_m": vehicles.r_safe_max_m,
+        "turn_radius_m": g.cruise_speed_m_s / g.turn_rate_max_rad_s,
+        "track_margin_m": _guidance_bound_m(g),
+    }
+    have = {f.name for f in fields(p)}
+    return replace(p, **{k: v for k, v in wanted.items() if k in have})
+
+
+def _track_margin(params: PlannerParams) -> float:
+    return float(getattr(params, "track_margin_m", 0.0))
+
+
+def default_plan_fn(scene: Scene, position: FloatArray, velocity: FloatArray,
+                    params: PlannerParams, rng: np.random.Generator, clock: Clock | None,
+                    algorithm: str) -> PlanResult:
+    """Plan from the leader's state: :func:`gcs.planning.replan`."""
+    return replan(scene, position=position, velocity=velocity, params=params, rng=rng,
+                  clock=clock, algorithm=algorithm)
+
+
+def segment_radii(path: FloatArray, scene: Scene, params: PlannerParams) -> FloatArray:
+    """Safety radius per segment against the scene now: R_i = clip(d_i - margin, r_safe,
+    R'_safe), d_i the exact segment clearance (spheres, cones and the ground z = 0)."""
+    a, b = path[:-1], path[1:]
+    tol = params.clearance_tol_m
+    cap = params.r_safe_max_m + _track_margin(params) + tol
+    d = segment_clearance(a, b, scene.obstacles, cap_m=cap, tol_m=tol) - tol
+    d = np.minimum(d, np.minimum(a[:, 2], b[:, 2]))  # the ground: lowest endpoint
+    out: FloatArray = np.clip(d - _track_margin(params), params.r_safe_m, params.r_safe_max_m)
+    return out
+
+
+def _change_time(delta_m: float, limits: SpacingLimits) -> float:
+    """Duration of a spacing change of ``delta_m`` from rest (SpacingProfile.retarget)."""
+    d = abs(delta_m)
+    return max(limits.min_duration_s, 1.875 * d / limits.rate_max_m_s,
+               math.sqrt(5.774 * d / limits.accel_max_m_s2))
+
+
+def spacing_target(cum: FloatArray, radii: FloatArray, s: float, speed_m_s: float,
+                   limits: SpacingLimits) -> float:
+    """Look-ahead spacing d_FR at the leader's progress ``s`` (narrow early, widen late).
+
+    Segment i (arc lengths [cum_i, cum_i+1]) constrains d_FR <= R_i / 2 while
+    ``cum_i - v T_i - e <= s <= cum_i+1 + e``: T_i is the time a change from d_max down to
+    R_i / 2 takes (:meth:`SpacingProfile.retarget`), v the speed and e = d_max the
+    formation's extent around the leader. So the spacing reaches R_next / 2 before any
+    vehicle enters a narrower segment and widens only once every vehicle has left it.
+    """
+    e = limits.d_max_m
+    half = radii / 2.0
+    ahead = np.array([speed_m_s * _change_time(limits.d_max_m - h, limits) + e for h in half])
+    active = (cum[:-1] - ahead <= s) & (s <= cum[1:] + e)
+    d = float(half[active].min()) if active.any() else float(half[-1])
+    return min(max(d, limits.d_min_m), limits.d_max_m)
+
+
+def loiter_path(position: FloatArray, velocity: FloatArray, side: float, radius_m: float,
+                *, per_loop: int = 24, loops: int = 3) -> FloatArray:
+    """A level circle of ``radius_m`` tangent to the velocity at ``position``, flown
+    ``loops`` times to the left (side +1) or right (-1), as a polyline of ``per_loop``
+    chords per turn (15 degrees each by default)."""
+    chi = math.atan2(float(velocity[1]), float(velocity[0]))
+    normal = side * np.array([-math.sin(chi), math.cos(chi), 0.0])
+    centre = position + radius_m * normal
+    k = np.arange(per_loop * loops + 1)
+    phase = math.atan2(-normal[1], -normal[0]) + side * 2 * math.pi * k / per_loop
+    pts = np.stack([centre[0] + radius_m * np.cos(phase), centre[1] + radius_m * np.sin(phase),
+                    np.full(k.size, float(position[2]))], axis=1)
+    return pts
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """One plan the leader flew (or asked for)."""
+
+    plan_id: int
+    t: float
+    """Time it was asked for, s."""
+    active_t: float
+    """Time the leader began flying it, s."""
+    reason: str
+    """initial, blocked, retry, loiter or hold."""
+    path: FloatArray
+    safety_radii: FloatArray
+    planning_time_s: float
+    """Total time of the planning rounds it took (0 for a loiter circle), s."""
+    algorithm: str
+    status: str
+    """The planner's status (ok) or the fallback's name."""
+
+
+@dataclass(frozen=True)
+class ObstacleEvent:
+    """A sphere re-initialised at time t."""
+
+    t: float
+    index: int
+    center: tuple[float, float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class MissionLog:
+    """One mission flight."""
+
+    mode: str
+    flight: FlightLog
+    """The flight as :func:`gcs.offline.fly` records it (spacing error against the slot
+    at the spacing in force, d_ref)."""
+    scene0: Scene
+    """The scene at t = 0."""
+    scene: Scene
+    """The scene at the end."""
+    plans: tuple[PlanRecord, ...]
+    events: tuple[ObstacleEvent, ...]
+    plan_id: npt.NDArray[np.int64]
+    """(T,) id of the plan flown at each step."""
+    clearance: FloatArray
+    """(T, 1 + N) distance of each vehicle to the nearest obstacle surface or the ground
+    in force at that step, m."""
+    separation: FloatArray
+    """(T,) smallest distance between two vehicles, m."""
+    reached_t: float | None
+    """Time the leader entered the target sphere, s; None if it did not."""
+    radii_refreshes: int
+    """Obstacle changes that did not block but changed the remaining R."""
+    notes: tuple[str, ...]
+    """Fallbacks used and planning failures, in order."""
+
+
+@dataclass
+class _Flying:
+    """Mutable state of the plan being flown (local to :func:`fly_mission`)."""
+
+    path: FloatArray
+    radii: FloatArray
+    cum: FloatArray
+    plan_id: int
+
+
+def _poly(path: FloatArray) -> guidance.Polyline:
+    return guidance.Polyline.of(path)
+
+
+def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
+                clock: Clock | None = None, plan_fn: PlanFn | None = None,
+                initial: PlanResult | None = None) -> MissionLog:
+    """Plan and fly one mission in one law mode.
+
+    ``seed`` seeds the planner's and the scene changes' generators (independent streams);
+    ``clock`` times the planning rounds (and bounds them by their time budget);
+    ``initial`` is a first plan already made from the leader's table-1 state (so both
+    modes of a static mission fly the same plan). Deterministic when ``clock`` is None or
+    ``replan_latency_s`` is set and no time budget binds.
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
+    cfg = config
+    sc = cfg.vehicles
+    params = cfg.planner or mission_planner_params(sc)
+    plan_fn = plan_fn or default_plan_fn
+    plan_rng = np.random.default_rng([seed, 2])
+    change_rng = np.random.default_rng([seed, 1])
+    n = sc.topology.size
+    slots = shape_offsets(sc.shape, n)
+    fleet_all = Fleet.uniform(n + 1, sc.airframe)
+    fleet_lead = Fleet.uniform(1, sc.airframe)
+    fleet_f = Fleet.uniform(n, sc.airframe)
+    dt = sc.dt_control
+    h = dt / sc.substeps
+    gain = hold_gain(fleet_f, dt if sc.hold_compensation else 0.0)
+    hold_s = dt if sc.hold_compensation else 0.0
+    speed = sc.guidance.cruise_speed_m_s
+    margin = _track_margin(params)
+
+    scene0 = scene
+    x = sc.initial.astype(np.float64).copy()
+    plans: list[PlanRecord] = []
+    events: list[ObstacleEvent] = []
+    notes: list[str] = []
+    next_id = [1]
+
+    def velocity0() -> FloatArray:
+        v: FloatArray = dynamics.velocity(x[:1])[0]
+        return v
+
+    def ask(t: float, reason: str) -> PlanRecord | None:
+        """Plan from the leader's state now, with the wider-search retries."""
+        pos, vel = x[0, :3].copy(), velocity0()
+        total = 0.0
+        p = params
+        for k in range(cfg.replan_attempts):
+            if k:
+                p = replace(p, max_samples_first=2 * p.max_samples_first,
+                            time_budget_s=2 * p.time_budget_s)
+            try:
+                res = plan_fn(scene, pos, vel, p, plan_rng, clock, cfg.algorithm)
+            except PlanningInputError as exc:
+                notes.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
+                return None
+            total += res.time_s
+            if res.ok:
+                lat = total if cfg.replan_latency_s is None else cfg.replan_latency_s
+                rec = PlanRecord(next_id[0], t, _after(t, lat, dt), reason, res.path,
+                                 segment_radii(res.path, scene, params), total,
+                                 cfg.algorithm, res.status.value)
+                next_id[0] += 1
+                return rec
+            notes.append(f"t={t:.2f} s: planning round {k + 1} failed ({res.status.value})")
+        return None
+
+    def fallback(t: float, reason: str) -> PlanRecord | None:
+        """Loiter on the clearer side; None: hold the current plan."""
+        pos, vel = x[0, :3].copy(), velocity0()
+        best: tuple[float, FloatArray] | None = None
+        for side in (1.0, -1.0):
+            circ = loiter_path(pos, vel, side, cfg.loiter_radius_m)
+            if np.any(circ < scene.bounds_min) or np.any(circ > scene.bounds_max):
+                continue
+            d = float(segment_clearance(circ[:-1], circ[1:], scene.obstacles,
+                                        cap_m=1e4, tol_m=params.clearance_tol_m).min())
+            d = min(d, float(pos[2]))
+            if d >= params.r_safe_m + margin and (best is None or d > best[0]):
+                best = (d, circ)
+        if best is None:
+            notes.append(f"t={t:.2f} s: {reason}: no clear loiter circle; holding the plan")
+            return None
+        circ = best[1]
+        rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), "loiter", circ,
+                         segment_radii(circ, scene, params), 0.0, "loiter", "loiter")
+        next_id[0] += 1
+        notes.append(f"t={t:.2f} s: {reason}: replan failed, loitering (plan {rec.plan_id})")
+        return rec
+
+    first = None
+    if initial is not None and initial.ok:
+        first = PlanRecord(1, 0.0, 0.0, "initial", initial.path,
+                           segment_radii(initial.path, scene, params), initial.time_s,
+                           cfg.algorithm, initial.status.value)
+        next_id[0] = 2
+    else:
+        first = ask(0.0, "initial")
+        if first is not None:
+            first = replace(first, active_t=0.0)
+    retry_at: float | None = None
+    if first is None:
+        first = fallback(0.0, "initial")
+        retry_at = cfg.retry_period_s
+    if first is None:  # nothing to fly: straight ahead, recorded as a hold
+        ahead = x[0, :3] + velocity0() / max(float(np.linalg.norm(velocity0())), 1e-9) * 5e3
+        path0 = np.vstack([x[0, :3], ahead])
+        first = PlanRecord(next_id[0], 0.0, 0.0, "hold", path0,
+                           segment_radii(path0, scene, params), 0.0, "hold", "hold")
+        next_id[0] += 1
+        retry_at = cfg.retry_period_s
+    plans.append(first)
+    cur = _Flying(first.path, first.safety_radii, _poly(first.path).cum, first.plan_id)
+    gstate = guidance.start(_poly(cur.path), x[0, :3], x[0, 3:], 0.0, plan_id=cur.plan_id)
+    pending: PlanRecord | None = None
+
+    d_goal = spacing_target(cur.cum, cur.radii, gstate.progress_m, speed, sc.spacing)
+    profile = SpacingProfile.constant(d_goal, 0.0)
+    changes = [0.0]
+    est = np.zeros((n, REF_DIM))
+    est[:, :3] = x[1:, :3]
+    est[:, 3:6] = dynamics.velocity(x[1:])
+    est[:, 12] = d_goal
+
+    rec_t, rec_x, rec_vc = [], [], []
+    rec_err, rec_trk, rec_sp, rec_dt, rec_dr = [], [], [], [], []
+    rec_id, rec_clear, rec_sep = [], [], []
+    sat = np.zeros(3, dtype=np.int64)
+    iu = np.triu_indices(n + 1, 1)
+    refreshes = 0
+    next_tick = cfg.change_period_s
+    reached: float | None = None
+    t = 0.0
+
+    def start_flying(rec: PlanRecord) -> None:
+        nonlocal gstate, cur
+        poly = _poly(rec.path)
+        cur = _Flying(rec.path, rec.safety_radii, poly.cum, rec.plan_id)
+        gstate = guidance.switch(gstate, poly, x[0, :3], rec.plan_id)
+
+    def remaining() -> tuple[FloatArray, int]:
+        """The rest of the current path from the leader's projection; its first index."""
+        i = gstate.path.segment_at(gstate.progress_m)
+        here = gstate.path.point_at(gstate.progress_m)
+        rest = np.vstack([here, cur.path[i + 1:]])
+        if np.linalg.norm(rest[1] - rest[0]) < 1.0:  # at a vertex
+            rest = rest[1:] if rest.shape[0] > 2 else rest
+        return rest, i
+
+    while t <= cfg.time_limit_s:
+        # Scene changes and the plan's re-check (the GCS's job).
+        if cfg.dynamic and t >= next_tick - 1e-9:
+            next_tick += cfg.change_period_s
+            v0 = velocity0()
+            ahead = x[0, :3] + np.arange(1.0, cfg.keep_out_ahead_s + 1e-9)[:, None] * v0
+            keep = np.vstack([x[:, :3], ahead])
+            try:
+                res = scene_step(scene, change_rng, keep_out_points=keep,
+                                 keep_out_m=cfg.keep_out_m, sigma0=cfg.sigma0)
+            except SceneError as exc:
+                notes.append(f"t={t:.2f} s: no obstacle change: {exc}")
+                res = None
+            if res is not None and res.changed:
+                scene = res.scene
+                o = scene.obstacles
+                for i in res.moved_spheres:
+                    c = o.sphere_centers[i]
+                    events.append(ObstacleEvent(t, int(i), (float(c[0]), float(c[1]),
+                                                            float(c[2])),
+                                                float(o.sphere_radii[i])))
+                if pending is None and retry_at is None:
+                    rest, i0 = remaining()
+                    rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
+                    if rep.blocked:
+                        new = ask(t, "blocked")
+                        if new is None:
+                            new = fallback(t, "blocked")
+                            retry_at = t + cfg.retry_period_s
+                        if new is not None:
+                            plans.append(new)
+                            pending = new
+                    else:
+                        radii = segment_radii(cur.path, scene, params)
+                        if not np.array_equal(radii[i0:], cur.radii[i0:]):
+                            cur.radii = np.concatenate([cur.radii[:i0], radii[i0:]])
+                            refreshes += 1
+        if retry_at is not None and pending is None and t >= retry_at - 1e-9:
+            new = ask(t, "retry")
+            if new is None:
+                retry_at = t + cfg.retry_period_s
+            else:
+                retry_at = None
+                plans.append(new)
+                pending = new
+        if pending is not None and t >= pending.active_t - 1e-9:
+            start_flying(pending)
+            pending = None
+
+        # Leader: guidance and the look-ahead spacing schedule.
+        vc_lead, vc_lead_rate, gstate = guidance.command(gstate, x[0, :3], t, sc.guidance)
+        goal_d = spacing_target(cur.cum, cur.radii, gstate.progress_m, speed, sc.spacing)
+        if goal_d != d_goal:
+            d_goal = goal_d
+            profile = profile.retarget(t, d_goal, sc.spacing)
+            changes.append(t)
+        spacing = profile.evaluate(t)
+        rho = leader_reference(x[0], vc_lead, vc_lead_rate, fleet_lead, spacing, hold_s)
+
+        # Followers: consensus law (13) and track conversion (21).
+        r_f, v_f = x[1:, :3], dynamics.velocity(x[1:])
+        if mode == "paper":
+            out = paper_law(r_f, v_f, rho, slots, sc.topology, sc.gains)
+        else:
+            est = estimator.correct(est, est, sc.topology.A, sc.topology.K, rho, sc.estimator, dt)
+            out = local_law(r_f, v_f, est, slots, sc.gains)
+            est = estimator.predict(est, dt)
+        cmd = track_command(x[1:, 3:], out.u, fleet_f, sc.guard, gain=gain)
+        sat += cmd.saturated.sum(axis=0)
+        vc = np.vstack((vc_lead[None, :], cmd.vc))
+
+        # Record, clearance against the obstacles in force now (the ground included).
+        rel = r_f - x[0, :3]
+        R = leader_frame(x[0])
+        pos = x[:, :3]
+        clear = np.minimum(point_clearance(pos, scene.obstacles), pos[:, 2])
+        dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+        rec_t.append(t)
+        rec_x.append(x.copy())
+        rec_vc.append(vc)
+        rec_err.append(np.linalg.norm(rel - spacing[0] * (slots @ R.T), axis=1))
+        rec_trk.append(np.linalg.norm(rel - out.offsets.delta, axis=1))
+        rec_sp.append(np.linalg.norm(rel, axis=1))
+        rec_dt.append(d_goal)
+        rec_dr.append(spacing[0])
+        rec_id.append(cur.plan_id)
+        rec_clear.append(clear)
+        rec_sep.append(float(dist[iu].min()))
+
+        if float(np.linalg.norm(x[0, :3] - scene.goal)) <= scene.goal_radius:
+            reached = t
+            break
+        for _ in range(sc.substeps):
+            x = dynamics.step(x, vc, fleet_all, h)
+        t = round(t + dt, 9)
+
+    flight = FlightLog(
+        mode=mode,
+        t=np.array(rec_t),
+        x=np.array(rec_x),
+        vc=np.array(rec_vc),
+        spacing_error=np.array(rec_err),
+        tracking_error=np.array(rec_trk),
+        spacing=np.array(rec_sp),
+        d_target=np.array(rec_dt),
+        d_ref=np.array(rec_dr),
+        slots=slots,
+        saturation={"speed": int(sat[0]), "gamma": int(sat[1]), "course": int(sat[2])},
+        spacing_changes=tuple(changes),
+    )
+    return MissionLog(mode=mode, flight=flight, scene0=scene0, scene=scene, plans=tuple(plans),
+                      events=tuple(events), plan_id=np.array(rec_id, dtype=np.int64),
+                      clearance=np.array(rec_clear), separation=np.array(rec_sep),
+                      reached_t=reached, radii_refreshes=refreshes, notes=tuple(notes))
+
+
+def _after(t: float, latency_s: float, dt: float) -> float:
+    """The first control step at or after t + latency."""
+    return round(t + math.ceil(latency_s / dt - 1e-9) * dt, 9)
+
+
+def mission_report(log: MissionLog, config: MissionConfig, *, env: str,
+                   seed: int) -> dict[str, object]:
+    """The ``report.json`` figures of one mission flight (plain data)."""
+    f = log.flight
+    lead = float(log.clearance[:, 0].min())
+    foll = float(log.clearance[:, 1:].min())
+    sep = float(log.separation.min())
+    window = f.t >= config.join_up_s
+    errs = f.spacing_error[window]
+    failures: list[str] = []
+    if log.reached_t is None:
+        failures.append(f"leader not in the target sphere by t={float(f.t[-1]):.1f} s")
+    for name, value, bound, col in (
+            ("leader clearance", lead, config.leader_clearance_m, log.clearance[:, :1]),
+            ("follower clearance", foll, config.follower_clearance_m, log.clearance[:, 1:]),
+            ("separation", sep, config.min_separation_m, log.separation[:, None])):
+        if value < bound:
+            k = int(np.flatnonzero((col < bound).any(axis=1))[0])
+            failures.append(f"{name} {value:.1f} m < {bound:g} m (first at t={f.t[k]:.2f} s)")
+    return {
+        "success": not failures,
+        "failures": failures,
+        "env": env,
+        "seed": seed,
+        "mode": log.mode,
+        "algorithm": config.algorithm,
+        "dynamic": config.dynamic,
+        "flight_time_s": float(log.reached_t if log.reached_t is not None else f.t[-1]),
+        "reached_target": log.reached_t is not None,
+        "replans": [
+            {"t": p.t, "plan_id": p.plan_id, "planning_time_s": p.planning_time_s,
+             "reason": p.reason, "active_t": p.active_t}
+            for p in log.plans
+        ],
+        "min_obstacle_clearance_m": {"leader": lead, "followers": foll},
+        "bounds_m": {"leader_clearance": config.leader_clearance_m,
+                     "follower_clearance": config.follower_clearance_m,
+                     "min_separation": config.min_separation_m},
+        "min_separation_m": sep,
+        "spacing_error_rms_m": float(np.sqrt(np.mean(errs**2))) if errs.size else None,
+        "spacing_error_max_m": float(errs.max()) if errs.size else None,
+        "spacing_error_window_s": [config.join_up_s, float(f.t[-1])],
+        "obstacle_changes": len(log.events),
+        "radii_refreshes": log.radii_refreshes,
+        "saturation_counts": dict(f.saturation),
+        "notes": list(log.notes),
+    }
