@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from agent.cliargs import non_negative_int, positive_int
+from gcs.clearance import point_clearance
 from gcs.planning import (
     Algorithm,
     PlannerParams,
@@ -27,7 +28,10 @@ from gcs.planning import (
     PlanResult,
     Problem,
     kernels,
+    path_clearances,
     plan,
+    plan_from_state,
+    warm_up,
 )
 from gcs.scene import ENV_SPHERES, Scene, SceneError, make_scene
 
@@ -105,15 +109,40 @@ def _write_json(doc: object, target: str) -> None:
         Path(target).write_text(text + "\n", encoding="utf-8")
 
 
+def _params(args: argparse.Namespace) -> PlannerParams:
+    """PlannerParams from the vehicle flags (defaults: the paper's benchmark, no vehicle)."""
+    return PlannerParams(turn_radius_m=args.turn_radius, track_margin_m=args.track_margin,
+                         lead_in_latency_s=args.lead_in_latency)
+
+
+def _state_velocity(args: argparse.Namespace) -> np.ndarray | None:
+    """The leader's velocity for ``--heading`` (course from +x, counter-clockwise, level)."""
+    if args.heading is None:
+        return None
+    h = math.radians(args.heading)
+    return float(args.speed) * np.array([math.cos(h), math.sin(h), 0.0])
+
+
+def _plan_once(scene: Scene, params: PlannerParams, algorithm: str, seed: int,
+               velocity: np.ndarray | None, keep_trees: bool) -> PlanResult:
+    """From the scene's start: a benchmark round (theta_1 = 0) without a velocity, else a
+    plan from the leader's state (lead-in, turn-around) as a mission's first plan."""
+    rng = np.random.default_rng(seed)
+    if velocity is None:
+        return plan(Problem.from_scene(scene), params, algorithm=algorithm, rng=rng,
+                    clock=time.perf_counter, keep_trees=keep_trees)
+    return plan_from_state(scene, position=scene.start, velocity=velocity, params=params,
+                           rng=rng, clock=time.perf_counter, algorithm=algorithm)
+
+
 def plan_main(args: argparse.Namespace) -> int:
     """``swarm-gcs plan``: plan once and report (exit 0 ok, 1 no path, 2 bad input)."""
-    params = PlannerParams()
     try:
+        params = _params(args)
         scene = make_scene(args.env, args.seed)
-        result = plan(Problem.from_scene(scene), params, algorithm=args.algorithm,
-                      rng=np.random.default_rng(args.seed), clock=time.perf_counter,
-                      keep_trees=args.plot is not None)
-    except (SceneError, PlanningInputError) as exc:
+        result = _plan_once(scene, params, args.algorithm, args.seed, _state_velocity(args),
+                            args.plot is not None)
+    except (SceneError, ValueError) as exc:
         print(f"swarm-gcs plan: {exc}", file=sys.stderr)
         return 2
     summary = (f"{args.algorithm} env={args.env} seed={args.seed} status={result.status.value} "
@@ -144,25 +173,53 @@ def register_plan(subparsers: Any) -> argparse.ArgumentParser:
                    help=f"write the {SCHEMA} document to FILE, or to stdout with '-'")
     p.add_argument("--plot", metavar="FILE.png", default=None,
                    help="draw the tree and path (3D and 2D projections)")
+    _vehicle_args(p)
     p.set_defaults(func=plan_main)
     return p
+
+
+def _vehicle_args(p: argparse.ArgumentParser) -> None:
+    """The flyability flags shared by ``plan`` and ``bench plan`` (PlannerParams fields)."""
+    p.add_argument("--turn-radius", type=float, default=0.0, metavar="M",
+                   help="leader turn radius R_t, m: legs >= 2 R_t tan(theta_max/2) "
+                        "(0: the paper's benchmark)")
+    p.add_argument("--track-margin", type=float, default=0.0, metavar="M",
+                   help="guidance track margin, m: clearance >= r_safe + margin, "
+                        "R = clip(d - margin, r_safe, R'_safe) (0: paper)")
+    p.add_argument("--lead-in-latency", type=float, default=0.0, metavar="S",
+                   help="lead-in latency, s (lead-in = R_t tan(theta_max/2) + v * latency)")
+    p.add_argument("--heading", type=float, default=None, metavar="DEG",
+                   help="plan from the leader's state at the start (course DEG from +x, "
+                        "level, --speed), with lead-in and turn-around (default: the "
+                        "benchmark's theta_1 = 0)")
+    p.add_argument("--speed", type=float, default=100.0, metavar="MPS",
+                   help="leader speed for --heading and --uturns, m/s (default 100)")
 
 
 # ----------------------------------------------------------------------------- bench
 
 
 def _trial(env: str, seed: int, algorithm: str, params: PlannerParams,
-           keep_trees: bool) -> tuple[Scene, PlanResult]:
+           keep_trees: bool, velocity: np.ndarray | None = None) -> tuple[Scene, PlanResult]:
     scene = make_scene(env, seed)
-    result = plan(Problem.from_scene(scene), params, algorithm=algorithm,
-                  rng=np.random.default_rng(seed), clock=time.perf_counter,
-                  keep_trees=keep_trees)
-    return scene, result
+    return scene, _plan_once(scene, params, algorithm, seed, velocity, keep_trees)
 
 
-def _cell(results: list[PlanResult]) -> dict[str, float]:
+def _path_extras(scene: Scene, params: PlannerParams, result: PlanResult) -> dict[str, float]:
+    """Lowest vertex and least exact clearance (ground included) of a found path."""
+    if not result.ok:
+        return {"min_vertex_z_m": math.nan, "min_clearance_m": math.nan}
+    d = path_clearances(result.path, scene.obstacles, params)
+    return {"min_vertex_z_m": float(result.path[:, 2].min()), "min_clearance_m": float(d.min())}
+
+
+def _cell(results: list[PlanResult],
+          extras: list[dict[str, float]] | None = None) -> dict[str, float]:
     ok = [r for r in results if r.ok]
     times = [r.time_s for r in results]
+    ex = extras or []
+    low = [e["min_vertex_z_m"] for e in ex if math.isfinite(e["min_vertex_z_m"])]
+    near = [e["min_clearance_m"] for e in ex if math.isfinite(e["min_clearance_m"])]
 
     def mean(xs: list[float]) -> float:
         return float(np.mean(xs)) if xs else math.nan
@@ -179,6 +236,8 @@ def _cell(results: list[PlanResult]) -> dict[str, float]:
         "initial_length_m": mean([r.length_m for r in ok]),
         "first_iteration_cost": mean([r.first_cost for r in ok]),
         "first_iteration_length_m": mean([r.first_length_m for r in ok]),
+        "min_vertex_z_m": float(min(low)) if low else math.nan,
+        "min_clearance_m": float(min(near)) if near else math.nan,
     }
 
 
@@ -209,7 +268,14 @@ def format_table(cells: dict[str, dict[str, dict[str, float]]]) -> str:
 def bench_plan_main(args: argparse.Namespace) -> int:
     """``swarm-gcs bench plan``: table 2, ours beside the paper's. Exit 1 if any
     improved-RRT* trial failed."""
-    params = PlannerParams()
+    try:
+        params = _params(args)
+    except ValueError as exc:
+        print(f"swarm-gcs bench plan: {exc}", file=sys.stderr)
+        return 2
+    if args.uturns:
+        return _bench_uturns(args, params)
+    velocity = _state_velocity(args)
     envs: list[str] = list(args.envs)
     algorithms: list[str] = list(args.algorithms)
     plots = Path(args.plots) if args.plots else None
@@ -217,26 +283,25 @@ def bench_plan_main(args: argparse.Namespace) -> int:
     trials_out: list[dict[str, Any]] = []
     total = len(envs) * len(algorithms) * args.trials
     done = 0
-    # Warm up before timing: the numba kernels' first call (compilation with a cold cache,
-    # loading with a warm one) is measured and reported on its own line, then one untimed
-    # round per algorithm.
+    # Warm up before timing, as a mission does at process start: the numba kernels' first
+    # call (compilation with a cold cache, loading with a warm one) is measured and
+    # reported on its own line, then gcs.planning.warm_up plans once per algorithm.
     jit_s = kernels.warm_up(time.perf_counter)
-    warm_scene = make_scene(envs[0] if envs else "simple", 10_000)
-    for alg in algorithms:
-        plan(Problem.from_scene(warm_scene), params, algorithm=alg,
-             rng=np.random.default_rng(0), clock=time.perf_counter)
+    warm_up(time.perf_counter, params)
     for env in envs:
         cells[env] = {}
         for alg in algorithms:
             results: list[PlanResult] = []
+            extras: list[dict[str, float]] = []
             for seed in range(args.trials):
                 keep = plots is not None and seed == 0
                 try:
-                    scene, result = _trial(env, seed, alg, params, keep)
+                    scene, result = _trial(env, seed, alg, params, keep, velocity)
                 except (SceneError, PlanningInputError) as exc:
                     print(f"swarm-gcs bench plan: {env} seed {seed}: {exc}", file=sys.stderr)
                     return 2
                 results.append(result)
+                extras.append(_path_extras(scene, params, result))
                 done += 1
                 print(f"[{done}/{total}] {env} {alg} seed={seed} {result.status.value} "
                       f"{result.time_s * 1e3:.1f} ms samples={result.samples} "
@@ -251,12 +316,12 @@ def bench_plan_main(args: argparse.Namespace) -> int:
 
                     plot_plan(scene, result, plots / f"plan_{env}_{alg}.png",
                               title=f"{alg} — {env}, seed {seed}")
-            cells[env][alg] = _cell(results)
+            cells[env][alg] = _cell(results, extras)
     print(format_table(cells))
     print(f"JIT warm-up (numba kernels, first call, not in the round times): {jit_s:.3f} s")
     if args.json:
         doc = {"schema": "swarmlink.bench-plan/1", "trials": args.trials,
-               "jit_warmup_s": jit_s,
+               "jit_warmup_s": jit_s, "heading_deg": args.heading,
                "params": params.to_dict(),
                "cells": {e: {a: {k: _num(v) for k, v in c.items()} for a, c in d.items()}
                          for e, d in cells.items()},
@@ -265,6 +330,71 @@ def bench_plan_main(args: argparse.Namespace) -> int:
     failed = any(c["success_rate"] < 1.0 for d in cells.values()
                  for a, c in d.items() if a == Algorithm.IMPROVED.value)
     return 1 if failed else 0
+
+
+UTURN_SCENES = (("simple", 0), ("general", 1), ("complex", 2))
+"""Scenes of the U-turn replan benchmark (``bench plan --uturns``)."""
+UTURN_ANGLES_DEG = (0.0, 90.0, 135.0, 180.0)
+"""Angles between the leader's velocity and the goal's bearing (alternately left and
+right of it), deg."""
+
+
+def uturn_starts(scene: Scene, count: int, seed: int, clearance_m: float) -> list[np.ndarray]:
+    """``count`` positions uniform in x, y in [200, 2000] m, z in [150, 500] m with more
+    than ``clearance_m`` (150 m) clearance to every obstacle and the ground."""
+    rng = np.random.default_rng(100 + seed)
+    out: list[np.ndarray] = []
+    while len(out) < count:
+        p = rng.uniform([200.0, 200.0, 150.0], [2000.0, 2000.0, 500.0])
+        if point_clearance(p[None], scene.obstacles)[0] > clearance_m:
+            out.append(p)
+    return out
+
+
+def _bench_uturns(args: argparse.Namespace, params: PlannerParams) -> int:
+    """Replans at an angle to the goal: found of N per angle, time mean / max."""
+    jit_s = kernels.warm_up(time.perf_counter)
+    warm_up(time.perf_counter, params)
+    alg = args.algorithms[0]
+    rows: list[dict[str, Any]] = []
+    print("| scene | " + " | ".join(f"{a:.0f} deg" for a in UTURN_ANGLES_DEG)
+          + " | mean time ms | max time ms |")
+    print("|---|" + "---|" * (len(UTURN_ANGLES_DEG) + 2))
+    for env, seed in UTURN_SCENES:
+        scene = make_scene(env, seed)
+        starts = uturn_starts(scene, args.trials, seed, 150.0)
+        found: list[int] = []
+        times: list[float] = []
+        for rel in UTURN_ANGLES_DEG:
+            n_ok = 0
+            for i, pos in enumerate(starts):
+                to_goal = scene.goal - pos
+                h = math.atan2(to_goal[1], to_goal[0]) + math.radians(rel) * (1 if i % 2 else -1)
+                vel = args.speed * np.array([math.cos(h), math.sin(h), 0.0])
+                try:
+                    r = plan_from_state(scene, position=pos, velocity=vel, params=params,
+                                        rng=np.random.default_rng(i), clock=time.perf_counter,
+                                        algorithm=alg)
+                except PlanningInputError:
+                    continue
+                n_ok += int(r.ok)
+                times.append(r.time_s)
+                print(f"{env} seed {seed} {rel:.0f} deg start {i}: {r.status.value} "
+                      f"{r.time_s * 1e3:.1f} ms", file=sys.stderr, flush=True)
+            found.append(n_ok)
+        t_ms = np.array(times) * 1e3
+        mean_ms = float(t_ms.mean()) if t_ms.size else math.nan
+        max_ms = float(t_ms.max()) if t_ms.size else math.nan
+        print(f"| {env} seed {seed} | " + " | ".join(f"{f} / {args.trials}" for f in found)
+              + f" | {_fmt(mean_ms, '.1f')} | {_fmt(max_ms, '.1f')} |")
+        rows.append({"env": env, "seed": seed, "angles_deg": list(UTURN_ANGLES_DEG),
+                     "found": found, "trials": args.trials, "mean_time_s": _num(mean_ms / 1e3),
+                     "max_time_s": _num(max_ms / 1e3)})
+    print(f"JIT warm-up (numba kernels, first call, not in the times): {jit_s:.3f} s")
+    if args.json:
+        _write_json({"schema": "swarmlink.bench-uturn/1", "params": params.to_dict(),
+                     "algorithm": alg, "rows": rows}, args.json)
+    return 0
 
 
 def register_bench_plan(bench_subparsers: Any) -> argparse.ArgumentParser:
@@ -282,5 +412,10 @@ def register_bench_plan(bench_subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", default=None, help="write all results to FILE")
     p.add_argument("--plots", metavar="DIR", default=None,
                    help="draw fig. 8-13 analogues (tree + path, 3D and 2D) per algorithm")
+    p.add_argument("--uturns", action="store_true",
+                   help="instead of table 2: replans from --trials random free positions "
+                        "per scene (simple 0, general 1, complex 2) with the velocity at "
+                        "0 / 90 / 135 / 180 deg to the goal's bearing")
+    _vehicle_args(p)
     p.set_defaults(func=bench_plan_main)
     return p

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.plan_cli import SCHEMA, register_bench_plan, register_plan
+from gcs.plan_cli import PAPER_TABLE2, SCHEMA, register_bench_plan, register_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,24 +83,79 @@ def test_plan_rejects_bad_flags() -> None:
         _parser().parse_args(["plan", "--env", "simple", "--seed", "1", "--algorithm", "a*"])
 
 
+def _row(out: str, env: str, alg: str) -> list[str]:
+    line = next(ln for ln in out.splitlines() if ln.startswith(f"| {env} | {alg} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
 def test_bench_plan_prints_table_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The table's cells are the runs' statistics (recomputed from the JSON runs) beside
+    the paper's table 2, and every run is a real plan (valid cost, length >= L_se)."""
     out = tmp_path / "bench.json"
-    rc = _run(["bench", "plan", "--trials", "1", "--envs", "simple", "--algorithms",
+    rc = _run(["bench", "plan", "--trials", "2", "--envs", "simple", "--algorithms",
                "improved", "target-bias", "--json", str(out), "--plots", str(tmp_path)])
     assert rc == 0
     cap = capsys.readouterr()
-    assert "| simple | improved |" in cap.out and "49.56" in cap.out  # paper beside ours
-    assert "[2/2]" in cap.err  # per-trial progress
+    assert "[4/4]" in cap.err  # per-trial progress
     assert "JIT warm-up" in cap.out  # first-call cost on its own line
     doc = json.loads(out.read_text())
     assert doc["jit_warmup_s"] >= 0.0
-    cell = doc["cells"]["simple"]["improved"]
-    assert cell["success_rate"] == 1.0 and cell["trials"] == 1
-    for key in ("mean_samples", "mean_time_s", "max_time_s", "mean_turn_deg", "initial_cost",
-                "initial_length_m"):
-        assert cell[key] is not None
-    assert (tmp_path / "plan_simple_improved.png").exists()
-    assert (tmp_path / "plan_simple_target-bias.png").exists()
+    l_se = float(np.linalg.norm(np.array([2400, 2400, 250.0]) - [50, 50, 150]))
+    for alg, paper in (("improved", PAPER_TABLE2["simple"]["improved"]),
+                       ("target-bias", PAPER_TABLE2["simple"]["target-bias"])):
+        runs = [r for r in doc["runs"] if r["algorithm"] == alg]
+        assert [r["seed"] for r in runs] == [0, 1] and all(r["status"] == "ok" for r in runs)
+        assert all(r["length_m"] >= l_se - 1e-6 and r["cost"] >= 1 / 3 for r in runs)
+        cell = doc["cells"]["simple"][alg]
+        assert cell["success_rate"] == 1.0 and cell["trials"] == 2
+        assert cell["mean_samples"] == pytest.approx(np.mean([r["samples"] for r in runs]))
+        assert cell["mean_time_s"] == pytest.approx(np.mean([r["time_s"] for r in runs]))
+        assert cell["max_time_s"] == pytest.approx(max(r["time_s"] for r in runs))
+        assert cell["initial_cost"] == pytest.approx(np.mean([r["cost"] for r in runs]))
+        assert cell["initial_length_m"] == pytest.approx(np.mean([r["length_m"] for r in runs]))
+        assert 0.0 < cell["mean_time_s"] <= cell["max_time_s"] < 2.0  # within the budget
+        assert cell["min_vertex_z_m"] >= 50.0 and cell["min_clearance_m"] >= 50.0
+        row = _row(cap.out, "simple", alg)
+        assert row[2] == f"{cell['mean_samples']:.1f} / {paper[0]:.2f}"
+        assert row[3] == f"{cell['mean_time_s'] * 1e3:.1f} / {paper[1] * 1e3:.1f}"
+        assert row[6] == f"{cell['initial_cost']:.4f} / {paper[4]:.4f}"
+        assert row[7] == f"{cell['initial_length_m']:.1f} / {paper[5]:.2f}"
+        assert row[8] == "100 %"
+    assert (tmp_path / "plan_simple_improved.png").stat().st_size > 10_000
+    assert (tmp_path / "plan_simple_target-bias.png").stat().st_size > 10_000
+
+
+def test_bench_plan_takes_the_vehicle_params(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """--turn-radius / --track-margin / --heading reach the planner: the JSON's params carry
+    them and every run's path keeps r_safe + margin (ground included)."""
+    out = tmp_path / "bench.json"
+    rc = _run(["bench", "plan", "--trials", "2", "--envs", "general", "--algorithms",
+               "improved", "--turn-radius", "400", "--track-margin", "20", "--heading", "45",
+               "--json", str(out)])
+    doc = json.loads(out.read_text())
+    assert doc["params"]["turn_radius_m"] == 400.0 and doc["params"]["track_margin_m"] == 20.0
+    assert doc["heading_deg"] == 45.0
+    cell = doc["cells"]["general"]["improved"]
+    assert rc == (0 if cell["success_rate"] == 1.0 else 1)
+    if cell["success_rate"] > 0:
+        assert cell["min_clearance_m"] >= 70.0 and cell["min_vertex_z_m"] >= 70.0
+    assert _run(["bench", "plan", "--trials", "1", "--turn-radius", "-5"]) == 2
+
+
+def test_bench_plan_uturns(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "uturn.json"
+    assert _run(["bench", "plan", "--uturns", "--trials", "2", "--json", str(out)]) == 0
+    cap = capsys.readouterr()
+    doc = json.loads(out.read_text())
+    assert [(r["env"], r["seed"]) for r in doc["rows"]] == [("simple", 0), ("general", 1),
+                                                            ("complex", 2)]
+    for r in doc["rows"]:
+        assert len(r["found"]) == 4 and all(0 <= f <= 2 for f in r["found"])
+        assert f"| {r['env']} seed {r['seed']} | " + " | ".join(
+            f"{f} / 2" for f in r["found"]) in cap.out
+    # Flying at the goal from 150 m clearance in the paper's setting: found.
+    assert doc["rows"][0]["found"][0] == 2
 
 
 def test_swarm_gcs_plan_subprocess_once_gcs_cli_wires_it(tmp_path: Path) -> None:

@@ -9,19 +9,24 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs.clearance import ObstacleSet, point_clearance
+from gcs.clearance import ObstacleSet, point_clearance, segment_clearance
 from gcs.planning import (
     GoalBlockedError,
     PlannerParams,
     PlanningInputError,
+    PlanResult,
     PlanStatus,
     Problem,
     StartBlockedError,
     blocked,
     evaluate_path,
+    lead_in,
     plan,
+    plan_from_state,
     replan,
+    safety_radii,
     turn_angles,
+    warm_up,
 )
 from gcs.planning.samplers import (
     Ellipsoid,
@@ -35,6 +40,9 @@ from gcs.scene import Scene, make_scene
 
 PARAMS = PlannerParams()
 ALGS = ("improved", "informed", "target-bias")
+# A mission's planner: R_t = 400 m (100 m/s at 0.25 rad/s, the contract's proposal), a
+# 20 m guidance margin and 0.5 s latency; legs >= 2 * 400 tan(12.5 deg) = 177.4 m.
+FLY = PlannerParams(turn_radius_m=400.0, track_margin_m=20.0, lead_in_latency_s=0.5)
 
 
 def _plan(env: str, seed: int, alg: str = "improved", params: PlannerParams = PARAMS):
@@ -99,47 +107,96 @@ def test_same_seed_same_plan(alg: str) -> None:
     assert [i.samples for i in a.iterations] == [i.samples for i in b.iterations]
 
 
+def _independent_cost(path: np.ndarray, obstacles: ObstacleSet, l_se: float) -> float:
+    """Cost (5) recomputed from the geometry alone: lengths, turns from the vectors, and
+    the threat term from a dense point-clearance minimum (2001 points per segment; the
+    minimum is missed by at most half a spacing, < 1 m, i.e. < 0.0034 per segment)."""
+    seg = np.diff(path, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    u = seg / length[:, None]
+    turn = np.zeros(len(seg))
+    turn[1:] = np.arccos(np.clip(np.einsum("ij,ij->i", u[:-1], u[1:]), -1, 1))
+    t = np.linspace(0, 1, 2001)[:, None]
+    d = np.array([point_clearance(a + t * (b - a), obstacles).min()
+                  for a, b in zip(path[:-1], path[1:], strict=True)])
+    return float(np.sum(length / l_se / 3 + turn / PARAMS.theta_max_rad / 3
+                        + np.maximum(1 - d / PARAMS.d0_m, 0.0) / 3))
+
+
 def test_cost_never_below_straight_line_bound_and_never_worse_later() -> None:
+    """The reported cost is cost (5) of the returned path (recomputed independently), it is
+    at least the straight line's w1 * L_se / L_se = w1 (only turn-free, threat-free paths of
+    length L_se reach it), and the k = 3 round is never worse than its first iteration run
+    alone (k = 1, same random stream)."""
+    improved = 0
     for env in ("simple", "complex"):
-        for seed in range(8):
-            _, problem, r = _plan(env, seed)
+        for seed in range(6):
+            scene, problem, r = _plan(env, seed)
             assert r.ok
             l_se = problem.straight_length
             assert r.length_m >= l_se - 1e-6
-            # Cost (5) >= w1 * L / L_se >= w1 (turn and threat terms are >= 0).
-            assert r.cost >= PARAMS.w1 * r.length_m / l_se - 1e-9 >= PARAMS.w1 - 1e-9
-            costs = [i.cost for i in r.iterations]
-            assert all(b <= a + 1e-12 for a, b in zip(costs, costs[1:], strict=False))
-            assert r.cost == pytest.approx(costs[-1], rel=1e-6, abs=1e-6)
-            assert r.first_cost >= r.cost - 1e-9
+            assert r.cost >= PARAMS.w1 - 1e-9
+            ref = _independent_cost(r.path, scene.obstacles, l_se)
+            n_seg = len(r.path) - 1
+            assert abs(r.cost - ref) <= 0.004 * n_seg, (env, seed, r.cost, ref)
+            one = plan(problem, replace(PARAMS, k=1), algorithm="improved",
+                       rng=np.random.default_rng(seed), clock=time.perf_counter)
+            assert one.ok
+            assert r.first_cost == pytest.approx(one.cost, rel=1e-9)
+            assert r.cost <= one.cost + 1e-9
+            improved += r.cost < one.cost - 1e-6
+    assert improved >= 1  # the later iterations do something in some of the 12 scenes
 
 
-def test_tree_invariants_after_rewiring() -> None:
-    """Every edge obeys the turn limit and clearance; every cost is parent cost + edge (5)."""
+@pytest.mark.parametrize("params", [PARAMS, FLY], ids=["paper", "flyable"])
+@pytest.mark.parametrize("reference", [False, True], ids=["kernel", "numpy"])
+def test_tree_invariants_after_rewiring(params: PlannerParams, reference: bool) -> None:
+    """After many rewires, every edge recomputed from the node positions: the turn limit,
+    the exact clearance (numpy, ground included) >= r_safe + margin, the leg rule, and
+    every cost = parent cost + edge (5) from the recomputed length and turn and the stored
+    clearance, which must lie between the requirement and the exact clearance."""
     scene = make_scene("complex", 2)
-    problem = Problem.from_scene(scene)
-    tree = Tree(problem, PARAMS)
+    problem = Problem.from_scene(scene, velocity=[1.0, 1.0, 0.0])
+    tree = Tree(problem, params, reference=reference)
     rng = np.random.default_rng(0)
-    lo, hi = problem.bounds_min, problem.bounds_max
-    for _ in range(400):
-        tree.extend_first(rng.uniform(lo, hi, (4, 3)))
+    rewired = 0
+    for _ in range(500):
+        # dense proposals around a wandering centre: many rewires
+        c = rng.uniform([300, 300, 100], [2200, 2200, 600])
+        before = tree.parent[: tree.n].copy()
+        tree.extend_first(c + rng.uniform(-400, 400, (4, 3)))
+        rewired += int(np.count_nonzero(tree.parent[: before.size] != before))
+        if tree.n >= 150:
+            break
     n = tree.n
-    assert n > 30
+    assert n > 40 and rewired > 5
+    tol = params.clearance_tol_m
+    need = params.required_clearance_m
+    pos = tree.pos[:n]
+    par = tree.parent[1:n]
+    exact = segment_clearance(pos[par], pos[1:], scene.obstacles, tol_m=tol) - tol
+    assert np.all(exact >= need - 1e-9)
+    assert np.all(np.minimum(pos[1:, 2], pos[par, 2]) >= need)  # the ground
     for i in range(1, n):
-        par = tree.parent[i]
-        seg = tree.pos[i] - tree.pos[par]
-        np.testing.assert_allclose(tree.dirv[i], seg / np.linalg.norm(seg), atol=1e-9)
-        if tree.has_dir[par]:
-            ang = math.acos(np.clip(tree.dirv[par] @ tree.dirv[i], -1, 1))
-            assert ang <= PARAMS.theta_max_rad + 1e-9
-            assert tree.seg_turn[i] == pytest.approx(ang, abs=1e-7)
+        p = tree.parent[i]
+        seg = tree.pos[i] - tree.pos[p]
+        length = float(np.linalg.norm(seg))
+        np.testing.assert_allclose(tree.dirv[i], seg / length, atol=1e-9)
+        if tree.has_dir[p]:
+            d_in = tree.dirv[p] if p > 0 else problem.initial_direction
+            ang = math.acos(np.clip(d_in @ (seg / length), -1, 1))
+            assert ang <= params.theta_max_rad + 1e-9
+            assert length >= params.min_interior_leg_m - 1e-9
+        else:
+            ang = 0.0
+        c = float(tree.seg_clear[i])
+        assert need - 1e-9 <= c <= exact[i - 1] + 1e-6  # certified: never above the exact
         edge = (
-            PARAMS.w1 * np.linalg.norm(seg) / tree.l_se
-            + PARAMS.w2 * tree.seg_turn[i] / PARAMS.theta_max_rad
-            + PARAMS.w3 * max(1 - tree.seg_clear[i] / PARAMS.d0_m, 0.0)
+            params.w1 * length / tree.l_se
+            + params.w2 * ang / params.theta_max_rad
+            + params.w3 * max(1 - c / params.d0_m, 0.0)
         )
-        assert tree.cost[i] == pytest.approx(tree.cost[par] + edge, abs=1e-9)
-        assert tree.seg_clear[i] >= PARAMS.r_safe_m
+        assert tree.cost[i] == pytest.approx(tree.cost[p] + edge, abs=1e-7)
 
 
 def test_midpoint_sampling_only_proposes_clear_points() -> None:
@@ -347,12 +404,44 @@ def test_goal_inside_an_obstacle_is_a_clear_error() -> None:
 
 
 def test_evaluate_path_rejects_invalid_paths() -> None:
-    scene = make_scene("complex", 0)
-    problem = Problem.from_scene(scene)
-    straight = np.vstack([problem.start, problem.goal])
-    rep = evaluate_path(straight, problem, PARAMS)
-    if point_clearance(np.linspace(problem.start, problem.goal, 500), problem.obstacles).min() < 50:
-        assert not rep.valid and any("within" in p for p in rep.problems)
+    """Each kind of invalid path is rejected for its reason, a valid one is accepted."""
+    base = make_scene("complex", 0)
+    empty = replace(base, obstacles=ObstacleSet(ground_z=0.0))
+    start, goal = base.start, base.goal
+    straight = np.vstack([start, goal])
+    free = Problem.from_scene(empty)
+    for params in (PARAMS, FLY):
+        rep = evaluate_path(straight, free, params)
+        assert rep.valid, rep.problems
+        np.testing.assert_allclose(rep.leg_shortfall_m, -np.linalg.norm(goal - start))
+    # A sphere on the straight line's midpoint: blocked, whatever the seed's scene.
+    mid = (start + goal) / 2
+    blocker = replace(empty, obstacles=ObstacleSet(sphere_centers=mid[None],
+                                                   sphere_radii=np.array([120.0]),
+                                                   ground_z=0.0))
+    rep = evaluate_path(straight, Problem.from_scene(blocker), PARAMS)
+    assert not rep.valid and any("within" in p for p in rep.problems)
+    # Low over the ground (30 m < r_safe), with a 16 deg turn only.
+    low = np.array([start, [1200.0, 1200.0, 30.0], goal])
+    rep = evaluate_path(low, free, PARAMS)
+    assert not rep.valid and any("ground" in p for p in rep.problems)
+    assert rep.clearances_m[0] == pytest.approx(30.0, abs=0.1)
+    # Between r_safe and r_safe + margin (70 m over the ground): only the margin fails.
+    mid_low = np.array([start, [1200.0, 1200.0, 65.0], goal])
+    assert evaluate_path(mid_low, free, PARAMS).valid
+    rep = evaluate_path(mid_low, free, FLY)
+    assert not rep.valid and any("margin" in p for p in rep.problems)
+    np.testing.assert_allclose(rep.safety_radii_m, FLY.r_safe_m)  # clip(65 - 20 -> 50)
+    # A 20 deg turn 60 m after the start: its fillet needs 400 tan(10 deg) = 70.5 m.
+    d0 = (goal - start) / np.linalg.norm(goal - start)
+    h = math.atan2(d0[1], d0[0]) + math.radians(20.0)
+    kink = start + 60.0 * np.array([math.cos(h), math.sin(h), 0.0])
+    short = np.array([start, kink, goal])
+    assert evaluate_path(short, free, PARAMS).valid
+    rep = evaluate_path(short, free, FLY)
+    assert not rep.valid and any("fillets" in p for p in rep.problems)
+    assert rep.leg_shortfall_m[0] > 10.0
+    problem = Problem.from_scene(base)
     zigzag = np.array([problem.start, [1200, 50, 150], [1200, 1200, 150], problem.goal])
     rep = evaluate_path(zigzag, problem, PARAMS)
     assert not rep.valid and any("turn" in p for p in rep.problems)
@@ -403,11 +492,15 @@ def test_capacity_restart_keeps_paths_valid() -> None:
 # ------------------------------------------------------ numba kernels vs the numpy forms
 
 
+@pytest.mark.parametrize("params", [PARAMS, FLY], ids=["paper", "flyable"])
 @pytest.mark.parametrize(("env", "seed"), [("simple", 4), ("complex", 2), ("complex", 7)])
-def test_tree_kernel_matches_numpy_reference(env: str, seed: int) -> None:
-    """Steps 5-8 in the kernel take the same decisions as the numpy reference."""
-    problem = Problem.from_scene(make_scene(env, seed))
-    fast, ref = Tree(problem, PARAMS), Tree(problem, PARAMS, reference=True)
+def test_tree_kernel_matches_numpy_reference(env: str, seed: int,
+                                             params: PlannerParams) -> None:
+    """Steps 5-8 in the kernel take the same decisions as the numpy reference (with the
+    leg rule, margin and ground of a flyable plan too, from a root with a direction)."""
+    velocity = None if params is PARAMS else [1.0, 0.0, 0.0]
+    problem = Problem.from_scene(make_scene(env, seed), velocity=velocity)
+    fast, ref = Tree(problem, params), Tree(problem, params, reference=True)
     rng = np.random.default_rng(seed)
     lo, hi = problem.bounds_min, problem.bounds_max
     added = goals = 0
@@ -438,13 +531,15 @@ def test_tree_kernel_matches_numpy_reference(env: str, seed: int) -> None:
     assert added > 40
 
 
-def test_tree_kernel_rewires_like_the_reference() -> None:
+@pytest.mark.parametrize("params", [PARAMS, FLY], ids=["paper", "flyable"])
+def test_tree_kernel_rewires_like_the_reference(params: PlannerParams) -> None:
     """Dense proposals near the start: many rewires and vetoes, still the same tree."""
     problem = Problem.from_scene(make_scene("general", 3))
-    fast, ref = Tree(problem, PARAMS), Tree(problem, PARAMS, reference=True)
+    fast, ref = Tree(problem, params), Tree(problem, params, reference=True)
     rng = np.random.default_rng(1)
+    scale = 700.0 if params is PARAMS else 1400.0  # room for 177 m legs
     for _ in range(150):
-        X = problem.start + rng.uniform(-50.0, 700.0, (4, 3))
+        X = problem.start + rng.uniform(-50.0, scale, (4, 3))
         assert fast.extend_first(X) == ref.extend_first(X)
     n = ref.n
     assert n > 50 and fast.n == n
@@ -453,7 +548,7 @@ def test_tree_kernel_rewires_like_the_reference() -> None:
     np.testing.assert_allclose(fast.cost[:n], ref.cost[:n], rtol=1e-9, atol=1e-9)
     with pytest.raises(IndexError):
         while True:
-            fast.extend_first(problem.start + rng.uniform(-50.0, 700.0, (4, 3)))
+            fast.extend_first(problem.start + rng.uniform(-50.0, scale, (4, 3)))
 
 
 def _centroid_reference(
@@ -596,15 +691,33 @@ def test_evaluate_path_kernel_matches_numpy_reference(env: str) -> None:
             assert a.cost == pytest.approx(b.cost, abs=1e-3)
 
 
-def test_kernels_compile_before_the_clock_and_plans_are_deterministic() -> None:
-    """plan() compiles every kernel before its clock starts; same seed, same path."""
-    from gcs.planning import kernels
+def test_kernels_compile_before_the_clock_and_plans_are_deterministic(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The time budget starts once the kernels are loaded: a (simulated) 30 s cold JIT
+    compile does not make a 2 s round time out, but it is in the round's time_s (what the
+    caller waited for). warm_up() leaves every kernel compiled; same seed, same path."""
+    from gcs.planning import kernels, planner
 
-    assert kernels.warm_up(time.perf_counter) >= 0.0
+    assert warm_up() == 0.0  # no clock, no time
     assert all(k.signatures for k in kernels._KERNELS)
-    a = _plan("complex", 5)[2]
-    b = _plan("complex", 5)[2]
-    assert a.ok and b.ok
+    now = [0.0]
+
+    def clock() -> float:
+        now[0] += 1e-4  # every reading advances the fake clock a little
+        return now[0]
+
+    def cold_compile() -> None:
+        now[0] += 30.0
+
+    monkeypatch.setattr(planner.kernels, "compile_all", cold_compile)
+    problem = Problem.from_scene(make_scene("complex", 5))
+    a = plan(problem, PARAMS, algorithm="improved", rng=np.random.default_rng(5), clock=clock)
+    assert a.ok, a.status
+    assert a.time_s >= 30.0
+    monkeypatch.undo()
+    b = plan(problem, PARAMS, algorithm="improved", rng=np.random.default_rng(5),
+             clock=time.perf_counter)
+    assert b.ok and b.time_s < 30.0
     np.testing.assert_array_equal(a.path, b.path)
 
 
@@ -629,3 +742,247 @@ def test_blocked_applies_the_spacing_rule_to_the_current_segment_only() -> None:
     assert not blocked(path, scene, 1, 50.0)
     # later segments only need r_safe: the near one is fine as a later segment
     assert not blocked(np.vstack([[0.0, 1170.0, 300.0], path]), scene, 0, 50.0)
+
+
+# ------------------------------------------------ flyable plans (issue 8): legs, margin, ground
+
+
+def _check_flyable(scene: Scene, path: np.ndarray, params: PlannerParams,
+                   direction: np.ndarray | None, radii: np.ndarray) -> None:
+    """Recompute every flyability property of ``path`` from the geometry alone."""
+    seg = np.diff(path, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    u = seg / length[:, None]
+    incoming = np.vstack([direction[None] if direction is not None else u[:1], u[:-1]])
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", incoming, u), -1.0, 1.0))
+    assert np.all(turn <= params.theta_max_rad + 1e-9)
+    # Per-vertex leg rule: each leg holds the tangents of the fillets at both its ends.
+    tangent = params.turn_radius_m * np.tan(turn / 2)
+    need = tangent + np.append(tangent[1:], 0.0)
+    assert np.all(length >= need - 1e-6), (length, need)
+    # Clearance with the margin, exact (numpy) and dense, the ground included.
+    req = params.required_clearance_m
+    tol = params.clearance_tol_m
+    exact = segment_clearance(path[:-1], path[1:], scene.obstacles, tol_m=tol) - tol
+    assert np.all(exact >= req - 1e-9)
+    t = np.linspace(0, 1, 300)[:, None]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        assert point_clearance(a + t * (b - a), scene.obstacles).min() >= req - 1e-6
+    assert np.all(path[:, 2] >= req)
+    assert np.all(path >= scene.bounds_min) and np.all(path <= scene.bounds_max)
+    expect = np.clip(np.minimum(exact, params.r_safe_max_m + params.track_margin_m)
+                     - params.track_margin_m, params.r_safe_m, params.r_safe_max_m)
+    np.testing.assert_allclose(radii, expect, atol=2 * tol)
+
+
+@pytest.mark.parametrize("env", ["simple", "general", "complex"])
+def test_flyable_plans_obey_the_leg_rule_margin_and_ground(env: str) -> None:
+    """Every returned path with R_t = 400 m and a 20 m margin: interior legs >= 2 R_t
+    tan(theta_max / 2) = 177.4 m, end legs >= 88.7 m, exact clearance >= 70 m from every
+    obstacle and the ground, R = clip(d - 20, 50, 200)."""
+    found = 0
+    t_max = FLY.turn_radius_m * math.tan(FLY.theta_max_rad / 2)
+    for seed in range(8):
+        scene, problem, r = _plan(env, seed, "improved", FLY)
+        if not r.ok:
+            assert r.path.shape == (0, 3)
+            continue
+        found += 1
+        length = np.linalg.norm(np.diff(r.path, axis=0), axis=1)
+        assert length[0] >= t_max - 1e-6 and length[-1] >= t_max - 1e-6
+        assert np.all(length[1:-1] >= 2 * t_max - 1e-6)
+        _check_flyable(scene, r.path, FLY, None, r.safety_radii)
+        assert evaluate_path(r.path, problem, FLY, reference=True).valid
+    # The benchmark start (no velocity) leaves room: the paper's parameters succeed on
+    # every seed, and 177 m legs are shorter than the samplers' 300 m steps.
+    assert found >= 7, (env, found)
+
+
+def _free_starts(scene: Scene, count: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out: list[np.ndarray] = []
+    while len(out) < count:
+        p = rng.uniform([500, 500, 200], [1700, 1700, 500])
+        if point_clearance(p[None], scene.obstacles)[0] > 200.0:
+            out.append(p)
+    return out
+
+
+@pytest.mark.parametrize("env", ["simple", "general", "complex"])
+def test_plan_from_state_starts_with_a_lead_in_and_stays_flyable(env: str) -> None:
+    """From free states with the velocity at 0, 45, 100, 150 and 180 deg to the goal's
+    bearing: the path starts at the position with a straight lead-in along the velocity
+    (R_t tan(theta_max / 2) + v * 0.5 s = 138.7 m), the turn at its end is <= theta_max,
+    every leg (turn-around prefix included) obeys the per-vertex leg rule, the clearance
+    with margin and the ground hold; replan() gives the same plan."""
+    speed = 100.0
+    lead = FLY.lead_in_m(speed)
+    assert lead == pytest.approx(400 * math.tan(math.radians(12.5)) + 50.0)
+    found = {rel: 0 for rel in (0.0, 45.0, 100.0, 150.0, 180.0)}
+    turned = 0
+    for seed in range(4):
+        scene = make_scene(env, seed)
+        for k, pos in enumerate(_free_starts(scene, 2, seed)):
+            for rel in found:
+                tg = scene.goal - pos
+                h = math.atan2(tg[1], tg[0]) + math.radians(rel) * (1 if k % 2 else -1)
+                v = speed * np.array([math.cos(h), math.sin(h), 0.0])
+                r = plan_from_state(scene, position=pos, velocity=v, params=FLY,
+                                    rng=np.random.default_rng(seed), clock=time.perf_counter)
+                if not r.ok:
+                    assert r.path.shape == (0, 3) and r.status is not PlanStatus.OK
+                    continue
+                found[rel] += 1
+                np.testing.assert_allclose(r.path[0], pos)
+                np.testing.assert_allclose(r.path[1], pos + lead * v / speed, atol=1e-9)
+                assert _angle(r.path[2] - r.path[1], v) <= FLY.theta_max_deg + 1e-6
+                _check_flyable(scene, r.path, FLY, v / speed, r.safety_radii)
+                whole = Problem.from_scene(scene, start=pos, velocity=v)
+                assert evaluate_path(r.path, whole, FLY).valid
+                # a turn-around: the course ends up > 90 deg from the velocity's
+                course = np.diff(r.path[:, :2], axis=0)
+                turned += any(_angle(np.append(c, 0.0), v) > 90.0 for c in course)
+                if rel in (0.0, 180.0):
+                    again = replan(scene, position=pos, velocity=v, params=FLY,
+                                   rng=np.random.default_rng(seed))
+                    np.testing.assert_array_equal(again.path, r.path)
+    # Flying at the goal from 200 m clearance in the box's middle mostly leaves room, but
+    # an obstacle on the line within a turn radius (400 m) or a gap narrower than
+    # 2 (r_safe + margin) = 140 m can leave none: at least 3 of 4 such states must plan.
+    # The turn-around must work in some states (a U-turn of R_t = 400 m needs 800 m).
+    assert found[0.0] >= 6, (env, found)
+    assert turned >= 1 and found[180.0] >= 1, (env, found)
+
+
+def test_lead_in_blocked_is_a_status_not_a_crash() -> None:
+    """Flying at a sphere 100 m ahead: the 138.7 m lead-in cannot be clear."""
+    base = make_scene("simple", 0)
+    pos = np.array([1000.0, 1000.0, 300.0])
+    scene = replace(base, obstacles=ObstacleSet(sphere_centers=np.array([[1400.0, 1000.0,
+                                                                          300.0]]),
+                                                sphere_radii=np.array([200.0]),
+                                                ground_z=0.0))
+    assert lead_in(scene, pos, np.array([100.0, 0.0, 0.0]), FLY) is None
+    r = plan_from_state(scene, position=pos, velocity=[100.0, 0.0, 0.0], params=FLY,
+                        rng=np.random.default_rng(0), clock=time.perf_counter)
+    assert r.status is PlanStatus.LEAD_IN_BLOCKED and r.path.shape == (0, 3)
+    # With the paper's defaults there is no lead-in: the tree is rooted at the position.
+    np.testing.assert_array_equal(lead_in(scene, pos, np.array([100.0, 0.0, 0.0])), pos)
+
+
+def test_round_time_covers_the_set_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Problem check and tree set-up are inside time_s: each is made to take 5 s of a
+    fake clock."""
+    from gcs.planning import planner
+
+    now = [0.0]
+
+    def clock() -> float:
+        return now[0]
+
+    real_tree = planner.Tree
+    real_check = Problem.check
+
+    def slow_tree(*args: object, **kw: object) -> Tree:
+        now[0] += 5.0
+        return real_tree(*args, **kw)  # type: ignore[arg-type]
+
+    def slow_check(self: Problem, r: float) -> None:
+        now[0] += 5.0
+        real_check(self, r)
+
+    monkeypatch.setattr(planner, "Tree", slow_tree)
+    monkeypatch.setattr(Problem, "check", slow_check)
+    problem = Problem.from_scene(make_scene("simple", 1))
+    r = plan(problem, replace(PARAMS, time_budget_s=100.0), algorithm="improved",
+             rng=np.random.default_rng(0), clock=clock)
+    assert r.ok
+    assert r.time_s >= 10.0
+
+
+def test_replan_time_is_the_total_of_its_plan_calls(monkeypatch: pytest.MonkeyPatch) -> None:
+    """replan() reports the whole call: every plan() call (the first one is made to fail,
+    so the turn-around is tried after it) plus what happens between them, and the sum of
+    their samples."""
+    import importlib
+
+    replan_mod = importlib.import_module("gcs.planning.replan")  # the module, not replan()
+    now = [0.0]
+
+    def clock() -> float:
+        now[0] += 1e-3
+        return now[0]
+
+    calls: list[PlanResult] = []
+    real_plan = replan_mod.plan
+
+    def counted(*args: object, **kw: object) -> PlanResult:
+        res = real_plan(*args, **kw)  # type: ignore[arg-type]
+        if not calls:  # the direct plan "fails" after 1 s
+            now[0] += 1.0
+            res = replace(res, status=PlanStatus.BUDGET_EXHAUSTED, path=np.zeros((0, 3)))
+        calls.append(res)
+        return res
+
+    monkeypatch.setattr(replan_mod, "plan", counted)
+    scene = make_scene("simple", 0)
+    pos = _free_starts(scene, 1, 3)[0]
+    tg = scene.goal - pos
+    v = 100.0 * tg / np.linalg.norm(tg)  # at the goal: direct first, then the turn-around
+    params = replace(FLY, time_budget_s=100.0)
+    r = replan(scene, position=pos, velocity=v, params=params, rng=np.random.default_rng(0),
+               clock=clock)
+    assert len(calls) >= 2
+    assert r.samples == sum(c.samples for c in calls)
+    assert r.time_s >= sum(c.time_s for c in calls) + 1.0
+    if r.ok:
+        _check_flyable(scene, r.path, params, v / 100.0, r.safety_radii)
+
+
+def test_safety_radii_follow_an_obstacle_that_moved_closer() -> None:
+    """safety_radii() against a changed scene: a sphere moved to 90 m from a segment's
+    midpoint gives that segment R = 90 - 20 = 70 m; on the unchanged scene it is the
+    planner's R."""
+    scene, problem, r = _plan("simple", 2, "improved", FLY)
+    assert r.ok and len(r.path) >= 3
+    np.testing.assert_allclose(safety_radii(r.path, scene, FLY), r.safety_radii, atol=1e-9)
+    i = int(np.argmax(np.linalg.norm(np.diff(r.path, axis=0), axis=1)))
+    a, b = r.path[i], r.path[i + 1]
+    d = (b - a) / np.linalg.norm(b - a)
+    side = np.cross(d, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    centre = (a + b) / 2 + (100.0 + 90.0) * side
+    o = scene.obstacles
+    moved = replace(o, sphere_centers=np.vstack([o.sphere_centers[1:], centre]),
+                    sphere_radii=np.append(o.sphere_radii[1:], 100.0))
+    R = safety_radii(r.path, moved, FLY)
+    assert R[i] <= 70.0 + 1e-6 and R[i] >= min(70.0, r.safety_radii[i]) - 0.1
+    assert R[i] == pytest.approx(70.0, abs=0.1)
+    assert not blocked(r.path, replace(scene, obstacles=moved), 0, 0.0, params=FLY)
+    with pytest.raises(ValueError):
+        safety_radii(r.path[:1], moved, FLY)
+
+
+@pytest.mark.parametrize("reference", [False, True], ids=["kernel", "numpy"])
+def test_leg_rule_decides_connect_and_goal(reference: bool) -> None:
+    """With R_t = 400 m an edge from a node with a direction must be >= 177.4 m and the
+    last leg >= 88.7 m; the paper's defaults accept the same short edges."""
+    base = make_scene("simple", 0)
+    scene = replace(base, obstacles=ObstacleSet(ground_z=0.0))
+    problem = Problem.from_scene(scene, start=[500.0, 500.0, 300.0], goal=[900.0, 500.0, 300.0],
+                                 velocity=[1.0, 0.0, 0.0])
+    near = np.array([[600.0, 500.0, 300.0]])  # 100 m ahead of the root
+    far = np.array([[850.0, 500.0, 300.0]])  # 350 m ahead, 50 m before the goal
+    for params, short_ok in ((PARAMS, True), (FLY, False)):
+        tree = Tree(problem, params, reference=reference)
+        assert (tree.extend_first(near) is not None) is short_ok
+        tree.reset()
+        hit = tree.extend_first(far)
+        assert hit is not None
+        assert (tree.try_goal(hit[1]) is not None) is short_ok
+    # From a root without a direction only the end-leg rule applies: 100 m >= 88.7 m.
+    bare = Problem.from_scene(scene, start=[500.0, 500.0, 300.0], goal=[900.0, 500.0, 300.0])
+    tree = Tree(bare, FLY, reference=reference)
+    assert tree.extend_first(near) is not None
+    tree.reset()
+    assert tree.extend_first(np.array([[560.0, 500.0, 300.0]])) is None  # 60 m < 88.7 m
