@@ -459,6 +459,13 @@ class SwarmBus:
             self._d.publishers[key] = pub
         return pub
 
+    def publisher_qos(self) -> dict[str, tuple[str, str]]:
+        """(reliability, congestion control) of every declared publisher, as Zenoh reports
+        them, e.g. ``("best_effort", "drop")`` for a state key."""
+        return {key: (str(pub.reliability).rsplit(".", 1)[-1].lower(),
+                      str(pub.congestion_control).rsplit(".", 1)[-1].lower())
+                for key, pub in self._d.publishers.items()}
+
     def publish_state(self, msg: wire.VehicleState) -> None:
         """Best effort, dropped on congestion, on ``vehicle/<msg.vehicle_id>/state``."""
         self._check_open()

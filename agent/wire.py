@@ -212,7 +212,7 @@ class LeaderReference(_Message, tag="swarmlink.rho/1", frozen=True, kw_only=True
             x, y, z = (float(c) for c in arr[s])
             return (x, y, z)
 
-        return _build(cls, vehicle_id=vehicle_id, source=source, time_s=time_s, seq=seq,
+        return build(cls, vehicle_id=vehicle_id, source=source, time_s=time_s, seq=seq,
                       plan_id=plan_id, position_enu_m=vec(R_), velocity_enu_m_s=vec(V_),
                       acceleration_enu_m_s2=vec(A_), jerk_enu_m_s3=vec(J_),
                       spacing_m=float(arr[D_]), spacing_rate_m_s=float(arr[DD_]),
@@ -281,7 +281,7 @@ class PlanScene(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only
     goal_radius_m: Length
 
 
-ParamValue = Union[int, float, bool, str, tuple[float, ...]]  # noqa: UP007 (msgspec reads it)
+ParamValue = Union[int, float, bool, str, tuple[float, ...], None]  # noqa: UP007
 
 
 class PlanReport(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -525,22 +525,18 @@ def decode(data: bytes | bytearray | memoryview, expected: type[T] | None = None
     return msg
 
 
-def _build(kind: type[T], /, **fields: Any) -> T:
-    """Construct a message, turning a construction error into :class:`WireError`."""
-    try:
-        return msgspec.convert(fields, kind, from_attributes=False)
-    except msgspec.ValidationError as exc:
-        raise WireError(str(exc), schema=schema_of(kind)) from None
-
-
 def build(kind: type[T], /, **fields: Any) -> T:
     """Construct and validate a message from plain values (lists for tuples, ints for
     floats are fine); raises :class:`WireError` with the reason, like :func:`decode`.
 
     (Calling the struct directly validates what ``__post_init__`` checks but not the
-    ranges of :mod:`msgspec.Meta`; use this when the values come from outside.)
+    ranges of :mod:`msgspec.Meta`; use this when the values come from outside.
+    :func:`encode` checks them in any case.)
     """
-    return _build(kind, **fields)
+    try:
+        return msgspec.convert(fields, kind)
+    except msgspec.ValidationError as exc:
+        raise WireError(str(exc), schema=schema_of(kind)) from None
 
 
 # ----------------------------------------------------------------- planner -> Plan helpers
@@ -596,7 +592,7 @@ def make_plan(*, plan_id: int, time_s: float, path: Any, safety_radii: Any,
         pts = pts.reshape(0, 3)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise WireError(f"path must be P x 3, got shape {pts.shape}", schema="swarmlink.plan/2")
-    return _build(Plan, plan_id=plan_id, time_s=time_s, status=status, algorithm=algorithm,
+    return build(Plan, plan_id=plan_id, time_s=time_s, status=status, algorithm=algorithm,
                   path_m=pts.tolist(), safety_radii_m=radii.reshape(-1).tolist(),
                   cost=_finite_or_none(cost), length_m=_finite_or_none(length_m),
                   mean_turn_deg=_finite_or_none(mean_turn_deg),

@@ -149,6 +149,11 @@ def test_every_message_goes_through(ports: list[int]) -> None:
         with pytest.raises(BusError, match="only go up"):
             a.publish_plan(plan(plan_id=1))
         # samples are ordered by (time, seq): an old one arriving late changes nothing
+        assert a.publisher_qos() == {
+            a.keys.state(1): ("best_effort", "drop"), a.keys.rho(0): ("best_effort", "drop"),
+            a.keys.plan: ("reliable", "block"), a.keys.formation: ("reliable", "block"),
+            a.keys.obstacles: ("reliable", "block"),
+            a.keys.events("vehicle.2"): ("reliable", "drop")}
         assert not b.ingest(b.keys.state(1), wire.encode(state(seq=4)), wire.VehicleState)
         assert b.inbox.latest(b.keys.state(1)) == sent_state
         assert b.inbox.stats(b.keys.state(1)).older >= 1
