@@ -155,21 +155,32 @@ def mission_config(*, algorithm: str, dynamic: bool) -> MissionConfig:
     return MissionConfig(algorithm=algorithm, dynamic=dynamic)
 
 
+_WARM = [False]
+
+
+def warm_up_planner() -> None:
+    """Compile the planner's kernels once per process, so no plan in flight pays JIT time."""
+    if not _WARM[0]:
+        from gcs.planning import warm_up
+
+        warm_up(time.perf_counter)
+        _WARM[0] = True
+
+
 def fly_missions(env: str, seed: int, modes: list[str], cfg: MissionConfig,
                  ) -> tuple[Scene, list[MissionLog]]:
     """Plan and fly one seeded scene in each mode; a static mission plans once for both."""
-    from gcs.mission_flight import fly_mission, mission_planner_params
-    from gcs.planning import replan
+    from gcs.mission_flight import default_plan_fn, fly_mission, mission_planner_params
 
+    warm_up_planner()
     scene = make_scene(env, seed)
     initial = None
     if not cfg.dynamic:  # both modes fly the same first plan
         sc = cfg.vehicles
-        v0 = dynamics.velocity(sc.initial[:1])[0]
-        initial = replan(scene, position=sc.initial[0, :3], velocity=v0,
-                         params=cfg.planner or mission_planner_params(sc),
-                         rng=np.random.default_rng([seed, 2]), clock=time.perf_counter,
-                         algorithm=cfg.algorithm)
+        initial = default_plan_fn(scene, sc.initial[0, :3], dynamics.velocity(sc.initial[:1])[0],
+                                  cfg.planner or mission_planner_params(sc),
+                                  np.random.default_rng([seed, 2]), time.perf_counter,
+                                  cfg.algorithm)
     logs = [fly_mission(scene, cfg, mode, seed=seed, clock=time.perf_counter, initial=initial)
             for mode in modes]
     return scene, logs

@@ -49,7 +49,14 @@ from agent.law import MODES, local_law, paper_law
 from agent.track import hold_gain, track_command
 from gcs.clearance import point_clearance, segment_clearance
 from gcs.offline import FlightLog, OfflineScenario, leader_frame, leader_reference
-from gcs.planning import PlannerParams, PlanningInputError, PlanResult, blocked, replan
+from gcs.planning import (
+    PlannerParams,
+    PlanningInputError,
+    PlanResult,
+    blocked,
+    replan,
+    safety_radii,
+)
 from gcs.scene import Scene, SceneError
 from gcs.scene import step as scene_step
 from sim_vehicle import dynamics
@@ -66,8 +73,11 @@ __all__ = [
     "MissionLog",
     "ObstacleEvent",
     "PlanRecord",
+    "LEAD_IN_LATENCY_S",
     "default_plan_fn",
     "fly_mission",
+    "guidance_bound_m",
+    "guidance_turn_radius_m",
     "loiter_path",
     "mission_planner_params",
     "mission_report",
@@ -108,8 +118,9 @@ class MissionConfig:
     """Planning rounds per replan (each next one with twice the budgets) before loitering."""
     retry_period_s: float = 2.0
     """While loitering (or holding), the plan is retried this often, s."""
-    loiter_radius_m: float = 700.0
-    """Radius of the fallback loiter circle, m (>= the guidance's turn radius)."""
+    loiter_radius_m: float | None = None
+    """Radius of the fallback loiter circle, m; None: 1.25 R_t, so that its 15 degree
+    chords obey the leg rule (chord 2 R sin 7.5 deg >= 2 R_t tan 7.5 deg)."""
     vehicles: OfflineScenario = field(default_factory=OfflineScenario)
     """Initial states, topology, gains, airframe, guidance and spacing limits (its
     ``path`` and ``safety_radii`` are not used: the planner provides them)."""
@@ -117,7 +128,7 @@ class MissionConfig:
     """Planner parameters; None: :func:`mission_planner_params` of ``vehicles``."""
 
     def __post_init__(self) -> None:
-        for name in ("change_period_s", "time_limit_s", "retry_period_s", "loiter_radius_m"):
+        for name in ("change_period_s", "time_limit_s", "retry_period_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"MissionConfig.{name}={v} must be finite and > 0")
@@ -128,6 +139,9 @@ class MissionConfig:
                 raise ValueError(f"MissionConfig.{name}={v} must be finite and >= 0")
         if not 0.0 <= self.sigma0 <= 1.0:
             raise ValueError(f"MissionConfig.sigma0={self.sigma0} must be in [0, 1]")
+        if self.loiter_radius_m is not None and not (
+                math.isfinite(self.loiter_radius_m) and self.loiter_radius_m > 0):
+            raise ValueError("MissionConfig.loiter_radius_m must be None or finite > 0")
         if self.replan_attempts < 1:
             raise ValueError("MissionConfig.replan_attempts must be >= 1")
         if self.replan_latency_s is not None and not (
@@ -135,28 +149,61 @@ class MissionConfig:
             raise ValueError("MissionConfig.replan_latency_s must be None or finite >= 0")
 
 
-def _guidance_bound_m(g: guidance.GuidanceParams) -> float:
-    """The guidance's documented track bound e_max, m (0 until the guidance states one)."""
-    bound = getattr(guidance, "track_error_bound_m", None)
+LEAD_IN_LATENCY_S = 1.0
+"""Planning latency a plan's straight lead-in covers, s (PlannerParams.lead_in_latency_s):
+replans measured here take 0.05-0.6 s after :func:`gcs.planning.warm_up`."""
+
+
+def guidance_turn_radius_m(g: guidance.GuidanceParams) -> float:
+    """Turn radius R_t of the leader's flown track: cruise speed / the guidance's nominal
+    turn rate (its turn-rate limit when it states no nominal rate), m."""
+    rate = getattr(g, "turn_rate_nominal_rad_s", None)
+    w = float(rate) if isinstance(rate, int | float) else g.turn_rate_max_rad_s
+    return g.cruise_speed_m_s / w
+
+
+def guidance_bound_m(g: guidance.GuidanceParams) -> float:
+    """The guidance's documented bound e_max on the flown track's distance to the
+    polyline, m (:func:`agent.guidance.track_bound_m`; 0 if the guidance states none)."""
+    bound = getattr(guidance, "track_bound_m", None)
     return float(bound(g)) if callable(bound) else 0.0
+
+
+HOLD_S = 10.0
+"""Length of the hold-course fallback, in seconds of flight at cruise speed."""
+
+
+def guidance_climb_max_rad(g: guidance.GuidanceParams) -> float:
+    """Steepest leg the guidance flies within its bound: gamma_max less its vertical
+    approach angle gamma_inf (the correction it keeps in reserve), rad."""
+    reserve = getattr(g, "vertical_approach_angle_rad", 0.0)
+    return g.gamma_max_rad - float(reserve)
+
+
+def _steepest_leg_rad(path: FloatArray) -> float:
+    """Largest |flight-path angle| of a path's legs, rad."""
+    seg = np.diff(path, axis=0)
+    return float(np.max(np.abs(np.arctan2(seg[:, 2], np.hypot(seg[:, 0], seg[:, 1])))))
 
 
 def mission_planner_params(vehicles: OfflineScenario,
                            base: PlannerParams | None = None) -> PlannerParams:
     """The one place a mission's PlannerParams are built from the airframe and guidance.
 
-    Turn radius R_t = cruise speed / the guidance's turn-rate limit; track margin = the
-    guidance's bound on the distance between the flown track and the polyline; r_safe and
+    Turn radius R_t = :func:`guidance_turn_radius_m`; track margin = the guidance's bound
+    :func:`guidance_bound_m`; lead-in latency :data:`LEAD_IN_LATENCY_S`; r_safe and
     R'_safe are the scenario's (see the geometry contract in the README). Fields the
-    planner does not have (yet) are left out.
+    planner does not have are left out.
     """
     p = base or PlannerParams()
     g = vehicles.guidance
     wanted: dict[str, Any] = {
+        "max_climb_deg": math.degrees(guidance_climb_max_rad(g)),
         "r_safe_m": vehicles.r_safe_m,
         "r_safe_max_m": vehicles.r_safe_max_m,
-        "turn_radius_m": g.cruise_speed_m_s / g.turn_rate_max_rad_s,
-        "track_margin_m": _guidance_bound_m(g),
+        "turn_radius_m": guidance_turn_radius_m(g),
+        "track_margin_m": guidance_bound_m(g),
+        "lead_in_latency_s": LEAD_IN_LATENCY_S,
     }
     have = {f.name for f in fields(p)}
     return replace(p, **{k: v for k, v in wanted.items() if k in have})
@@ -175,15 +222,10 @@ def default_plan_fn(scene: Scene, position: FloatArray, velocity: FloatArray,
 
 
 def segment_radii(path: FloatArray, scene: Scene, params: PlannerParams) -> FloatArray:
-    """Safety radius per segment against the scene now: R_i = clip(d_i - margin, r_safe,
-    R'_safe), d_i the exact segment clearance (spheres, cones and the ground z = 0)."""
-    a, b = path[:-1], path[1:]
-    tol = params.clearance_tol_m
-    cap = params.r_safe_max_m + _track_margin(params) + tol
-    d = segment_clearance(a, b, scene.obstacles, cap_m=cap, tol_m=tol) - tol
-    d = np.minimum(d, np.minimum(a[:, 2], b[:, 2]))  # the ground: lowest endpoint
-    out: FloatArray = np.clip(d - _track_margin(params), params.r_safe_m, params.r_safe_max_m)
-    return out
+    """Safety radius per segment against the scene now (:func:`gcs.planning.safety_radii`):
+    R_i = clip(d_i - track margin, r_safe, R'_safe), d_i the exact segment clearance
+    (spheres, cones and the ground)."""
+    return safety_radii(path, scene, params)
 
 
 def _change_time(delta_m: float, limits: SpacingLimits) -> float:
@@ -329,6 +371,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     hold_s = dt if sc.hold_compensation else 0.0
     speed = sc.guidance.cruise_speed_m_s
     margin = _track_margin(params)
+    loiter_r = cfg.loiter_radius_m or 1.25 * guidance_turn_radius_m(sc.guidance)
+    climb_max = guidance_climb_max_rad(sc.guidance)
 
     scene0 = scene
     x = sc.initial.astype(np.float64).copy()
@@ -345,7 +389,9 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         """Plan from the leader's state now, with the wider-search retries."""
         pos, vel = x[0, :3].copy(), velocity0()
         total = 0.0
-        p = params
+        # The first plan is made before the flight starts: no latency to cover.
+        p = replace(params, lead_in_latency_s=0.0) if reason == "initial" and hasattr(
+            params, "lead_in_latency_s") else params
         for k in range(cfg.replan_attempts):
             if k:
                 p = replace(p, max_samples_first=2 * p.max_samples_first,
@@ -356,6 +402,12 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                 notes.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
                 return None
             total += res.time_s
+            steep = _steepest_leg_rad(res.path) if res.ok else 0.0
+            if res.ok and steep > climb_max + 1e-6:
+                notes.append(f"t={t:.2f} s: planning round {k + 1}: a leg climbs "
+                             f"{math.degrees(steep):.1f} deg > {math.degrees(climb_max):.1f} "
+                             "deg (not flyable): refused")
+                continue
             if res.ok:
                 lat = total if cfg.replan_latency_s is None else cfg.replan_latency_s
                 rec = PlanRecord(next_id[0], t, _after(t, lat, dt), reason, res.path,
@@ -367,26 +419,33 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         return None
 
     def fallback(t: float, reason: str) -> PlanRecord | None:
-        """Loiter on the clearer side; None: hold the current plan."""
+        """Loiter on the clearer side, else hold course level; None: nothing is clear."""
         pos, vel = x[0, :3].copy(), velocity0()
-        best: tuple[float, FloatArray] | None = None
-        for side in (1.0, -1.0):
-            circ = loiter_path(pos, vel, side, cfg.loiter_radius_m)
-            if np.any(circ < scene.bounds_min) or np.any(circ > scene.bounds_max):
+        need = params.r_safe_m + margin
+        horiz = np.array([vel[0], vel[1], 0.0])
+        horiz /= max(float(np.linalg.norm(horiz)), 1e-9)
+        hold = np.vstack([pos, pos + HOLD_S * speed * horiz])
+        candidates = [("loiter", loiter_path(pos, vel, 1.0, loiter_r)),
+                      ("loiter", loiter_path(pos, vel, -1.0, loiter_r)), ("hold", hold)]
+        best: tuple[float, str, FloatArray] | None = None
+        for kind, pts in candidates:
+            if np.any(pts < scene.bounds_min) or np.any(pts > scene.bounds_max):
                 continue
-            d = float(segment_clearance(circ[:-1], circ[1:], scene.obstacles,
+            d = float(segment_clearance(pts[:-1], pts[1:], scene.obstacles,
                                         cap_m=1e4, tol_m=params.clearance_tol_m).min())
             d = min(d, float(pos[2]))
-            if d >= params.r_safe_m + margin and (best is None or d > best[0]):
-                best = (d, circ)
+            if d >= need and (best is None or (best[1] == "hold" and kind == "loiter")
+                              or (kind == best[1] and d > best[0])):
+                best = (d, kind, pts)
         if best is None:
-            notes.append(f"t={t:.2f} s: {reason}: no clear loiter circle; holding the plan")
+            notes.append(f"t={t:.2f} s: {reason}: replan failed and no loiter circle or hold "
+                         "course is clear; flying on")
             return None
-        circ = best[1]
-        rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), "loiter", circ,
-                         segment_radii(circ, scene, params), 0.0, "loiter", "loiter")
+        _, kind, pts = best
+        rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), kind, pts,
+                         segment_radii(pts, scene, params), 0.0, kind, kind)
         next_id[0] += 1
-        notes.append(f"t={t:.2f} s: {reason}: replan failed, loitering (plan {rec.plan_id})")
+        notes.append(f"t={t:.2f} s: {reason}: replan failed, {kind} (plan {rec.plan_id})")
         return rec
 
     first = None
@@ -430,6 +489,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     iu = np.triu_indices(n + 1, 1)
     refreshes = 0
     next_tick = cfg.change_period_s
+    changed_since: float | None = None
     reached: float | None = None
     t = 0.0
 
@@ -469,32 +529,44 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                     events.append(ObstacleEvent(t, int(i), (float(c[0]), float(c[1]),
                                                             float(c[2])),
                                                 float(o.sphere_radii[i])))
-                if pending is None and retry_at is None:
-                    rest, i0 = remaining()
-                    rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
-                    if rep.blocked:
-                        new = ask(t, "blocked")
-                        if new is None:
-                            new = fallback(t, "blocked")
-                            retry_at = t + cfg.retry_period_s
-                        if new is not None:
-                            plans.append(new)
-                            pending = new
-                    else:
-                        radii = segment_radii(cur.path, scene, params)
-                        if not np.array_equal(radii[i0:], cur.radii[i0:]):
-                            cur.radii = np.concatenate([cur.radii[:i0], radii[i0:]])
-                            refreshes += 1
+                changed_since = t
+        if changed_since is not None and pending is None:
+            # Re-check the plan being flown against the obstacles now (also right after a
+            # pending plan became active, if the scene changed while it was computed).
+            changed_since = None
+            rest, i0 = remaining()
+            rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
+            if rep.blocked:
+                new = ask(t, "blocked")
+                if new is None:
+                    new = fallback(t, "blocked")
+                    retry_at = t + cfg.retry_period_s
+                if new is not None:
+                    plans.append(new)
+                    pending = new
+            else:
+                radii = segment_radii(cur.path, scene, params)
+                if not np.array_equal(radii[i0:], cur.radii[i0:]):
+                    cur.radii = np.concatenate([cur.radii[:i0], radii[i0:]])
+                    refreshes += 1
         if retry_at is not None and pending is None and t >= retry_at - 1e-9:
             new = ask(t, "retry")
             if new is None:
                 retry_at = t + cfg.retry_period_s
+                left = gstate.path.length - gstate.progress_m
+                if left < 2.0 * cfg.retry_period_s * speed:  # the fallback runs out: renew it
+                    new = fallback(t, "retry")
+                    if new is not None:
+                        plans.append(new)
+                        pending = new
             else:
                 retry_at = None
                 plans.append(new)
                 pending = new
         if pending is not None and t >= pending.active_t - 1e-9:
             start_flying(pending)
+            if events and events[-1].t > pending.t:
+                changed_since = t
             pending = None
 
         # Leader: guidance and the look-ahead spacing schedule.
