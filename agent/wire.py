@@ -328,6 +328,8 @@ class Plan(_Message, tag="swarmlink.plan/2", frozen=True, kw_only=True,
     """Wall time of the planning round, s."""
     samples: Annotated[int, msgspec.Meta(ge=0)] | None = None
     """Samples drawn in the planning round."""
+    reason: Annotated[str, msgspec.Meta(max_length=256)] = ""
+    """Why the plan was made, for people and records (``initial``, ``segment 3 blocked``)."""
     report: PlanReport | None = None
     """Planner details (scene, params, iterations); None on the bus when not needed."""
 
@@ -583,7 +585,7 @@ def make_plan(*, plan_id: int, time_s: float, path: Any, safety_radii: Any,
               status: str = "ok", algorithm: str = "external", cost: float | None = None,
               length_m: float | None = None, mean_turn_deg: float | None = None,
               planning_time_s: float | None = None, samples: int | None = None,
-              report: PlanReport | None = None) -> Plan:
+              reason: str = "", report: PlanReport | None = None) -> Plan:
     """A validated :class:`Plan` from arrays (``path`` (P, 3), ``safety_radii`` (P - 1,));
     NaN statistics become None. Raises :class:`WireError` with the reason."""
     pts = np.asarray(path, dtype=np.float64)
@@ -597,7 +599,7 @@ def make_plan(*, plan_id: int, time_s: float, path: Any, safety_radii: Any,
                   cost=_finite_or_none(cost), length_m=_finite_or_none(length_m),
                   mean_turn_deg=_finite_or_none(mean_turn_deg),
                   planning_time_s=_finite_or_none(planning_time_s), samples=samples,
-                  report=report)
+                  reason=reason, report=report)
 
 
 def spacing_schedule(safety_radii_m: Sequence[float], d_min_m: float,

@@ -249,7 +249,8 @@ def test_plan_report_carries_what_swarmlink_plan_1_carried() -> None:
     its = [{"samples": 40, "time_s": 0.1, "cost": 9.6, "length_m": 3420.0},
            {"samples": 0, "time_s": 0.0, "cost": math.nan, "length_m": math.nan}]
     report = wire.plan_report(scene, params, its)
-    p = plan(report=report, planning_time_s=0.12, samples=40, mean_turn_deg=13.6)
+    p = plan(report=report, planning_time_s=0.12, samples=40, mean_turn_deg=13.6,
+             reason="initial")
     doc = json.loads(wire.encode(p, fmt="json"))
     assert doc["schema"] == "swarmlink.plan/2"
     assert doc["report"]["scene"]["spheres"][0] == {"center_enu_m": [1000.0, 900.0, 300.0],
