@@ -41,8 +41,10 @@ from gcs.scene import Scene, make_scene
 PARAMS = PlannerParams()
 ALGS = ("improved", "informed", "target-bias")
 # A mission's planner: R_t = 400 m (100 m/s at 0.25 rad/s, the contract's proposal), a
-# 20 m guidance margin and 0.5 s latency; legs >= 2 * 400 tan(12.5 deg) = 177.4 m.
-FLY = PlannerParams(turn_radius_m=400.0, track_margin_m=20.0, lead_in_latency_s=0.5)
+# 20 m guidance margin, 0.5 s latency and legs within 10 deg of level; legs >= 2 * 400
+# tan(12.5 deg) = 177.4 m.
+FLY = PlannerParams(turn_radius_m=400.0, track_margin_m=20.0, lead_in_latency_s=0.5,
+                    max_climb_deg=10.0)
 
 
 def _plan(env: str, seed: int, alg: str = "improved", params: PlannerParams = PARAMS):
@@ -498,11 +500,13 @@ def test_tree_kernel_matches_numpy_reference(env: str, seed: int,
                                              params: PlannerParams) -> None:
     """Steps 5-8 in the kernel take the same decisions as the numpy reference (with the
     leg rule, margin and ground of a flyable plan too, from a root with a direction)."""
-    velocity = None if params is PARAMS else [1.0, 0.0, 0.0]
+    velocity = None if params is PARAMS else [1.0, 1.0, 0.0]
     problem = Problem.from_scene(make_scene(env, seed), velocity=velocity)
     fast, ref = Tree(problem, params), Tree(problem, params, reference=True)
     rng = np.random.default_rng(seed)
     lo, hi = problem.bounds_min, problem.bounds_max
+    if params is not PARAMS:  # proposals mostly within the 10 deg climb limit of the tree
+        lo, hi = np.array([0.0, 0.0, 100.0]), np.array([2500.0, 2500.0, 400.0])
     added = goals = 0
     for _ in range(300):
         X = rng.uniform(lo, hi, (6, 3))
@@ -538,8 +542,10 @@ def test_tree_kernel_rewires_like_the_reference(params: PlannerParams) -> None:
     fast, ref = Tree(problem, params), Tree(problem, params, reference=True)
     rng = np.random.default_rng(1)
     scale = 700.0 if params is PARAMS else 1400.0  # room for 177 m legs
+    lo = np.array([-50.0, -50.0, -50.0 if params is PARAMS else -20.0])
+    hi = np.array([scale, scale, scale if params is PARAMS else 120.0])  # 10 deg climbs
     for _ in range(150):
-        X = problem.start + rng.uniform(-50.0, scale, (4, 3))
+        X = problem.start + rng.uniform(lo, hi, (4, 3))
         assert fast.extend_first(X) == ref.extend_first(X)
     n = ref.n
     assert n > 50 and fast.n == n
@@ -548,7 +554,7 @@ def test_tree_kernel_rewires_like_the_reference(params: PlannerParams) -> None:
     np.testing.assert_allclose(fast.cost[:n], ref.cost[:n], rtol=1e-9, atol=1e-9)
     with pytest.raises(IndexError):
         while True:
-            fast.extend_first(problem.start + rng.uniform(-50.0, scale, (4, 3)))
+            fast.extend_first(problem.start + rng.uniform(lo, hi, (4, 3)))
 
 
 def _centroid_reference(
@@ -756,6 +762,10 @@ def _check_flyable(scene: Scene, path: np.ndarray, params: PlannerParams,
     incoming = np.vstack([direction[None] if direction is not None else u[:1], u[:-1]])
     turn = np.arccos(np.clip(np.einsum("ij,ij->i", incoming, u), -1.0, 1.0))
     assert np.all(turn <= params.theta_max_rad + 1e-9)
+    if params.max_climb_deg is not None:  # every leg but a lead-in along the velocity
+        gamma = np.degrees(np.arcsin(np.abs(u[:, 2])))
+        first = 1 if direction is not None and turn[0] < 1e-6 else 0
+        assert np.all(gamma[first:] <= params.max_climb_deg + 1e-9), gamma
     # Per-vertex leg rule: each leg holds the tangents of the fillets at both its ends.
     tangent = params.turn_radius_m * np.tan(turn / 2)
     need = tangent + np.append(tangent[1:], 0.0)

@@ -87,14 +87,14 @@ def _njit_inline(fn: F) -> F:
 
 PRM_FIELDS = ("min_leg_m", "cos_max", "theta_max_rad", "l_se_m", "w1", "w2", "w3",
               "d0_m", "required_clearance_m", "clearance_tol_m", "cap_m", "min_root_leg_m",
-              "min_goal_leg_m", "ground_m")
+              "min_goal_leg_m", "ground_m", "max_climb_sin")
 """Order of the packed parameter vector ``prm``: ``min_leg_m`` is the shortest edge from a
 node with a direction (:attr:`PlannerParams.min_interior_leg_m`), ``min_root_leg_m`` from a
 root without one and ``min_goal_leg_m`` into X_end (:attr:`PlannerParams.min_end_leg_m`);
 ``required_clearance_m`` is r_safe + track_margin; ``ground_m`` the ground height (-inf:
-none)."""
+none); ``max_climb_sin`` the largest |u_z| of an edge (2: no limit)."""
 (_MIN_SEG, _COS_MAX, _THETA, _LSE, _W1, _W2, _W3, _D0, _RSAFE, _TOL, _CAP, _MIN_ROOT,
- _MIN_GOAL, _GROUND) = range(14)
+ _MIN_GOAL, _GROUND, _SIN_CLIMB) = range(15)
 _EPS = 1e-12  # as in tree.py: a rewire must lower a cost by more than this
 
 
@@ -104,7 +104,8 @@ def pack_params(params: PlannerParams, l_se_m: float, cos_max: float,
     return np.array([params.min_interior_leg_m, cos_max, params.theta_max_rad, l_se_m,
                      params.w1, params.w2, params.w3, params.d0_m,
                      params.required_clearance_m, params.clearance_tol_m, cap_m,
-                     params.min_end_leg_m, params.min_end_leg_m, ground], dtype=np.float64)
+                     params.min_end_leg_m, params.min_end_leg_m, ground,
+                     params.max_climb_sin], dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- clearance
@@ -341,7 +342,7 @@ def extend_first(X: FloatArray, n: int, pos: FloatArray, dirv: FloatArray,
     length, turn at the node, clearance) of the segment node -> X_end.
     """
     min_seg, cos_max, r_safe = prm[_MIN_SEG], prm[_COS_MAX], prm[_RSAFE]
-    min_root = prm[_MIN_ROOT]
+    min_root, sin_climb = prm[_MIN_ROOT], prm[_SIN_CLIMB]
     w1, w2, lse, theta = prm[_W1], prm[_W2], prm[_LSE], prm[_THETA]
     length = np.empty(n)
     U = np.empty((n, 3))
@@ -369,6 +370,8 @@ def extend_first(X: FloatArray, n: int, pos: FloatArray, dirv: FloatArray,
                 if ln < min_seg or not c_at >= cos_max:
                     continue
             elif ln < min_root:
+                continue
+            if abs(u2) > sin_climb:  # flight-path angle limit
                 continue
             turn = math.acos(min(c_at, 1.0)) if has_dir[j] else 0.0
             # Step 6 needs f_start-j + f_j-new; its threat term is >= 0, so a candidate that
@@ -415,7 +418,7 @@ def _try_goal(k: int, pos: FloatArray, dirv: FloatArray, cost: FloatArray,
     if ln < prm[_MIN_GOAL]:
         return
     c_t = (dx * dirv[k, 0] + dy * dirv[k, 1] + dz * dirv[k, 2]) / ln
-    if c_t < prm[_COS_MAX]:
+    if c_t < prm[_COS_MAX] or abs(dz / ln) > prm[_SIN_CLIMB]:
         return
     turn = math.acos(max(-1.0, min(1.0, c_t)))
     c = _plan_clear(goal[0], goal[1], goal[2], pos[k, 0], pos[k, 1], pos[k, 2], spheres,
@@ -456,7 +459,8 @@ def _rewire(k: int, length: FloatArray, U: FloatArray, clear_all: FloatArray,
         c_k = -(U[j, 0] * dk0 + U[j, 1] * dk1 + U[j, 2] * dk2)
         tk = math.acos(min(max(c_k, -1.0), 1.0))
         base = cost[k] + w1 * length[j] / lse + w2 * tk / theta
-        if not (c_k >= cos_max and length[j] >= min_seg and base < cost[j] - _EPS):
+        if not (c_k >= cos_max and length[j] >= min_seg and base < cost[j] - _EPS
+                and abs(U[j, 2]) <= prm[_SIN_CLIMB]):
             continue
         c = clear_all[j]
         if math.isnan(c):
@@ -757,7 +761,7 @@ def compile_all() -> None:
     spheres = np.array([[500.0, 500.0, 300.0, 200.0]])
     cones = np.array([[1500.0, 1500.0, 300.0, 400.0, 1500.0, 1500.0, 87.5, 312.5]])
     prm = np.array([1.0, 0.9, 0.43, 3000.0, 1 / 3, 1 / 3, 1 / 3, 100.0, 50.0, 0.05, 100.05,
-                    1.0, 1.0, 0.0])
+                    1.0, 1.0, 0.0, 2.0])
     a = np.array([[0.0, 0.0, 100.0]])
     b = np.array([[2000.0, 2000.0, 100.0]])
     segment_clearance_lb_pairs(a, b, spheres, cones, 0.0, math.inf, -math.inf)

@@ -94,6 +94,12 @@ class PlannerParams:
     tree and the validator require leader clearance >= r_safe + track_margin_m (ground
     included), and the safety radius of segment i is R_i = clip(d_i - track_margin_m,
     r_safe, R'_safe), the clearance the flown track keeps. 0: the paper's benchmark."""
+    max_climb_deg: float | None = None
+    """Largest flight-path angle |gamma| of a leg, degrees (None: unlimited, the paper's
+    benchmark). Every tree edge, goal leg and turn-around leg obeys it and
+    :func:`gcs.planning.evaluate_path` checks it, except a first leg straight along the
+    leader's velocity (the lead-in: what it is already flying). Missions set it from the
+    guidance's climb limit."""
     lead_in_latency_s: float = 0.0
     """Time from the leader state a plan starts from until the guidance flies the new plan,
     s. A plan from a state (:func:`gcs.planning.plan_from_state`, :func:`replan`) starts
@@ -109,6 +115,10 @@ class PlannerParams:
         for name in ("r_safe_m", "r_safe_max_m", "d0_m", "r_m", "L0_m", "step_m",
                      "time_budget_s", "clearance_tol_m", "min_segment_m"):
             positive(name)
+        mc = self.max_climb_deg
+        if mc is not None and not (isinstance(mc, int | float) and not isinstance(mc, bool)
+                                   and 0.0 < mc <= 90.0):
+            raise ValueError(f"PlannerParams.max_climb_deg={mc!r} must be None or in (0, 90]")
         for name in ("turn_radius_m", "track_margin_m", "lead_in_latency_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
@@ -149,6 +159,13 @@ class PlannerParams:
     def theta_max_rad(self) -> float:
         """theta_max in radians."""
         return math.radians(self.theta_max_deg)
+
+    @property
+    def max_climb_sin(self) -> float:
+        """sin(max_climb_deg), or 2 without a limit (|u_z| <= 1 always passes)."""
+        if self.max_climb_deg is None:
+            return 2.0
+        return math.sin(math.radians(self.max_climb_deg))
 
     @property
     def required_clearance_m(self) -> float:

@@ -138,7 +138,8 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
     """Check ``path`` (N, 3) against SPEC §5 and compute its metrics.
 
     Checks: end points, box, segment length, turns <= theta_max (the first against the
-    problem's initial direction), clearance >= r_safe + track_margin from every obstacle
+    problem's initial direction), flight-path angles <= max_climb_deg (not for a first leg
+    straight along the initial direction), clearance >= r_safe + track_margin from every obstacle
     and the ground, and (with a turn radius) the per-vertex leg rule of
     :func:`leg_shortfalls`. Segment clearances are exact (within ``clearance_tol_m``,
     never above the true value):
@@ -179,6 +180,18 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
         problems.append(f"legs {unflyable.tolist()} are shorter than their fillets need "
                         f"(R_t {params.turn_radius_m} m) by "
                         f"{np.round(short_legs[unflyable], 2).tolist()} m")
+    if params.max_climb_deg is not None:
+        seg = np.diff(p, axis=0)
+        sin_g = np.abs(seg[:, 2]) / np.maximum(lengths, 1e-300)
+        steep = sin_g > params.max_climb_sin + 1e-12
+        d0 = problem.initial_direction
+        if d0 is not None and steep.size and turns[0] <= 1e-6:
+            steep[0] = False  # a lead-in along the velocity: what the leader already flies
+        if steep.any():
+            idx = np.nonzero(steep)[0]
+            problems.append(f"legs {idx.tolist()} climb or descend steeper than "
+                            f"{params.max_climb_deg} deg: "
+                            f"{np.degrees(np.arcsin(np.minimum(sin_g[idx], 1))).round(2).tolist()}")
     clear = path_clearances(p, problem.obstacles, params, reference=reference)
     need = params.required_clearance_m
     close = np.nonzero(clear < need)[0]

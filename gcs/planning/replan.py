@@ -228,7 +228,9 @@ def _with_turn(scene: Scene, head: FloatArray, u: FloatArray, whole: Problem,
     cross = float(u[0] * to_goal[1] - u[1] * to_goal[0])
     sides = (1.0, -1.0) if cross >= 0 else (-1.0, 1.0)  # the shorter way round first
     params = rnd.params
-    candidates = [(c, m, s) for c in _TURN_CLIMBS_DEG for m in _TURN_SEGMENTS_M for s in sides]
+    climbs = [c for c in _TURN_CLIMBS_DEG
+              if params.max_climb_deg is None or abs(c) <= params.max_climb_deg]
+    candidates = [(c, m, s) for c in climbs for m in _TURN_SEGMENTS_M for s in sides]
     for climb_deg, seg_m, side in candidates:
         if rnd.budget() is None:
             return None

@@ -7,7 +7,8 @@ Algorithm 1 steps implemented here:
   node, between its incoming segment and the new segment, is <= theta_max, the new
   segment keeps >= r_safe + track_margin from every obstacle and the ground, and it obeys
   the leg rule (>= 2 R_t tan(theta_max / 2) from a node with a direction, >= R_t
-  tan(theta_max / 2) from a root without one; see :class:`PlannerParams.turn_radius_m`);
+  tan(theta_max / 2) from a root without one; see :class:`PlannerParams.turn_radius_m`)
+  and its flight-path angle is within ``max_climb_deg``;
 - step 6: the parent is the candidate of least f_start-i + f_i-new (cost (5));
 - step 7: rewiring / parent reselection: a node whose cost drops when reached through X_new
   is re-parented, provided the turn at X_new and at the node (towards each of its children)
@@ -186,6 +187,7 @@ class Tree:
         min_len = np.where(self.has_dir[:n], p.min_interior_leg_m, p.min_end_leg_m)
         ok = (length >= min_len[None, :]) & ((cos_at >= self.cos_max)
                                               | ~self.has_dir[None, :n])
+        ok &= np.abs(U[:, :, 2]) <= p.max_climb_sin  # flight-path angle limit
         bi, ji = np.nonzero(ok)
         if bi.size == 0:
             return None
@@ -248,6 +250,7 @@ class Tree:
         turn_k = np.arccos(np.clip(cos_k, -1.0, 1.0))
         base = self.cost[k] + p.w1 * length[:n] / self.l_se + p.w2 * turn_k / self.theta_max
         cand = (cos_k >= self.cos_max) & (length[:n] >= p.min_interior_leg_m) & (
+            np.abs(U[:n, 2]) <= p.max_climb_sin) & (
             base < self.cost[:n] - _EPS)
         cand[0] = False
         cand[self.parent[k]] = False
@@ -330,6 +333,8 @@ class Tree:
         d = self.dirv[k]
         cos_t = (dx * float(d[0]) + dy * float(d[1]) + dz * float(d[2])) / length
         if self.has_dir[k] and cos_t < self.cos_max:
+            return None
+        if abs(dz) / length > p.max_climb_sin:
             return None
         turn = math.acos(max(-1.0, min(1.0, cos_t))) if self.has_dir[k] else 0.0
         if not self.reference:
