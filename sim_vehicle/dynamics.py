@@ -104,6 +104,46 @@ class AirframeParams:
             raise ValueError("chi_rate_max must be > 0")
 
 
+@dataclass(frozen=True, kw_only=True)
+class AirframePreset:
+    """A named airframe with the cruise airspeed it flies (init file ``"preset"``)."""
+
+    airframe: AirframeParams
+    """Time constants and limits."""
+    cruise_m_s: float
+    """Cruise (trim) airspeed, m/s."""
+    doc: str
+    """Which aircraft it stands for, and where its numbers come from."""
+
+
+AIRFRAME_PRESETS: dict[str, AirframePreset] = {
+    "paper": AirframePreset(
+        airframe=AirframeParams(), cruise_m_s=100.0,
+        doc="the paper's aircraft (SPEC section 3): 100 m/s cruise, 40-160 m/s"),
+    "arduplane-sitl": AirframePreset(
+        # ArduPlane SITL plane (Tools/autotest/default_params/plane.parm: airspeed cruise
+        # 22, FBW limits 10-30 m/s, roll limit 65 deg); observed on 4.7 SITL: cruise
+        # 22-27 m/s, GUIDED_CHANGE_SPEED 23 -> 27 m/s within about 2 s (c1 = 1.5 /s:
+        # 95 % in 2 s), climb at the maximum rate about 4.8 m/s (asin(4.8 / 22) = 12.6 deg
+        # of flight-path angle). Turn rate g tan(65 deg) / 22 m/s = 0.96 rad/s.
+        airframe=AirframeParams(c1_per_s=1.5, c2_per_s=2.0, c3_per_s=1.5, v_min_m_s=10.0,
+                                v_max_m_s=30.0, gamma_max_rad=math.radians(12.6),
+                                chi_rate_max_rad_s=0.96),
+        cruise_m_s=22.0,
+        doc="the ArduPlane SITL plane model (--model plane)"),
+    "px4-sih-plane": AirframePreset(
+        # PX4 SIH airframe sihsim_airplane: FW_AIRSPD_MIN 10, MAX 20 (trim parameter 15),
+        # flown at 11-14 m/s in 1.16.2 SITL (AUTOPILOT_FACTS); roll limit FW_R_LIM 50 deg:
+        # g tan(50 deg) / 13 m/s = 0.9 rad/s; climb FW_T_CLMB_MAX 5 m/s ~ asin(5/13).
+        airframe=AirframeParams(c1_per_s=1.0, c2_per_s=2.0, c3_per_s=1.5, v_min_m_s=10.0,
+                                v_max_m_s=20.0, gamma_max_rad=math.radians(22.0),
+                                chi_rate_max_rad_s=0.9),
+        cruise_m_s=13.0,
+        doc="the PX4 SIH fixed-wing (airframe sihsim_airplane) as 1.16.2 SITL flies it"),
+}
+"""Airframe presets by name, for init files and ``swarm-sim --airframe``."""
+
+
 @dataclass(frozen=True)
 class Fleet:
     """Per-vehicle parameters of N vehicles as arrays, for vectorised stepping."""

@@ -7,11 +7,19 @@ The MAVLink adapter (:mod:`sim_vehicle.link`) turns wire messages into calls her
 turns the results (``MavResult``, mode numbers, parameter values, status texts) back into
 wire messages.
 
+:class:`Autopilot` holds one vehicle's state and the behaviour every autopilot shares
+(loiter, return, takeoff, glide); what differs between PX4 and ArduPlane — which answer a
+command gets, what a setpoint means, which heartbeats count, which failsafe runs — lives
+in methods of the :class:`Personality` subclasses :class:`Px4` and :class:`ArduPlane`
+(as the Skybrush server keeps its autopilot differences on autopilot subclasses). Each
+behaviour cites the autopilot source it follows or the SITL observation
+(``AUTOPILOT_FACTS``: ``/work/shared/AUTOPILOT_FACTS.md``) it reproduces.
+
 Frames: positions ``(e, n, u)`` in the ground frame G (East-North-Up, metres, origin at
 home); course ``chi`` from +X (east) towards +Y (north). MAVLink headings are
 ``psi = pi/2 - chi`` (from north, clockwise). Command parameters arrive as the wire
 floats; ``NaN`` in a parameter a command does not use is accepted (MAVLink allows it,
-MAVSDK sends it), ``NaN`` where a value is needed is refused with ``DENIED``.
+MAVSDK sends it). No wind: airspeed equals ground speed.
 
 The numeric constants (command ids, results, mode numbers) are the MAVLink / PX4 /
 ArduPilot values; ``tests/test_sim_personality.py`` checks them against pymavlink.
@@ -24,9 +32,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from enum import Enum, IntEnum
 
-import numpy as np
-
-from sim_vehicle.dynamics import AirframeParams, w_inverse, wrap_angle
+from sim_vehicle.dynamics import AirframeParams, wrap_angle
 
 # ---------------------------------------------------------------------------
 # MAVLink constants used by the semantics (values of the MAVLink common dialect)
@@ -53,6 +59,9 @@ class Cmd(IntEnum):
     DO_CHANGE_SPEED = 178
     DO_REPOSITION = 192
     COMPONENT_ARM_DISARM = 400
+    REQUEST_PROTOCOL_VERSION = 519
+    REQUEST_AUTOPILOT_CAPABILITIES = 520
+    REQUEST_MESSAGE = 512
     GUIDED_CHANGE_SPEED = 43000
     GUIDED_CHANGE_ALTITUDE = 43001
     GUIDED_CHANGE_HEADING = 43002
@@ -74,6 +83,12 @@ class Frame(IntEnum):
     BODY_FRD = 12
 
 
+GLOBAL_FRAMES = frozenset({Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_INT,
+                           Frame.GLOBAL_RELATIVE_ALT_INT, Frame.GLOBAL_TERRAIN_ALT,
+                           Frame.GLOBAL_TERRAIN_ALT_INT})
+"""Frames of SET_POSITION_TARGET_GLOBAL_INT (altitude AMSL, above home or above terrain)."""
+
+
 class Severity(IntEnum):
     """MAV_SEVERITY of a STATUSTEXT."""
 
@@ -92,9 +107,19 @@ class LandedState(IntEnum):
     LANDING = 4
 
 
+class ParamType(IntEnum):
+    """MAV_PARAM_TYPE of a parameter (its native type on the autopilot)."""
+
+    INT8 = 2
+    INT16 = 4
+    INT32 = 6
+    REAL32 = 9
+
+
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_FIXED_WING = 1
+MAV_TYPE_GCS = 6
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_AUTO_ENABLED = 4
 MAV_MODE_FLAG_GUIDED_ENABLED = 8
@@ -102,12 +127,17 @@ MAV_MODE_FLAG_STABILIZE_ENABLED = 16
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 FORCE_ARM_DISARM_MAGIC = 21196.0
 """COMPONENT_ARM_DISARM param2 that forces (dis)arming, MAVLink common."""
+ARDUPILOT_FORCE_ARM_MAGIC_OLD = 2989.0
+"""ArduPilot also forces arming with 2989 (``AP_Arming`` magic_force_arm_value_old)."""
 SPEED_TYPE_AIRSPEED = 0
+SPEED_TYPE_GROUNDSPEED = 1
 HEADING_TYPE_COURSE_OVER_GROUND = 0
 HEADING_TYPE_HEADING = 1
-HEADING_TYPE_DEFAULT = 4
-"""MAV_CMD_GUIDED_CHANGE_HEADING param1 = 4: back to the mode's own heading (ends the
-override), as ArduPlane's ``handle_command_int_guided_slew_commands`` does."""
+HEADING_TYPE_DEFAULT = 2
+"""MAV_CMD_GUIDED_CHANGE_HEADING param1 = 2: clear the override (ArduPlane's
+``handle_command_int_guided_slew_commands``: ``GUIDED_HEADING_NONE``, ACCEPTED)."""
+DO_REPOSITION_FLAGS_CHANGE_MODE = 1
+POSITION_TARGET_TYPEMASK_Z_IGNORE = 4
 STANDARD_GRAVITY_M_S2 = 9.80665
 
 
@@ -125,7 +155,7 @@ class Behaviour(Enum):
     LAND = "land"
     """Glide down on the current course until touchdown, then disarm."""
     OFFBOARD = "offboard"
-    """PX4 OFFBOARD: follow the streamed setpoints."""
+    """PX4 OFFBOARD: fly the setpoints received since entering the mode."""
     GUIDED = "guided"
     """ArduPlane GUIDED: loiter at the guided point, with GUIDED_CHANGE_* overrides."""
 
@@ -154,8 +184,10 @@ class Command:
     frame: int | None = None
     """MAV_FRAME of a COMMAND_INT; ``None`` for COMMAND_LONG."""
     target_enu_m: tuple[float, float, float] | None = None
-    """Position argument converted to G by the adapter (DO_REPOSITION); NaN axes mean
-    "keep current"."""
+    """Position argument converted to G by the adapter (DO_REPOSITION) in the command's
+    frame; NaN axes mean "keep current"."""
+    via_int: bool = False
+    """True when it came as COMMAND_INT (ArduPlane takes DO_REPOSITION only so)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,6 +200,24 @@ class Setpoint:
     """Target velocity in G (east, north, up), or ``None`` when ignored."""
     acceleration_enu_m_s2: tuple[float, float, float] | None
     """Acceleration feed-forward in G, or ``None`` when ignored."""
+    frame: int | None = None
+    """coordinate_frame as sent (``None``: not known, taken as LOCAL_NED)."""
+    type_mask: int | None = None
+    """type_mask as sent (``None``: not known)."""
+    z_up_m: float | None = None
+    """The z / alt field as height above home whatever the type_mask says: ``-z`` of a
+    local frame (not offset by the vehicle), a global frame's alt converted to above
+    home. ArduPlane reads it (``None``: the position's up component)."""
+
+    @property
+    def is_global(self) -> bool:
+        return self.frame is not None and self.frame in GLOBAL_FRAMES
+
+    @property
+    def z_field_m(self) -> float | None:
+        if self.z_up_m is not None:
+            return self.z_up_m
+        return None if self.position_enu_m is None else self.position_enu_m[2]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -188,36 +238,52 @@ class TrackState:
 
 @dataclass(frozen=True, kw_only=True)
 class ParamSpec:
-    """One autopilot parameter as exposed through the MAVLink parameter protocol."""
+    """One autopilot parameter as exposed through the MAVLink parameter protocol.
+
+    No range checks: real autopilots store what PARAM_SET sends (PX4 and ArduPilot both
+    accept FS_* values outside their documented ranges); the simulator keeps the
+    dynamics valid by clamping what it derives from the values, never by refusing them.
+    """
 
     name: str
     """MAVLink param_id (at most 16 characters)."""
     default: float
     """Value at boot (before per-vehicle overrides)."""
-    minimum: float
-    """Smallest accepted value; PARAM_SET outside [minimum, maximum] is refused."""
-    maximum: float
-    """Largest accepted value."""
     doc: str
     """Meaning and unit."""
+    mav_type: ParamType = ParamType.REAL32
+    """Native type as the autopilot reports it in PARAM_VALUE (PX4: INT32 or REAL32;
+    ArduPilot: INT8 / INT16 / INT32 / REAL32)."""
 
 
 def _sim_params(airframe: AirframeParams) -> tuple[ParamSpec, ...]:
     """Dynamics parameters shared by both personalities (eq. 3 and its limits)."""
     return (
-        ParamSpec(name="SIM_C1", default=airframe.c1_per_s, minimum=0.01, maximum=100.0,
-                  doc="speed loop bandwidth c1 of eq. (3), 1/s"),
-        ParamSpec(name="SIM_C2", default=airframe.c2_per_s, minimum=0.01, maximum=100.0,
-                  doc="flight-path-angle loop bandwidth c2 of eq. (3), 1/s"),
-        ParamSpec(name="SIM_C3", default=airframe.c3_per_s, minimum=0.01, maximum=100.0,
-                  doc="course loop bandwidth c3 of eq. (3), 1/s"),
+        ParamSpec(name="SIM_C1", default=airframe.c1_per_s,
+                  doc="speed loop bandwidth c1 of eq. (3), 1/s (used clamped to 0.01..100)"),
+        ParamSpec(name="SIM_C2", default=airframe.c2_per_s,
+                  doc="flight-path-angle loop bandwidth c2 of eq. (3), 1/s (0.01..100)"),
+        ParamSpec(name="SIM_C3", default=airframe.c3_per_s,
+                  doc="course loop bandwidth c3 of eq. (3), 1/s (0.01..100)"),
         ParamSpec(name="SIM_GAMMA_MAX", default=math.degrees(airframe.gamma_max_rad),
-                  minimum=1.0, maximum=89.0, doc="largest |flight-path angle|, deg"),
+                  doc="largest |flight-path angle|, deg (used clamped to 0.1..89)"),
         ParamSpec(name="SIM_TURN_RATE", default=math.degrees(airframe.chi_rate_max_rad_s),
-                  minimum=0.1, maximum=360.0, doc="largest |turn rate|, deg/s"),
-        ParamSpec(name="SIM_ARM_DELAY", default=0.0, minimum=0.0, maximum=120.0,
+                  doc="largest |turn rate|, deg/s (used clamped to 0.01..3600)"),
+        ParamSpec(name="SIM_ARM_DELAY", default=0.0,
                   doc="arming is refused for this long after boot (as real EKFs settle), s"),
     )
+
+
+def _c_cast(value: float, mav_type: ParamType) -> float:
+    """ArduPilot's ``AP_Param::set_float``: an integer parameter gets the value plus
+    0.01 away from zero, clamped to the type's range, truncated (a C cast)."""
+    bounds = {ParamType.INT8: (-128, 127), ParamType.INT16: (-32768, 32767),
+              ParamType.INT32: (-2**31, 2**31 - 1)}
+    if mav_type not in bounds:
+        return value
+    lo, hi = bounds[mav_type]
+    v = value + (0.01 if value >= 0 else -0.01)
+    return float(math.trunc(max(lo, min(hi, v))))
 
 
 # ---------------------------------------------------------------------------
@@ -236,16 +302,40 @@ class WireMode:
     """Behaviour in the air."""
 
 
+# --- wire behaviour constants (read by link.py; owned by the wire layer) ---
+MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_SYSTEM_TIME, MSG_GPS_RAW_INT, MSG_RAW_IMU = 0, 1, 2, 24, 27
+MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED = 30, 31, 32
+MSG_GLOBAL_POSITION_INT, MSG_VFR_HUD, MSG_ALTITUDE, MSG_BATTERY_STATUS = 33, 74, 141, 147
+MSG_AUTOPILOT_VERSION, MSG_EKF_STATUS_REPORT, MSG_HOME_POSITION = 148, 193, 242
+MSG_EXTENDED_SYS_STATE, MSG_ODOMETRY = 245, 331
+CAP_MISSION_FLOAT, CAP_PARAM_FLOAT, CAP_MISSION_INT, CAP_COMMAND_INT = 1, 2, 4, 8
+CAP_PARAM_ENCODE_BYTEWISE, CAP_FTP, CAP_SET_ATTITUDE_TARGET = 16, 32, 64
+CAP_SET_POSITION_TARGET_LOCAL_NED, CAP_SET_POSITION_TARGET_GLOBAL_INT = 128, 256
+CAP_SET_ACTUATOR_TARGET, CAP_FLIGHT_TERMINATION, CAP_MAVLINK2 = 1024, 2048, 8192
+CAP_MISSION_FENCE, CAP_MISSION_RALLY, CAP_PARAM_ENCODE_C_CAST = 16384, 32768, 131072
+"""MAV_PROTOCOL_CAPABILITY bits (MAVLink common)."""
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_PROTOCOL_VERSION = 519
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+
 class Personality:
-    """The differences between autopilots, as data plus a few rules; one subclass each."""
+    """The differences between autopilots: data plus the behaviour methods that differ.
+
+    One instance per vehicle (it carries the firmware version). The behaviour methods
+    take the vehicle's :class:`Autopilot` and act on its shared primitives.
+    """
 
     key: str = ""
     autopilot: int = 0
     """HEARTBEAT.autopilot."""
     vehicle_type: int = MAV_TYPE_FIXED_WING
     """HEARTBEAT.type."""
-    flight_sw_version: int = 0
-    """AUTOPILOT_VERSION.flight_sw_version (major << 24 | minor << 16 | patch << 8 | type)."""
+    firmwares: tuple[str, ...] = ()
+    """Firmware versions whose behaviour is modelled (``major.minor``)."""
+    default_firmware: str = ""
     modes: tuple[WireMode, ...] = ()
     hold_mode: str = ""
     """Mode name of hold/loiter: airborne vehicles boot in it, failsafes fall back to it."""
@@ -258,6 +348,62 @@ class Personality:
     streams_by_default: bool = True
     """PX4 streams telemetry unasked; ArduPilot only after REQUEST_DATA_STREAM /
     SET_MESSAGE_INTERVAL (AUTOPILOT_FACTS)."""
+
+    # --- wire behaviour (read by link.py) ---
+    acks_set_mode_message: bool = False
+    """The SET_MODE message (11) is answered with a COMMAND_ACK for DO_SET_MODE (176)."""
+    handles_request_data_stream: bool = False
+    """REQUEST_DATA_STREAM sets the stream groups' rates (ArduPilot); else ignored."""
+    stream_rates_hz: Mapping[str, Mapping[int, float]] = {}
+    """Telemetry streamed from boot by link kind (``onboard`` / ``gcs``): message id -> Hz."""
+    stream_groups: Mapping[int, tuple[int, ...]] = {}
+    """REQUEST_DATA_STREAM groups: MAV_DATA_STREAM id -> message ids (ArduPilot)."""
+    streamable: frozenset[int] = frozenset()
+    """Message ids SET_MESSAGE_INTERVAL / REQUEST_MESSAGE may ask for."""
+    unknown_message_interval_result: MavResult = MavResult.DENIED
+    """SET_MESSAGE_INTERVAL of a message id it cannot send."""
+    unknown_request_message_result: MavResult = MavResult.DENIED
+    """REQUEST_MESSAGE of a message id it cannot send."""
+    heartbeat_interval_result: MavResult = MavResult.ACCEPTED
+    """SET_MESSAGE_INTERVAL of HEARTBEAT (the rate stays 1 Hz either way)."""
+    capabilities: int = 0
+    """AUTOPILOT_VERSION.capabilities (MAV_PROTOCOL_CAPABILITY bits)."""
+    int32_params_bytewise: bool = False
+    """INT32 parameters travel bytewise in the float field (PX4) rather than C-cast."""
+    param_set_reply_index: int | None = None
+    """param_index of the PARAM_VALUE answering a PARAM_SET (None: the real index)."""
+    params_need_exact_sysid: bool = False
+    """PARAM_* must name this system id (a broadcast target_system 0 is ignored)."""
+    setpoint_local_frames: frozenset[int] = frozenset()
+    """SET_POSITION_TARGET_LOCAL_NED frames taken (others dropped)."""
+    setpoint_global_frames: frozenset[int] = frozenset()
+    """SET_POSITION_TARGET_GLOBAL_INT frames taken (others dropped)."""
+
+    def takes_command(self, command: int, target_system: int, target_component: int,
+                      sysid: int) -> bool:
+        """Whether a COMMAND_LONG / COMMAND_INT so addressed is handled."""
+        return target_system in (0, sysid) and target_component in (0, 1)
+
+    def not_taken_result(self, command: int, target_system: int) -> MavResult | None:
+        """The ACK of a command :meth:`takes_command` refused (None: no ACK)."""
+        return None
+
+    def message_interval_refusal(self, params: tuple[float, ...]) -> MavResult | None:
+        """SET_MESSAGE_INTERVAL refused for its params 3..7 (None: not refused)."""
+        return None
+
+    def interval_request_s(self, interval_us: float, default_s: float) -> float:
+        """New interval of a SET_MESSAGE_INTERVAL, s (0: stop the stream)."""
+        raise NotImplementedError
+
+    def heartbeat_base_mode(self, mode: WireMode, armed: bool) -> int:
+        """HEARTBEAT.base_mode as this autopilot fills it."""
+        return self.base_mode(mode, armed)
+
+    def heartbeat_system_status(self, armed: bool, airborne: bool, failsafe: bool) -> int:
+        """HEARTBEAT.system_status as this autopilot fills it."""
+        return MAV_STATE_ACTIVE if armed else MAV_STATE_STANDBY
+
     # parameter names of the shared behaviour
     p_speed_min = ""
     p_speed_max = ""
@@ -265,6 +411,29 @@ class Personality:
     p_loiter_radius = ""
     p_takeoff_alt = ""
     p_rtl_alt = ""
+    loiter_radius_default_m = 0.0
+    takeoff_alt_default_m = 0.0
+    rtl_alt_default_m = 0.0
+
+    def __init__(self, firmware: str | None = None) -> None:
+        fw = self.default_firmware if firmware is None else firmware
+        if fw not in self.firmwares:
+            raise SimError(f"{self.key}: unknown firmware {fw!r}; choose from "
+                           f"{list(self.firmwares)}")
+        self.firmware = fw
+        """Firmware version whose behaviour this instance models."""
+
+    @property
+    def flight_sw_version(self) -> int:
+        """AUTOPILOT_VERSION.flight_sw_version (major << 24 | minor << 16 | patch << 8 |
+        type) of :attr:`firmware`."""
+        major, minor = (int(x) for x in self.firmware.split("."))
+        return (major << 24) | (minor << 16) | self._sw_patch_and_type()
+
+    def _sw_patch_and_type(self) -> int:
+        return 0
+
+    # -- parameters ---------------------------------------------------------
 
     def params(self, airframe: AirframeParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
         """Every parameter of this personality with its default."""
@@ -276,23 +445,41 @@ class Personality:
     ) -> tuple[ParamSpec, ...]:
         """The shared behaviour's parameters, under this autopilot's names."""
         return (
-            ParamSpec(name=self.p_speed_min, default=airframe.v_min_m_s, minimum=0.5,
-                      maximum=1000.0, doc="lowest speed = dynamics v_min, m/s"),
-            ParamSpec(name=self.p_speed_max, default=airframe.v_max_m_s, minimum=0.5,
-                      maximum=1000.0, doc="highest speed = dynamics v_max, m/s"),
-            ParamSpec(name=self.p_cruise, default=cruise_m_s, minimum=0.5, maximum=1000.0,
-                      doc="cruise speed of the autonomous modes, m/s"),
-            ParamSpec(name=self.p_loiter_radius, default=300.0, minimum=10.0, maximum=10000.0,
-                      doc="loiter (hold) radius, m"),
-            ParamSpec(name=self.p_takeoff_alt, default=50.0, minimum=1.0, maximum=5000.0,
+            ParamSpec(name=self.p_speed_min, default=airframe.v_min_m_s,
+                      mav_type=self._speed_limit_type(),
+                      doc="lowest airspeed = dynamics v_min, m/s"),
+            ParamSpec(name=self.p_speed_max, default=airframe.v_max_m_s,
+                      mav_type=self._speed_limit_type(),
+                      doc="highest airspeed = dynamics v_max, m/s"),
+            ParamSpec(name=self.p_cruise, default=cruise_m_s,
+                      doc="cruise (trim) airspeed of the autonomous modes, m/s"),
+            ParamSpec(name=self.p_loiter_radius, default=self.loiter_radius_default_m,
+                      mav_type=self._loiter_radius_type(),
+                      doc="loiter (hold) radius, m; negative: counter-clockwise"),
+            ParamSpec(name=self.p_takeoff_alt, default=self.takeoff_alt_default_m,
+                      mav_type=self._loiter_radius_type(),
                       doc="takeoff altitude above home when none is given, m"),
-            ParamSpec(name=self.p_rtl_alt, default=100.0, minimum=1.0, maximum=5000.0,
+            ParamSpec(name=self.p_rtl_alt, default=self.rtl_alt_default_m,
                       doc="return altitude above home, m"),
         )
+
+    def _speed_limit_type(self) -> ParamType:
+        return ParamType.REAL32
+
+    def _loiter_radius_type(self) -> ParamType:
+        return ParamType.REAL32
 
     def _own_params(self) -> tuple[ParamSpec, ...]:
         """Parameters only this autopilot has (failsafes)."""
         raise NotImplementedError
+
+    def store_param(self, spec: ParamSpec, value: float) -> float | None:
+        """The value a PARAM_SET of ``value`` leaves in ``spec`` (``None``: dropped)."""
+        if not math.isfinite(value):
+            return None
+        return float(value)
+
+    # -- modes --------------------------------------------------------------
 
     def mode_by_name(self, name: str) -> WireMode:
         for m in self.modes:
@@ -319,18 +506,106 @@ class Personality:
             flags |= MAV_MODE_FLAG_SAFETY_ARMED
         return flags
 
+    def unknown_mode_result(self) -> MavResult:
+        """The answer to DO_SET_MODE / SET_MODE naming no mode of this autopilot."""
+        return MavResult.DENIED
+
+    def mode_change_result(self, ap: Autopilot, mode: WireMode, now_s: float) -> MavResult:
+        """Whether a commanded switch to ``mode`` is allowed now (ACCEPTED) or the refusal."""
+        return MavResult.ACCEPTED
+
+    def on_enter(self, ap: Autopilot, mode: WireMode) -> None:
+        """Mode-specific work after :meth:`Autopilot.enter` set the shared references."""
+
+    # -- commands and inputs --------------------------------------------------
+
+    def command_handlers(self, ap: Autopilot) -> dict[int, Callable[[Command, float],
+                                                                      MavResult | None]]:
+        """The commands this autopilot answers, by id (the rest are UNSUPPORTED)."""
+        return {
+            Cmd.COMPONENT_ARM_DISARM: lambda c, t: self.arm_disarm(ap, c, t),
+            Cmd.DO_SET_MODE: ap.cmd_set_mode,
+            Cmd.NAV_TAKEOFF: lambda c, t: self.takeoff(ap, c, t),
+            Cmd.NAV_RETURN_TO_LAUNCH: lambda c, t: ap.set_mode(
+                self.mode_by_name(self.rtl_mode), t),
+            Cmd.DO_CHANGE_SPEED: lambda c, t: self.change_speed(ap, c, t),
+            Cmd.DO_REPOSITION: lambda c, t: self.reposition(ap, c, t),
+        }
+
+    def broadcast_command_result(self, ap: Autopilot, cmd: Command,
+                                 now_s: float) -> MavResult | None:
+        """A command with target_system 0: handled as if addressed, unless overridden."""
+        return ap.command(cmd, now_s)
+
+    def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
+        raise NotImplementedError
+
+    def takeoff(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        raise NotImplementedError
+
+    def change_speed(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        raise NotImplementedError
+
+    def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        raise NotImplementedError
+
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+        """A valid SET_POSITION_TARGET_* (finite, in range) arrived."""
+        raise NotImplementedError
+
+    def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
+                         autopilot: int) -> bool:
+        """Whether a HEARTBEAT from this sender keeps the GCS-link failsafe quiet."""
+        raise NotImplementedError
+
+    def failsafes(self, ap: Autopilot, now_s: float, s: TrackState) -> None:
+        """Run this autopilot's failsafes before the control step."""
+        raise NotImplementedError
+
+    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
+                          s: TrackState) -> tuple[float, float, float]:
+        """Track command in the companion mode (OFFBOARD / GUIDED)."""
+        raise NotImplementedError
+
+    def armable(self, ap: Autopilot, now_s: float) -> bool:
+        """This autopilot's own arming checks (besides SIM_ARM_DELAY)."""
+        return True
+
+    def takeoff_altitude_m(self, ap: Autopilot) -> float:
+        """Climb-out altitude above home of a takeoff with no altitude given."""
+        return ap.values[self.p_takeoff_alt]
+
+    def after_takeoff(self, ap: Autopilot, s: TrackState) -> None:
+        """The takeoff climb reached its altitude: loiter there (in the takeoff mode)."""
+        ap.loiter_at(s.e_m, s.n_m)
+
+    def auto_speed_m_s(self, ap: Autopilot) -> float:
+        """Airspeed of the autonomous modes (loiter, return, takeoff)."""
+        return ap.cruise_m_s
+
 
 def _px4_custom(main: int, sub: int = 0) -> int:
     """PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
     return (main << 16) | (sub << 24)
 
 
+PX4_FW_TAKEOFF_MIN_ALT_M = 25.0
+"""PX4 1.16.2 SITL's fixed-wing runway takeoff climbs to 25 m before AUTO.LOITER
+(AUTOPILOT_FACTS) although MIS_TAKEOFF_ALT is 2.5 m (a multicopter value)."""
+TIGHT_CIRCLE_FACTOR = 1.2
+"""The tightest circle flown is this factor times the tightest turn radius
+v / chi_rate_max of the airframe: PX4 FW circles a position-only offboard setpoint so
+(1.16.2 SITL: 8-23 m from the point, AUTOPILOT_FACTS), and no loiter is flown tighter."""
+
+
 class Px4(Personality):
-    """PX4 fixed-wing: OFFBOARD needs a setpoint stream first; offboard-loss failsafe."""
+    """PX4 fixed-wing (1.14-1.16): OFFBOARD entry and loss rules, offboard setpoints as
+    ``FixedwingPositionControl`` flies them, commander's answers, NAV_DLL_ACT."""
 
     key = "px4"
     autopilot = MAV_AUTOPILOT_PX4
-    flight_sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255
+    firmwares = ("1.14", "1.15", "1.16")
+    default_firmware = "1.16"
     modes = (
         WireMode("MANUAL", _px4_custom(1), Behaviour.CRUISE),
         WireMode("ALTCTL", _px4_custom(2), Behaviour.CRUISE),
@@ -354,18 +629,128 @@ class Px4(Personality):
     p_loiter_radius = "NAV_LOITER_RAD"
     p_takeoff_alt = "MIS_TAKEOFF_ALT"
     p_rtl_alt = "RTL_RETURN_ALT"
+    loiter_radius_default_m = 80.0  # NAV_LOITER_RAD default (navigator_params.c)
+    takeoff_alt_default_m = 2.5  # MIS_TAKEOFF_ALT default (mission_params.c)
+    rtl_alt_default_m = 60.0  # RTL_RETURN_ALT default (rtl_params.c)
+
+    # --- wire behaviour (read by link.py) ---
+    # PX4 v1.16 src/modules/mavlink: mavlink_receiver.cpp (commands, SET_MODE, setpoints,
+    # set_message_interval), mavlink_main.cpp (stream defaults, capabilities), heartbeat
+    acks_set_mode_message = True  # SET_MODE becomes VEHICLE_CMD_DO_SET_MODE; commander acks
+    handles_request_data_stream = False  # no handler (deprecated in PX4)
+    stream_rates_hz = {
+        "onboard": {  # MAVLINK_MODE_ONBOARD (SITL port 14540 + i)
+            MSG_SYS_STATUS: 5.0, MSG_SYSTEM_TIME: 1.0, MSG_GPS_RAW_INT: 10.0,
+            MSG_ATTITUDE: 100.0, MSG_ATTITUDE_QUATERNION: 50.0, MSG_LOCAL_POSITION_NED: 30.0,
+            MSG_GLOBAL_POSITION_INT: 50.0, MSG_VFR_HUD: 10.0, MSG_ALTITUDE: 10.0,
+            MSG_BATTERY_STATUS: 0.5, MSG_HOME_POSITION: 0.5, MSG_EXTENDED_SYS_STATE: 5.0,
+            MSG_ODOMETRY: 30.0,
+        },
+        "gcs": {  # MAVLINK_MODE_NORMAL
+            MSG_SYS_STATUS: 1.0, MSG_GPS_RAW_INT: 1.0, MSG_ATTITUDE: 15.0,
+            MSG_LOCAL_POSITION_NED: 1.0, MSG_GLOBAL_POSITION_INT: 5.0, MSG_VFR_HUD: 4.0,
+            MSG_ALTITUDE: 1.0, MSG_BATTERY_STATUS: 0.5, MSG_HOME_POSITION: 0.5,
+            MSG_EXTENDED_SYS_STATE: 1.0,
+        },
+    }
+    streamable = frozenset({
+        MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_SYSTEM_TIME, MSG_GPS_RAW_INT, MSG_ATTITUDE,
+        MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_VFR_HUD,
+        MSG_ALTITUDE, MSG_BATTERY_STATUS, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION,
+        MSG_EXTENDED_SYS_STATE, MSG_ODOMETRY,
+    })
+    unknown_message_interval_result = MavResult.FAILED  # set_message_interval: PX4_ERROR
+    unknown_request_message_result = MavResult.DENIED  # handle_request_message_command
+    heartbeat_interval_result = MavResult.FAILED  # set_message_interval(HEARTBEAT): error
+    capabilities = (CAP_MISSION_FLOAT | CAP_MISSION_INT | CAP_PARAM_FLOAT | CAP_COMMAND_INT
+                    | CAP_PARAM_ENCODE_BYTEWISE | CAP_FTP | CAP_SET_ATTITUDE_TARGET
+                    | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_SET_ACTUATOR_TARGET
+                    | CAP_FLIGHT_TERMINATION | CAP_MAVLINK2 | CAP_MISSION_FENCE
+                    | CAP_MISSION_RALLY)  # Mavlink::send_autopilot_capabilities
+    int32_params_bytewise = True
+    params_need_exact_sysid = True  # mavlink_parameters.cpp: target_system == sysid
+    setpoint_local_frames = frozenset({Frame.LOCAL_NED, Frame.BODY_NED})
+    setpoint_global_frames = frozenset({Frame.GLOBAL_INT, Frame.GLOBAL_RELATIVE_ALT_INT,
+                                        Frame.GLOBAL_TERRAIN_ALT_INT})
+
+    def takes_command(self, command: int, target_system: int, target_component: int,
+                      sysid: int) -> bool:
+        # evaluate_target_ok: only these two accept a broadcast (and any component)
+        if command in (CMD_REQUEST_AUTOPILOT_CAPABILITIES, CMD_REQUEST_PROTOCOL_VERSION):
+            return target_system in (0, sysid)
+        return target_system == sysid and target_component in (0, 1)
+
+    def not_taken_result(self, command: int, target_system: int) -> MavResult | None:
+        if target_system == 0 and command == CMD_REQUEST_MESSAGE:
+            return None  # observed on PX4 1.16.2 SITL: no ACK (AUTOPILOT_FACTS)
+        return MavResult.FAILED  # handle_message_command_both: !target_ok -> FAILED
+
+    def message_interval_refusal(self, params: tuple[float, ...]) -> MavResult | None:
+        # 1.16: reserved params 3, 4 and 7 must be 0 or NaN, else FAILED
+        if any(math.isfinite(v) and v != 0.0 for v in (params[2], params[3], params[6])):
+            return MavResult.FAILED
+        return None
+
+    def interval_request_s(self, interval_us: float, default_s: float) -> float:
+        if interval_us < -1e-5:  # any negative interval stops the stream
+            return 0.0
+        if interval_us > 1e-5:
+            return interval_us * 1e-6
+        return default_s  # 0: the link mode's default rate
+
+    def heartbeat_base_mode(self, mode: WireMode, armed: bool) -> int:
+        # get_mavlink_mode_state (fixed-wing): manual modes take pilot input
+        flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if mode.name == "MANUAL":
+            flags |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        elif mode.name in ("STABILIZED", "ALTCTL"):
+            flags |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif mode.name == "POSCTL":
+            flags |= (MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+                      | MAV_MODE_FLAG_GUIDED_ENABLED)
+        else:  # AUTO.*, OFFBOARD
+            flags |= (MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+                      | MAV_MODE_FLAG_GUIDED_ENABLED)
+        return flags | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+    def heartbeat_system_status(self, armed: bool, airborne: bool, failsafe: bool) -> int:
+        if armed:  # heartbeat stream: armed -> ACTIVE, CRITICAL under a failsafe
+            return MAV_STATE_CRITICAL if failsafe else MAV_STATE_ACTIVE
+        return MAV_STATE_STANDBY
+    OFFBOARD_LOSS_ACTIONS: Mapping[int, str] = {
+        0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
+        5: "AUTO.LOITER"}
+    """COM_OBL_RC_ACT: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold;
+    6 Terminate and 7 Disarm cut the motors (commander_params.c)."""
+    DATALINK_LOSS_ACTIONS: Mapping[int, str] = {1: "AUTO.LOITER", 2: "AUTO.RTL",
+                                                3: "AUTO.LAND"}
+    """NAV_DLL_ACT: 0 off, 1 Hold, 2 Return, 3 Land; 5 Terminate and 6 Disarm cut the
+    motors (commander_params.c); other values do nothing."""
+
+    def _sw_patch_and_type(self) -> int:
+        patch = {"1.14": 3, "1.15": 4, "1.16": 2}[self.firmware]
+        return (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
 
     def _own_params(self) -> tuple[ParamSpec, ...]:
         return (
-            ParamSpec(name="COM_OF_LOSS_T", default=1.0, minimum=0.1, maximum=60.0,
+            ParamSpec(name="COM_OF_LOSS_T", default=1.0,
                       doc="offboard setpoint-loss timeout, s"),
-            ParamSpec(name="COM_OBL_RC_ACT", default=0.0, minimum=0.0, maximum=5.0,
-                      doc="offboard-loss action: 0,1,2,5 hold (AUTO.LOITER), 3 return, 4 land"),
-            ParamSpec(name="COM_DL_LOSS_T", default=10.0, minimum=1.0, maximum=300.0,
-                      doc="companion/GCS heartbeat-loss timeout, s"),
-            ParamSpec(name="NAV_DLL_ACT", default=0.0, minimum=0.0, maximum=3.0,
-                      doc="heartbeat-loss action: 0 off, 1 hold, 2 return, 3 land"),
+            ParamSpec(name="COM_OBL_RC_ACT", default=0.0, mav_type=ParamType.INT32,
+                      doc="offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 Return,"
+                          " 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
+            ParamSpec(name="COM_DL_LOSS_T", default=10.0, mav_type=ParamType.INT32,
+                      doc="GCS heartbeat-loss timeout, s (metadata minimum 5, not enforced)"),
+            ParamSpec(name="NAV_DLL_ACT", default=0.0, mav_type=ParamType.INT32,
+                      doc="GCS link-loss action: 0 off, 1 Hold, 2 Return, 3 Land, "
+                          "5 Terminate, 6 Disarm"),
         )
+
+    def store_param(self, spec: ParamSpec, value: float) -> float | None:
+        if not math.isfinite(value):
+            return None
+        if spec.mav_type is ParamType.INT32:  # the wire carries the int32 bytewise
+            return float(max(-2**31, min(2**31 - 1, math.trunc(value))))
+        return float(value)
 
     def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> WireMode | None:
         if not (math.isfinite(p1) and math.isfinite(p2)):
@@ -380,13 +765,238 @@ class Px4(Personality):
             return None
         return self.mode_from_custom(_px4_custom(main, sub))
 
+    def offboard_available(self, ap: Autopilot, now_s: float) -> bool:
+        """``offboardCheck.cpp``: the offboard signal is there while the last setpoint is
+        younger than COM_OF_LOSS_T — one setpoint is enough (AUTOPILOT_FACTS)."""
+        return now_s - ap.setpoint_time < ap.values["COM_OF_LOSS_T"]
+
+    def mode_change_result(self, ap: Autopilot, mode: WireMode, now_s: float) -> MavResult:
+        # commander: any mode change is accepted while disarmed (observed on 1.16.2:
+        # OFFBOARD with no setpoints -> ACCEPTED); armed, a mode whose checks fail is
+        # refused TEMPORARILY_REJECTED ("Switching to Offboard is currently not available")
+        if mode.behaviour is Behaviour.OFFBOARD and ap.armed and \
+                not self.offboard_available(ap, now_s):
+            ap.say("Switching to Offboard is currently not available", Severity.CRITICAL)
+            return MavResult.TEMPORARILY_REJECTED
+        return MavResult.ACCEPTED
+
+    def on_enter(self, ap: Autopilot, mode: WireMode) -> None:
+        # setpoints received before the switch are not flown (observed on 1.16.2)
+        ap.setpoint_flown = None
+
+    def command_handlers(self, ap: Autopilot) -> dict[int, Callable[[Command, float],
+                                                                      MavResult | None]]:
+        handlers = super().command_handlers(ap)
+        handlers[Cmd.NAV_LAND] = lambda c, t: ap.set_mode(
+            self.mode_by_name("AUTO.LAND"), t)
+        # NAV_LOITER_UNLIM has no commander/navigator handler: UNSUPPORTED (1.16.2 SITL)
+        return handlers
+
+    def broadcast_command_result(self, ap: Autopilot, cmd: Command,
+                                 now_s: float) -> MavResult | None:
+        """``mavlink_receiver.cpp`` ``evaluate_target_ok``: a command for system 0 is
+        refused FAILED, except the capability / version requests, which are answered;
+        a broadcast REQUEST_MESSAGE got no ACK on 1.16.2 SITL (AUTOPILOT_FACTS)."""
+        if cmd.command in (Cmd.REQUEST_AUTOPILOT_CAPABILITIES, Cmd.REQUEST_PROTOCOL_VERSION,
+                           Cmd.REQUEST_MESSAGE):
+            return None
+        return MavResult.FAILED
+
+    def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
+        """Commander's ARM_DISARM: param1 not 0/1 -> no ACK ("Unsupported ARM_DISARM
+        param", 1.16.2 SITL); refusals TEMPORARILY_REJECTED; external commands always run
+        the arming checks (``arm(..., cmd.from_external || !forced)``), the force value
+        21196 only bypasses the landed check of a disarm."""
+        p1, p2 = cmd.params[0], cmd.params[1]
+        if not math.isfinite(p1) or p1 not in (0.0, 1.0):
+            ap.say("Unsupported ARM_DISARM param", Severity.WARNING)
+            return None
+        forced = math.isfinite(p2) and round(p2) == FORCE_ARM_DISARM_MAGIC
+        if p1 == 1.0:
+            if ap.armed:
+                return MavResult.ACCEPTED
+            if not ap.armable(now_s):
+                ap.say("Arming denied: Resolve system health failures first",
+                       Severity.CRITICAL)
+                return MavResult.TEMPORARILY_REJECTED
+            ap.arm()
+            return MavResult.ACCEPTED
+        if not ap.armed:
+            return MavResult.ACCEPTED
+        if ap.airborne and not forced:
+            ap.say("Disarming denied: not landed", Severity.CRITICAL)
+            return MavResult.TEMPORARILY_REJECTED
+        ap.disarm()
+        return MavResult.ACCEPTED
+
+    def armable(self, ap: Autopilot, now_s: float) -> bool:
+        """The current mode must be able to run: OFFBOARD needs the offboard signal
+        (``offboardCheck.cpp`` reports into the arming checks)."""
+        if ap.mode.behaviour is Behaviour.OFFBOARD:
+            return self.offboard_available(ap, now_s)
+        return True
+
+    def takeoff(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """Commander's NAV_TAKEOFF is a switch to AUTO.TAKEOFF (accepted while disarmed:
+        the climb starts on arming); param7 is the altitude AMSL, NaN = default."""
+        alt = cmd.params[6]
+        if math.isfinite(alt) and not abs(alt) <= MAX_ALTITUDE_M:
+            return MavResult.DENIED
+        result = ap.set_mode(self.mode_by_name(self.takeoff_mode), now_s)
+        if result is MavResult.ACCEPTED and math.isfinite(alt):
+            ap.takeoff_alt_amsl_m = alt
+            if ap.airborne and not ap.takeoff_done:  # the climb runs: to this altitude
+                ap.hold_alt = max(alt - ap.config.home_alt_m, ap.state.u_m + 1.0)
+        return result
+
+    def takeoff_altitude_m(self, ap: Autopilot) -> float:
+        return max(ap.values[self.p_takeoff_alt], PX4_FW_TAKEOFF_MIN_ALT_M)
+
+    def after_takeoff(self, ap: Autopilot, s: TrackState) -> None:
+        # navigator: a finished takeoff switches to Hold (AUTO.LOITER) centred here
+        ap.enter(self.mode_by_name(self.hold_mode), s)
+
+    def change_speed(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """Navigator's DO_CHANGE_SPEED: always ACCEPTED; param2 > 0 sets the runtime
+        cruising speed of the AUTO modes (no parameter is written), otherwise resets it.
+        OFFBOARD ignores it (1.16.2 SITL: 18 m/s asked, 11.7 flown)."""
+        speed = cmd.params[1]
+        ap.speed_override_m_s = speed if math.isfinite(speed) and speed > 0 else None
+        return MavResult.ACCEPTED
+
+    def auto_speed_m_s(self, ap: Autopilot) -> float:
+        if ap.speed_override_m_s is not None:
+            return ap.speed_override_m_s
+        return ap.cruise_m_s
+
+    def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """Commander's DO_REPOSITION: only with param2 bit 0 (MAV_DO_REPOSITION_FLAGS_
+        CHANGE_MODE), else UNSUPPORTED; then a switch to Hold at the point. Navigator
+        ignores the frame (z is AMSL) and takes param1 > 0 as the ground speed."""
+        flags = cmd.params[1]
+        if not (math.isfinite(flags) and int(flags) & DO_REPOSITION_FLAGS_CHANGE_MODE):
+            return MavResult.UNSUPPORTED
+        s = ap.state
+        target = cmd.target_enu_m
+        e, n = s.e_m, s.n_m
+        if target is not None and math.isfinite(target[0]) and math.isfinite(target[1]):
+            if not (abs(target[0]) <= MAX_POSITION_M and abs(target[1]) <= MAX_POSITION_M):
+                return MavResult.DENIED
+            e, n = target[0], target[1]
+        z = cmd.params[6]
+        u = z - ap.config.home_alt_m if math.isfinite(z) and abs(z) <= MAX_ALTITUDE_M \
+            else s.u_m
+        result = ap.set_mode(self.mode_by_name(self.hold_mode), now_s)
+        if result is MavResult.ACCEPTED:
+            ap.centre = (e, n)
+            ap.hold_alt = u
+            p1 = cmd.params[0]
+            ap.reposition_speed_m_s = p1 if math.isfinite(p1) and p1 > 0 else None
+        return result
+
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+        ap.setpoint_time = now_s
+        b = ap.mode.behaviour
+        if b is Behaviour.OFFBOARD:
+            ap.setpoint_flown = sp
+        elif ap.offboard_fallback and ap.airborne:
+            # the failsafe clears itself when setpoints return: back to OFFBOARD
+            ap.say("Failsafe cleared, back to Offboard")
+            ap.offboard_fallback = False
+            ap.enter(self.mode_by_name("OFFBOARD"), ap.state)
+            ap.setpoint_flown = sp
+
+    def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
+                         autopilot: int) -> bool:
+        """``mavlink_receiver.cpp``: GCS heartbeats (MAV_TYPE_GCS) — or heartbeats of the
+        vehicle's own system — feed the data-link-loss check."""
+        return mav_type == MAV_TYPE_GCS or sysid == ap.config.sysid
+
+    def failsafes(self, ap: Autopilot, now_s: float, s: TrackState) -> None:
+        if ap.mode.behaviour is Behaviour.OFFBOARD and ap.airborne and \
+                not ap.offboard_fallback and not self.offboard_available(ap, now_s):
+            act = int(ap.values["COM_OBL_RC_ACT"])
+            ap.say("Failsafe activated: offboard signal lost", Severity.CRITICAL)
+            ap.offboard_fallback = True
+            self._act(ap, s, self.OFFBOARD_LOSS_ACTIONS.get(act), cut=act in (6, 7))
+            return
+        if ap.gcs_time is None or ap.link_failsafe or not ap.airborne:
+            return
+        act = int(ap.values["NAV_DLL_ACT"])
+        if act not in (1, 2, 3, 5, 6) or now_s - ap.gcs_time <= ap.values["COM_DL_LOSS_T"]:
+            return
+        if ap.mode.behaviour in (Behaviour.RTL, Behaviour.LAND):
+            return
+        ap.link_failsafe = True
+        ap.say("Failsafe activated: no connection to ground station", Severity.CRITICAL)
+        self._act(ap, s, self.DATALINK_LOSS_ACTIONS.get(act), cut=act in (5, 6))
+
+    def _act(self, ap: Autopilot, s: TrackState, mode_name: str | None, *, cut: bool) -> None:
+        if cut:  # Terminate / Disarm: motors off, the plane glides down
+            ap.cut_motors()
+        elif mode_name is not None:
+            ap.enter(self.mode_by_name(mode_name), s)
+
+    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
+                          s: TrackState) -> tuple[float, float, float]:
+        """OFFBOARD as ``FixedwingPositionControl`` flies it, always at trim airspeed
+        (FW_AIRSPD_TRIM; the setpoint's speed and DO_CHANGE_SPEED are not flown):
+
+        - position + velocity (horizontal velocity non-zero): a path through the point
+          tangent to the velocity (``control_auto_path``): course
+          ``chi^c = chi_p - atan(e_ct / L)``, e_ct the signed cross-track error left of the
+          path, L = 2 R_t;
+        - position only: straight at the point, then a tight circle of radius
+          R_t = 1.2 v / chi_rate_max around it;
+        - velocity only: 1.15/1.16 fly nothing (no position -> no
+          ``flag_control_position_enabled`` -> the position controller publishes
+          nothing; upstream issue #26312): the last attitude holds, modelled as the last
+          turn rate, flight-path angle and speed; 1.14 flew the velocity's course and
+          climb rate (TECS height-rate setpoint) at trim airspeed.
+        """
+        af = ap.airframe
+        trim = ap.cruise_m_s
+        sp = ap.setpoint_flown
+        if sp is None:
+            return ap.frozen_attitude(s)
+        r_tight = TIGHT_CIRCLE_FACTOR * trim / af.chi_rate_max_rad_s
+        pos, vel = sp.position_enu_m, sp.velocity_enu_m_s
+        if pos is None:
+            if self.firmware == "1.14" and vel is not None and math.hypot(vel[0], vel[1]) > 0.1:
+                climb = max(-1.0, min(1.0, vel[2] / max(trim, 1e-3)))
+                return trim, math.asin(climb), math.atan2(vel[1], vel[0])
+            return ap.frozen_attitude(s)
+        gamma = gamma_for_altitude(s.u_m, pos[2], s.v_m_s, af.gamma_max_rad)
+        if vel is not None and math.hypot(vel[0], vel[1]) > 0.1:
+            chi_p = math.atan2(vel[1], vel[0])
+            de, dn = s.e_m - pos[0], s.n_m - pos[1]
+            e_ct = -math.sin(chi_p) * de + math.cos(chi_p) * dn  # left of the path > 0
+            return trim, gamma, chi_p - math.atan(e_ct / (2.0 * r_tight))
+        if math.hypot(pos[0] - s.e_m, pos[1] - s.n_m) > 2.0 * r_tight:
+            return trim, gamma, math.atan2(pos[1] - s.n_m, pos[0] - s.e_m)
+        return trim, gamma, loiter_course(s.e_m, s.n_m, (pos[0], pos[1]), r_tight,
+                                          lead_rad=trim / r_tight / af.c3_per_s)
+
+
+ARDUPLANE_GUIDED_HEADING_P = math.radians(50.0)
+"""ArduPlane ``GUIDED_P`` default 5000 centidegrees of bank per radian of heading error
+(``g2.guidedHeading``), as rad/rad: bank^c = P * err, clipped to +-atan(a_lat / g) and
+ROLL_LIMIT_DEG; the turn rate is g tan(bank) / v. With p3 = 10 m/s^2 this gives the 90 deg
+turn in about 8 s with slow settling that 4.7 SITL shows (AUTOPILOT_FACTS)."""
+ARDUPLANE_ROLL_LIMIT_DEG = 45.0
+"""ROLL_LIMIT_DEG default."""
+ARDUPLANE_FS_ACTION_GLIDE = {2, 3}
+"""FS_LONG_ACTN 2 Glide and 3 Deploy Parachute: the motor stops (modelled as a glide)."""
+
 
 class ArduPlane(Personality):
-    """ArduPlane: GUIDED with the GUIDED_CHANGE_* slews; GCS heartbeat-loss failsafe."""
+    """ArduPlane 4.6 / 4.7: GUIDED with DO_REPOSITION and the GUIDED_CHANGE_* slews,
+    SET_POSITION_TARGET_* altitude only, the GCS heartbeat failsafe."""
 
     key = "ardupilot-plane"
     autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA
-    flight_sw_version = (4 << 24) | (7 << 16) | (0 << 8) | 0  # 4.7.0-dev
+    firmwares = ("4.6", "4.7")
+    default_firmware = "4.7"
     modes = (
         WireMode("MANUAL", 0, Behaviour.CRUISE),
         WireMode("CIRCLE", 1, Behaviour.LOITER),
@@ -411,19 +1021,111 @@ class ArduPlane(Personality):
     p_loiter_radius = "WP_LOITER_RAD"
     p_takeoff_alt = "TKOFF_ALT"
     p_rtl_alt = "RTL_ALTITUDE"
+    loiter_radius_default_m = 60.0  # WP_LOITER_RAD default (Parameters.cpp)
+    takeoff_alt_default_m = 50.0  # TKOFF_ALT default (observed: climbs to 50 m)
+    rtl_alt_default_m = 100.0  # RTL_ALTITUDE default
+
+    # --- wire behaviour (read by link.py) ---
+    # ArduPilot 4.6 / master: libraries/GCS_MAVLink/GCS_Common.cpp, ArduPlane/GCS_MAVLink_Plane.cpp
+    acks_set_mode_message = False  # 4.6+: SET_MODE changes the mode, no COMMAND_ACK
+    handles_request_data_stream = True
+    stream_groups = {  # GCS_MAVLink_Plane.cpp STREAM_*_msgs, the messages simulated here
+        1: (MSG_RAW_IMU,),  # RAW_SENSORS
+        2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT),  # EXTENDED_STATUS
+        6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),  # POSITION
+        10: (MSG_ATTITUDE,),  # EXTRA1
+        11: (MSG_VFR_HUD,),  # EXTRA2
+        12: (MSG_SYSTEM_TIME, MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT),  # EXTRA3
+    }
+    _sr_defaults_hz = dict.fromkeys((MSG_RAW_IMU, MSG_SYS_STATUS, MSG_GPS_RAW_INT,
+                                     MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED,
+                                     MSG_ATTITUDE, MSG_VFR_HUD, MSG_SYSTEM_TIME,
+                                     MSG_BATTERY_STATUS, MSG_EKF_STATUS_REPORT), 1.0)
+    stream_rates_hz = {"onboard": _sr_defaults_hz, "gcs": _sr_defaults_hz}
+    """SRx_* defaults: every group above at 1 Hz on ArduPlane (observed on SITL 5760)."""
+    streamable = frozenset({
+        MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_SYSTEM_TIME, MSG_GPS_RAW_INT, MSG_RAW_IMU,
+        MSG_ATTITUDE, MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED,
+        MSG_GLOBAL_POSITION_INT, MSG_VFR_HUD, MSG_BATTERY_STATUS, MSG_AUTOPILOT_VERSION,
+        MSG_EKF_STATUS_REPORT, MSG_HOME_POSITION, MSG_EXTENDED_SYS_STATE,
+    })  # ap_message ids; ArduPilot has no ALTITUDE / ODOMETRY sender
+    unknown_message_interval_result = MavResult.DENIED  # "No ap_message for mavlink id"
+    unknown_request_message_result = MavResult.FAILED  # handle_command_request_message
+    capabilities = (CAP_MISSION_FLOAT | CAP_COMMAND_INT | CAP_MISSION_INT
+                    | CAP_SET_POSITION_TARGET_GLOBAL_INT | CAP_SET_ATTITUDE_TARGET
+                    | CAP_PARAM_ENCODE_C_CAST | CAP_MAVLINK2 | CAP_FTP | CAP_MISSION_FENCE
+                    | CAP_MISSION_RALLY)  # GCS_MAVLINK_Plane::capabilities + common bits
+    int32_params_bytewise = False  # C-cast: the value as a float
+    param_set_reply_index = 0xFFFF  # send_parameter_value(): param_index -1 (uint16 on the wire)
+    params_need_exact_sysid = False
+    setpoint_local_frames = frozenset({Frame.LOCAL_OFFSET_NED})
+    setpoint_global_frames = frozenset({
+        Frame.GLOBAL, Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_INT,
+        Frame.GLOBAL_RELATIVE_ALT_INT, Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT})
+
+    def message_interval_refusal(self, params: tuple[float, ...]) -> MavResult | None:
+        # 4.6+: param3 (response target) must be 0; NaN is not 0
+        return None if params[2] == 0.0 else MavResult.DENIED
+
+    def interval_request_s(self, interval_us: float, default_s: float) -> float:
+        if interval_us == 0:
+            return default_s  # "reset to default rate": the SRx rate of its group
+        if interval_us == -1:
+            return 0.0  # stop sending
+        if interval_us < 1000:
+            return 1e-3  # other negatives and < 1 ms: as fast as possible
+        return min(interval_us, 60e6) * 1e-6
+
+    def heartbeat_base_mode(self, mode: WireMode, armed: bool) -> int:
+        # GCS_MAVLINK_Plane::base_mode: no AUTO flag in any mode; stick mixing everywhere
+        flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if mode.behaviour is Behaviour.CRUISE and mode.name != "MANUAL":
+            flags |= MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif mode.name != "MANUAL":
+            flags |= MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED
+        return flags | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+    def heartbeat_system_status(self, armed: bool, airborne: bool, failsafe: bool) -> int:
+        # Plane::vehicle_system_status: failsafe CRITICAL, flying ACTIVE, else STANDBY
+        if failsafe:
+            return MAV_STATE_CRITICAL
+        return MAV_STATE_ACTIVE if airborne else MAV_STATE_STANDBY
+
+    def _sw_patch_and_type(self) -> int:
+        return 0  # 4.x.0, FIRMWARE_VERSION_TYPE_DEV
+
+    @property
+    def gcs_sysid_param(self) -> str:
+        """SYSID_MYGCS, renamed MAV_GCS_SYSID in 4.7 (AUTOPILOT_FACTS)."""
+        return "MAV_GCS_SYSID" if self.firmware == "4.7" else "SYSID_MYGCS"
+
+    def _speed_limit_type(self) -> ParamType:
+        return ParamType.INT16  # AP_Int16 airspeed_min / airspeed_max
+
+    def _loiter_radius_type(self) -> ParamType:
+        return ParamType.INT16  # AP_Int16 loiter_radius / takeoff altitude
 
     def _own_params(self) -> tuple[ParamSpec, ...]:
         return (
-            ParamSpec(name="FS_GCS_ENABL", default=1.0, minimum=0.0, maximum=1.0,
-                      doc="1: companion/GCS heartbeat loss triggers FS_LONG_ACTN"),
-            ParamSpec(name="FS_LONG_TIMEOUT", default=5.0, minimum=1.0, maximum=300.0,
-                      doc="companion/GCS heartbeat-loss timeout, s"),
-            ParamSpec(name="FS_LONG_ACTN", default=1.0, minimum=0.0, maximum=2.0,
-                      doc="heartbeat-loss action: 0/1 RTL, 2 glide (LAND behaviour)"),
-            ParamSpec(name="GUID_TIMEOUT", default=3.0, minimum=0.1, maximum=60.0,
-                      doc="velocity setpoints in GUIDED expire after this long (as "
-                          "ArduCopter), s"),
+            ParamSpec(name="FS_GCS_ENABL", default=0.0, mav_type=ParamType.INT8,
+                      doc="GCS failsafe: 0 off (default), 1 heartbeat, 2 heartbeat and "
+                          "REMRSSI, 3 heartbeat also in AUTO"),
+            ParamSpec(name="FS_LONG_TIMEOUT", default=5.0,
+                      doc="GCS heartbeat-loss timeout, s"),
+            ParamSpec(name="FS_LONG_ACTN", default=0.0, mav_type=ParamType.INT8,
+                      doc="long failsafe action: 0 Continue, 1 RTL, 2 Glide, 3 Parachute, "
+                          "4 Auto, 5 AUTOLAND (see ArduPlane.failsafes)"),
+            ParamSpec(name=self.gcs_sysid_param, default=255.0, mav_type=ParamType.INT16,
+                      doc="system id of the GCS whose heartbeats count"),
+            ParamSpec(name="MIN_GROUNDSPEED", default=0.0,
+                      doc="minimum ground speed of the autonomous modes, m/s "
+                          "(DO_CHANGE_SPEED type 1 sets it)"),
         )
+
+    def store_param(self, spec: ParamSpec, value: float) -> float | None:
+        if not math.isfinite(value):
+            return None
+        return _c_cast(float(value), spec.mav_type)
 
     def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> WireMode | None:
         if not (math.isfinite(p1) and math.isfinite(p2)):
@@ -432,18 +1134,294 @@ class ArduPlane(Personality):
             return None
         return self.mode_from_custom(int(p2))
 
+    def unknown_mode_result(self) -> MavResult:
+        return MavResult.FAILED  # 4.7 SITL: "No such mode", FAILED (AUTOPILOT_FACTS)
 
-PERSONALITIES: Mapping[str, Callable[[], Personality]] = {"px4": Px4, "ardupilot-plane": ArduPlane}
+    def command_handlers(self, ap: Autopilot) -> dict[int, Callable[[Command, float],
+                                                                      MavResult | None]]:
+        handlers = super().command_handlers(ap)
+
+        def mode_or_failed(name: str) -> Callable[[Command, float], MavResult]:
+            # GCS_MAVLink_Plane.cpp: ``if (!plane.set_mode(...)) return MAV_RESULT_FAILED``
+            def handle(c: Command, t: float) -> MavResult:
+                r = ap.set_mode(self.mode_by_name(name), t)
+                return MavResult.ACCEPTED if r is MavResult.ACCEPTED else MavResult.FAILED
+            return handle
+
+        handlers[Cmd.NAV_LOITER_UNLIM] = mode_or_failed(self.hold_mode)
+        handlers[Cmd.NAV_RETURN_TO_LAUNCH] = mode_or_failed(self.rtl_mode)
+        handlers[Cmd.GUIDED_CHANGE_SPEED] = lambda c, t: self.guided_speed(ap, c)
+        handlers[Cmd.GUIDED_CHANGE_ALTITUDE] = lambda c, t: self.guided_altitude(ap, c)
+        handlers[Cmd.GUIDED_CHANGE_HEADING] = lambda c, t: self.guided_heading(ap, c)
+        return handlers
+
+    def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
+        """``GCS_Common.cpp`` handle_command_component_arm_disarm: param1 1 arms, 0
+        disarms, anything else UNSUPPORTED (4.7 SITL); 2989 or 21196 in param2 skips the
+        arming checks, 21196 allows a disarm in flight; refusals FAILED (4.7 SITL:
+        disarm in the air -> FAILED)."""
+        p1, p2 = cmd.params[0], cmd.params[1]
+        if p1 == 1.0:
+            if ap.armed:
+                return MavResult.ACCEPTED
+            forced = p2 in (FORCE_ARM_DISARM_MAGIC, ARDUPILOT_FORCE_ARM_MAGIC_OLD)
+            if not ap.armable(now_s) and not forced:
+                ap.say("PreArm: Need Position Estimate", Severity.CRITICAL)
+                return MavResult.FAILED
+            ap.arm()
+            return MavResult.ACCEPTED
+        if p1 == 0.0:
+            if not ap.armed:
+                return MavResult.ACCEPTED
+            if ap.airborne and p2 != FORCE_ARM_DISARM_MAGIC:
+                ap.say("Disarm: not landed", Severity.WARNING)
+                return MavResult.FAILED
+            ap.disarm()
+            return MavResult.ACCEPTED
+        return MavResult.UNSUPPORTED
+
+    def takeoff(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """``handle_command_MAV_CMD_NAV_TAKEOFF`` is for quadplanes: a COMMAND_INT not in
+        LOCAL_OFFSET_NED is DENIED, otherwise a plain plane answers FAILED. A plane
+        takes off in TAKEOFF mode (DO_SET_MODE TAKEOFF, then arm: AUTOPILOT_FACTS)."""
+        if cmd.via_int and cmd.frame != Frame.LOCAL_OFFSET_NED:
+            return MavResult.DENIED
+        return MavResult.FAILED
+
+    def change_speed(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """``handle_command_DO_CHANGE_SPEED``: FAILED unless in GUIDED (or AUTO, not
+        simulated); then ``Plane::do_change_speed``: type 0 airspeed within
+        AIRSPEED_MIN..MAX (-2: back to AIRSPEED_CRUISE) as a GUIDED target (the parameter
+        is not written; a mode change forgets it), type 1 sets MIN_GROUNDSPEED, and any
+        type with 0 < param3 <= 100 (throttle %, not modelled) is accepted; else FAILED."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return MavResult.FAILED
+        p1, speed, throttle = cmd.params[0], cmd.params[1], cmd.params[2]
+        kind = int(p1) if math.isfinite(p1) else -1
+        g = ap.guided
+        if kind == SPEED_TYPE_AIRSPEED:
+            if speed == -2.0:
+                g.speed_target = g.speed_now = None
+                return MavResult.ACCEPTED
+            if math.isfinite(speed) and \
+                    ap.values[self.p_speed_min] <= speed <= ap.values[self.p_speed_max]:
+                g.speed_target = speed
+                g.speed_accel = 0.0
+                g.speed_now = ap.last_command[0]
+                return MavResult.ACCEPTED
+        elif kind == SPEED_TYPE_GROUNDSPEED and math.isfinite(speed):
+            ap.values["MIN_GROUNDSPEED"] = speed
+            return MavResult.ACCEPTED
+        if math.isfinite(throttle) and 0.0 < throttle <= 100.0:
+            return MavResult.ACCEPTED
+        return MavResult.FAILED
+
+    def auto_speed_m_s(self, ap: Autopilot) -> float:
+        # MIN_GROUNDSPEED raises the airspeed demand when the ground speed is lower (no
+        # wind here: ground speed = airspeed)
+        return max(ap.cruise_m_s, ap.values["MIN_GROUNDSPEED"])
+
+    def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """``handle_command_int_do_reposition`` (COMMAND_INT only: the COMMAND_LONG form is
+        UNSUPPORTED, 4.7 SITL): DENIED for a bad location; in GUIDED or with param2 bit 0,
+        GUIDED at the point (the heading override cleared), param3 > 0 the loiter radius,
+        param4 != 0 counter-clockwise; else FAILED."""
+        if not cmd.via_int:
+            return MavResult.UNSUPPORTED
+        target = cmd.target_enu_m
+        if target is None or not all(abs(c) <= MAX_POSITION_M for c in target
+                                     if not math.isnan(c)):
+            return MavResult.DENIED
+        flags = cmd.params[1]
+        change_mode = math.isfinite(flags) and int(flags) & DO_REPOSITION_FLAGS_CHANGE_MODE
+        if ap.mode.behaviour is not Behaviour.GUIDED and not change_mode:
+            return MavResult.FAILED
+        s = ap.state
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            ap.enter(self.mode_by_name(self.guided_mode), s)
+        ap.guided.chi_target = None
+        ap.centre = (target[0] if math.isfinite(target[0]) else s.e_m,
+                     target[1] if math.isfinite(target[1]) else s.n_m)
+        ap.hold_alt = target[2] if math.isfinite(target[2]) else s.u_m
+        p3, p4 = cmd.params[2], cmd.params[3]
+        ap.loiter_ccw = not (math.isnan(p4) or p4 == 0.0)
+        if math.isfinite(p3) and p3 > 0:
+            ap.loiter_radius_override_m = p3
+        return MavResult.ACCEPTED
+
+    # -- GUIDED_CHANGE_* (handle_command_int_guided_slew_commands) -----------
+
+    def guided_speed(self, ap: Autopilot, cmd: Command) -> MavResult:
+        """Only in GUIDED (else FAILED); only SPEED_TYPE_AIRSPEED (else DENIED); outside
+        AIRSPEED_MIN..MAX FAILED (``handle_change_airspeed``; 4.7 SITL: 99 -> FAILED)."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return MavResult.FAILED
+        p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
+        if not (math.isfinite(p1) and int(p1) == SPEED_TYPE_AIRSPEED):
+            return MavResult.DENIED
+        if not (math.isfinite(p2) and
+                ap.values[self.p_speed_min] <= p2 <= ap.values[self.p_speed_max]):
+            return MavResult.FAILED
+        g = ap.guided
+        g.speed_target = p2
+        # param3 = acceleration, 0 (or NaN: unused) takes effect at once
+        g.speed_accel = abs(p3) if math.isfinite(p3) else 0.0
+        if g.speed_now is None:
+            g.speed_now = ap.last_command[0]
+        return MavResult.ACCEPTED
+
+    def guided_heading(self, ap: Autopilot, cmd: Command) -> MavResult:
+        """Only in GUIDED (else FAILED); param2 outside [0, 360) DENIED (checked first; NaN
+        passes that check); param1 0 course, 1 heading, 2 clears the override (ACCEPTED),
+        other types DENIED; param3 lateral acceleration limit, at least 0.05 m/s^2."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return MavResult.FAILED
+        p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
+        if p2 < 0.0 or p2 >= 360.0:
+            return MavResult.DENIED
+        kind = int(p1) if math.isfinite(p1) else -1
+        g = ap.guided
+        if kind == HEADING_TYPE_DEFAULT:
+            g.chi_target = None  # back to the guided point (it was kept)
+            return MavResult.ACCEPTED
+        if kind not in (HEADING_TYPE_COURSE_OVER_GROUND, HEADING_TYPE_HEADING) or \
+                not math.isfinite(p2):
+            return MavResult.DENIED
+        g.chi_target = heading_deg_to_chi(p2)
+        g.chi_accel_m_s2 = max(p3, 0.05) if math.isfinite(p3) else 0.05
+        return MavResult.ACCEPTED
+
+    def guided_altitude(self, ap: Autopilot, cmd: Command) -> MavResult:
+        """Only in GUIDED (else FAILED); z = -1 or 0 DENIED; the frame must be global
+        (relative, terrain — flat earth: above home — or AMSL), else DENIED; param3 the
+        climb rate, 0 the maximum (see :data:`ARDUPLANE_ALT_RATE_QUIRK`)."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return MavResult.FAILED
+        z = cmd.params[6]
+        if not abs(z) <= MAX_ALTITUDE_M or z in (-1.0, 0.0):
+            return MavResult.DENIED
+        frame = Frame.GLOBAL_RELATIVE_ALT if cmd.frame is None else cmd.frame
+        if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
+                     Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT):
+            target = z
+        elif frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
+            target = z - ap.config.home_alt_m
+        else:
+            return MavResult.DENIED
+        p3 = cmd.params[2]
+        g = ap.guided
+        g.alt_target = target
+        g.alt_rate = abs(p3) if math.isfinite(p3) else 0.0
+        if g.alt_now is None:
+            g.alt_now = ap.state.u_m
+        return MavResult.ACCEPTED
+
+    # -- inputs ---------------------------------------------------------------
+
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+        """``GCS_MAVLink_Plane.cpp``: only in GUIDED; horizontal position, velocity and
+        acceleration are ignored. LOCAL_NED message: only frame LOCAL_OFFSET_NED, which
+        adds -z to the guided altitude (whatever the mask). GLOBAL_INT: its altitude
+        becomes the guided altitude when the mask does not ignore z (4.7); 4.5 / 4.6 apply
+        it when the mask has any bit but Z_IGNORE set (often alt = 0: a dive to home)."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return
+        z = sp.z_field_m
+        if z is None:
+            return
+        if not sp.is_global:
+            if sp.frame == Frame.LOCAL_OFFSET_NED:
+                ap.hold_alt += z
+                ap.say(f"Change alt to {ap.hold_alt:.1f}")
+            return
+        mask = sp.type_mask if sp.type_mask is not None else 0
+        if self.firmware == "4.6":
+            apply = (mask & ~POSITION_TARGET_TYPEMASK_Z_IGNORE & 0xFFFF) != 0
+        else:
+            apply = not mask & POSITION_TARGET_TYPEMASK_Z_IGNORE
+        if apply:
+            ap.hold_alt = z
+
+    def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
+                         autopilot: int) -> bool:
+        """``GCS_Common.cpp`` handle_heartbeat: only the GCS system id (SYSID_MYGCS /
+        MAV_GCS_SYSID, default 255) resets the GCS failsafe timer."""
+        return sysid == int(ap.values[self.gcs_sysid_param])
+
+    def failsafes(self, ap: Autopilot, now_s: float, s: TrackState) -> None:
+        """``Plane::check_long_failsafe``: with FS_GCS_ENABL != 0, once a GCS heartbeat
+        has been seen, silence over FS_LONG_TIMEOUT runs ``failsafe_long_on_event``:
+
+        - GUIDED: 1 RTL, 2 Glide, 3 Parachute, 4 Auto, 5 AUTOLAND; 0 Continue (nothing);
+        - MANUAL, FBW*, CRUISE, CIRCLE, LOITER, TAKEOFF (after the climb): 2 Glide,
+          3 Parachute, 4 Auto, 5 AUTOLAND, anything else RTL;
+        - RTL: nothing (4 / 5 would switch to AUTO / AUTOLAND).
+
+        AUTO and AUTOLAND are not simulated: they become RTL (AUTOLAND falls back to
+        RTL in the source when it cannot start); Glide and Parachute cut the motor.
+        """
+        if ap.gcs_time is None or ap.link_failsafe or not ap.airborne:
+            return
+        if ap.values["FS_GCS_ENABL"] == 0.0 or \
+                now_s - ap.gcs_time <= ap.values["FS_LONG_TIMEOUT"]:
+            return
+        b = ap.mode.behaviour
+        if b is Behaviour.TAKEOFF and not ap.takeoff_done:
+            return  # "don't failsafe if in initial climb of TAKEOFF mode"
+        ap.link_failsafe = True
+        act = int(ap.values["FS_LONG_ACTN"])
+        if b is Behaviour.RTL:
+            return
+        if act in ARDUPLANE_FS_ACTION_GLIDE:
+            ap.cut_motors()
+        elif b is not Behaviour.GUIDED or act in (1, 4, 5):
+            ap.enter(self.mode_by_name(self.rtl_mode), s)
+        ap.say(f"GCS Failsafe On: switched to {ap.mode.name}", Severity.WARNING)
+
+    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
+                          s: TrackState) -> tuple[float, float, float]:
+        """GUIDED: loiter around the guided point at its altitude, with the
+        GUIDED_CHANGE_* overrides (speed slewed at param3 m/s^2, altitude slewed as
+        :data:`ARDUPLANE_ALT_RATE_QUIRK`, heading by the bank-limited turn of
+        :data:`ARDUPLANE_GUIDED_HEADING_P`). The overrides hold until a mode change."""
+        af = ap.airframe
+        speed, gamma, chi = ap.loiter(s, self.auto_speed_m_s(ap))
+        g = ap.guided
+        if g.speed_target is not None and g.speed_now is not None:
+            step = g.speed_accel * dt if g.speed_accel > 0.0 else math.inf
+            g.speed_now += max(-step, min(step, g.speed_target - g.speed_now))
+            speed = g.speed_now
+        if g.alt_target is not None and g.alt_now is not None:
+            if g.alt_rate > 0.0:
+                step = g.alt_rate * ARDUPLANE_ALT_RATE_QUIRK * dt
+                g.alt_now += max(-step, min(step, g.alt_target - g.alt_now))
+            else:  # 0: maximum rate (limited by gamma_max only)
+                g.alt_now = g.alt_target
+            gamma = gamma_for_altitude(s.u_m, g.alt_now, s.v_m_s, af.gamma_max_rad)
+        if g.chi_target is not None:
+            bank_limit = min(math.atan(g.chi_accel_m_s2 / STANDARD_GRAVITY_M_S2),
+                             math.radians(ARDUPLANE_ROLL_LIMIT_DEG))
+            err = wrap_pi(g.chi_target - s.chi_rad)
+            bank = max(-bank_limit, min(bank_limit, ARDUPLANE_GUIDED_HEADING_P * err))
+            rate = STANDARD_GRAVITY_M_S2 * math.tan(bank) / max(s.v_m_s, 1.0)
+            chi = s.chi_rad + rate / af.c3_per_s  # eq. (3): chi_dot = c3 (chi^c - chi)
+        return speed, gamma, chi
+
+
+PERSONALITIES: Mapping[str, Callable[..., Personality]] = {"px4": Px4,
+                                                           "ardupilot-plane": ArduPlane}
 """Registry of personalities by CLI name."""
 
 
-def personality(name: str) -> Personality:
-    """The personality registered under ``name`` (``px4`` or ``ardupilot-plane``)."""
+def personality(name: str, firmware: str | None = None) -> Personality:
+    """The personality registered under ``name`` (``px4`` or ``ardupilot-plane``) for
+    ``firmware`` (``None``: its default, PX4 1.16 / ArduPlane 4.7)."""
     try:
-        return PERSONALITIES[name]()
+        factory = PERSONALITIES[name]
     except KeyError:
         raise SimError(f"unknown personality {name!r}; choose from {sorted(PERSONALITIES)}") \
             from None
+    return factory(firmware)
 
 
 # ---------------------------------------------------------------------------
@@ -467,6 +1445,9 @@ MAX_ALTITUDE_M = 1.0e5
 """Altitude arguments (takeoff, GUIDED_CHANGE_ALTITUDE) beyond +-this are refused, m."""
 GLIDE_GAMMA_FRACTION = 0.3
 """LAND / unpowered glide flight-path angle as a fraction of -gamma_max."""
+LOITER_RADIUS_RANGE_M = (1.0, 1.0e6)
+"""The loiter radius flown is |parameter| clamped to this range (absurd values are
+stored as sent but never break the loiter law)."""
 
 
 def gamma_for_altitude(u_m: float, u_target_m: float, v_m_s: float, gamma_max_rad: float,
@@ -481,39 +1462,21 @@ def gamma_for_altitude(u_m: float, u_target_m: float, v_m_s: float, gamma_max_ra
 
 
 def loiter_course(e_m: float, n_m: float, centre: tuple[float, float], radius_m: float,
-                  clockwise: bool = True) -> float:
+                  clockwise: bool = True, lead_rad: float = 0.0) -> float:
     """Course command that converges onto a circle around ``centre``.
 
     With d = p - c, rho = |d|, theta = atan2(d_n, d_e) and s = +1 for clockwise:
-    ``chi^c = theta - s (pi/2 + atan(k (rho - R) / R))`` — the tangent on the circle,
-    turned inwards outside it and outwards inside it.
+    ``chi^c = theta - s (pi/2 + atan(k (rho - R) / R) + lead)`` — the tangent on the
+    circle, turned inwards outside it and outwards inside it; ``lead = v / (R c3)`` feeds
+    the circle's turn rate v / R forward through eq. (3) (chi_dot = c3 (chi^c - chi)), so
+    the circle is flown without a steady radial offset.
     """
     de, dn = e_m - centre[0], n_m - centre[1]
     rho = math.hypot(de, dn)
     theta = math.atan2(dn, de)
     s = 1.0 if clockwise else -1.0
-    return theta - s * (math.pi / 2 + math.atan(LOITER_GAIN * (rho - radius_m) / radius_m))
-
-
-def velocity_to_track(v_enu: tuple[float, float, float]) -> tuple[float, float, float] | None:
-    """Track command of a velocity setpoint: ``v_g^c = |v|, gamma^c = asin(v_up / |v|),
-    chi^c = atan2(v_north, v_east)``; ``None`` for a (near) zero vector."""
-    ve, vn, vu = v_enu
-    speed = math.sqrt(ve * ve + vn * vn + vu * vu)
-    if speed < 1e-3:
-        return None
-    return speed, math.asin(max(-1.0, min(1.0, vu / speed))), math.atan2(vn, ve)
-
-
-def acceleration_feedforward(track: tuple[float, float, float],
-                             a_enu: tuple[float, float, float],
-                             c: tuple[float, float, float]) -> tuple[float, float, float]:
-    """``C^-1 W^-1 a`` of eq. (21) at the track state ``(v, gamma, chi)``.
-
-    W^-1 is the dynamics model's (:func:`sim_vehicle.dynamics.w_inverse`).
-    """
-    rates = w_inverse(np.array([track]), np.array([a_enu]), v_floor_m_s=1e-3)[0]
-    return float(rates[0] / c[0]), float(rates[1] / c[1]), float(rates[2] / c[2])
+    return theta - s * (math.pi / 2 + math.atan(LOITER_GAIN * (rho - radius_m) / radius_m)
+                        + lead_rad)
 
 
 def wrap_pi(a: float) -> float:
@@ -524,6 +1487,10 @@ def wrap_pi(a: float) -> float:
 def heading_deg_to_chi(heading_deg: float) -> float:
     """MAVLink heading (deg from north, clockwise) to course chi (rad from east, CCW)."""
     return wrap_pi(math.pi / 2 - math.radians(heading_deg))
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return max(lo, min(hi, x))
 
 
 # ---------------------------------------------------------------------------
@@ -544,6 +1511,9 @@ class VehicleConfig:
     """Home altitude AMSL, m (for commands given in AMSL)."""
     param_overrides: Mapping[str, float] = field(default_factory=dict)
     """Boot values replacing parameter defaults, by name."""
+    firmware: str | None = None
+    """Firmware version to model (PX4 ``1.14``/``1.15``/``1.16``, ArduPlane ``4.6``/``4.7``);
+    ``None``: the personality's default (1.16 / 4.7)."""
 
 
 @dataclass
@@ -555,7 +1525,6 @@ class _Guided:
     speed_now: float | None = None
     chi_target: float | None = None
     chi_accel_m_s2: float = 0.05
-    chi_now: float | None = None
     alt_target: float | None = None
     alt_rate: float = 0.0
     alt_now: float | None = None
@@ -564,15 +1533,18 @@ class _Guided:
 class Autopilot:
     """Mode and command state machine of one vehicle (PX4 or ArduPlane personality).
 
-    The adapter calls :meth:`command`, :meth:`set_mode_custom`, :meth:`setpoint`,
-    :meth:`companion_heartbeat`, :meth:`set_param` as messages arrive, then once per
-    dynamics step :meth:`control` for the track command. ``airborne`` tells the server
-    whether to integrate the dynamics (a landed vehicle stands still).
+    The adapter calls :meth:`command` (or :meth:`broadcast_command`),
+    :meth:`set_mode_custom`, :meth:`setpoint`, :meth:`heartbeat_from`, :meth:`set_param`
+    as messages arrive, then once per dynamics step :meth:`control` for the track
+    command. ``airborne`` tells the server whether to integrate the dynamics (a landed
+    vehicle stands still).
     """
 
     def __init__(self, config: VehicleConfig, pers: Personality, state: TrackState, *,
                  airborne: bool) -> None:
         self.config = config
+        if config.firmware is not None and config.firmware != pers.firmware:
+            pers = type(pers)(config.firmware)
         self.personality = pers
         self.specs: dict[str, ParamSpec] = {
             s.name: s for s in pers.params(config.airframe, config.cruise_m_s)}
@@ -581,74 +1553,95 @@ class Autopilot:
         for name, value in config.param_overrides.items():
             if name not in self.specs:
                 raise SimError(f"vehicle {config.sysid}: unknown parameter {name!r}")
-            self._check_param(name, value)
-            self.values[name] = float(value)
+            stored = pers.store_param(self.specs[name], float(value))
+            if stored is None:
+                raise SimError(f"vehicle {config.sysid}: {name}={value} is not finite")
+            self.values[name] = stored
         self.airframe = self._airframe_from_values(self.values)
         self.armed = airborne
         self.airborne = airborne
         self.mode = pers.mode_by_name(pers.hold_mode)
         self.texts: list[tuple[Severity, str]] = []
         """Outbox of STATUSTEXTs for the adapter to send (drained by it)."""
-        self._last_state = state
-        self._centre = (state.e_m, state.n_m)
-        self._hold_alt = state.u_m
-        self._hold_chi = state.chi_rad
-        self._target: tuple[float, float, float] | None = None
-        """Where RTL (or a position setpoint) flies before loitering there."""
-        self._takeoff_done = False
-        self._guided = _Guided()
-        self._setpoint: Setpoint | None = None
-        self._setpoint_time = -math.inf
-        self._stream_start = -math.inf
-        self._companion_time: float | None = None
-        self._link_failsafe = False
-        self._unpowered = False
+        self.state = state
+        """The track state of the last control step."""
+        self.centre = (state.e_m, state.n_m)
+        """Loiter / guided point (e, n)."""
+        self.hold_alt = state.u_m
+        """Altitude the behaviour holds, m above home."""
+        self.hold_chi = state.chi_rad
+        self.loiter_ccw = False
+        self.loiter_radius_override_m: float | None = None
+        """ArduPlane DO_REPOSITION param3 (until the next mode change)."""
+        self.target: tuple[float, float, float] | None = None
+        """Where RTL flies before loitering there."""
+        self.takeoff_done = False
+        self.takeoff_alt_amsl_m: float | None = None
+        self.guided = _Guided()
+        self.setpoint_time = -math.inf
+        """When the last valid setpoint arrived (in any mode)."""
+        self.setpoint_flown: Setpoint | None = None
+        """The setpoint the companion mode flies (PX4: received since entering OFFBOARD)."""
+        self.offboard_fallback = False
+        """PX4: the offboard-loss failsafe runs (cleared when setpoints return)."""
+        self.gcs_time: float | None = None
+        """When the last heartbeat that counts for the link failsafe arrived."""
+        self.link_failsafe = False
+        self.unpowered = False
+        self.speed_override_m_s: float | None = None
+        """PX4 DO_CHANGE_SPEED cruising speed of the AUTO modes."""
+        self.reposition_speed_m_s: float | None = None
+        """PX4 DO_REPOSITION param1 ground speed (until the next mode change)."""
         self._last_now = 0.0
-        self._last_command: tuple[float, float, float] = (state.v_m_s, state.gamma_rad,
-                                                          state.chi_rad)
-        self._enter(self.mode, state)
+        self.last_command: tuple[float, float, float] = (state.v_m_s, state.gamma_rad,
+                                                         state.chi_rad)
+        self._turn_rate = 0.0
+        self._handlers = pers.command_handlers(self)
+        self.enter(self.mode, state)
 
     # -- parameters ---------------------------------------------------------
 
     def _airframe_from_values(self, values: Mapping[str, float]) -> AirframeParams:
+        """The dynamics of the parameter values, clamped so any value keeps them valid."""
         p = self.personality
+        v_min = _clamp(values[p.p_speed_min], 0.1, 1.0e4)
         return replace(
             self.config.airframe,
-            c1_per_s=values["SIM_C1"], c2_per_s=values["SIM_C2"], c3_per_s=values["SIM_C3"],
-            v_min_m_s=values[p.p_speed_min], v_max_m_s=values[p.p_speed_max],
-            gamma_max_rad=math.radians(values["SIM_GAMMA_MAX"]),
-            chi_rate_max_rad_s=math.radians(values["SIM_TURN_RATE"]),
+            c1_per_s=_clamp(values["SIM_C1"], 0.01, 100.0),
+            c2_per_s=_clamp(values["SIM_C2"], 0.01, 100.0),
+            c3_per_s=_clamp(values["SIM_C3"], 0.01, 100.0),
+            v_min_m_s=v_min,
+            v_max_m_s=_clamp(values[p.p_speed_max], v_min + 0.1, 1.0e4 + 0.1),
+            gamma_max_rad=math.radians(_clamp(values["SIM_GAMMA_MAX"], 0.1, 89.0)),
+            chi_rate_max_rad_s=math.radians(_clamp(values["SIM_TURN_RATE"], 0.01, 3600.0)),
         )
 
-    def _check_param(self, name: str, value: float) -> None:
-        spec = self.specs[name]
-        if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
-            raise SimError(f"{name}={value} outside [{spec.minimum}, {spec.maximum}]")
-
     def set_param(self, name: str, value: float) -> bool:
-        """PARAM_SET: apply and return True, or refuse (unknown, out of range, or an
-        inconsistent airframe such as v_min >= v_max) and return False."""
-        if name not in self.specs:
+        """PARAM_SET: store the value as the autopilot would (no range checks; ArduPilot
+        integers C-cast, PX4 INT32 as an integer) and return True; False (nothing
+        changes) for unknown names and non-finite values."""
+        spec = self.specs.get(name)
+        if spec is None:
             return False
-        try:
-            self._check_param(name, value)
-            trial = dict(self.values)
-            trial[name] = float(value)
-            airframe = self._airframe_from_values(trial)
-        except (SimError, ValueError) as exc:
-            self.texts.append((Severity.WARNING, f"param {name} refused: {exc}"[:50]))
+        stored = self.personality.store_param(spec, value)
+        if stored is None:
             return False
-        self.values = trial
-        self.airframe = airframe
+        self.values[name] = stored
+        self.airframe = self._airframe_from_values(self.values)
         return True
 
     @property
     def cruise_m_s(self) -> float:
-        return self.values[self.personality.p_cruise]
+        """The cruise (trim) airspeed parameter, clamped to the speed band."""
+        af = self.airframe
+        return _clamp(self.values[self.personality.p_cruise], af.v_min_m_s, af.v_max_m_s)
 
     @property
     def loiter_radius_m(self) -> float:
-        return self.values[self.personality.p_loiter_radius]
+        r = self.loiter_radius_override_m
+        if r is None:
+            r = abs(self.values[self.personality.p_loiter_radius])
+        return _clamp(r, *LOITER_RADIUS_RANGE_M)
 
     # -- status -------------------------------------------------------------
 
@@ -664,472 +1657,214 @@ class Autopilot:
     def landed_state(self) -> LandedState:
         if not self.airborne:
             return LandedState.ON_GROUND
-        if self.mode.behaviour is Behaviour.TAKEOFF and not self._takeoff_done:
+        if self.mode.behaviour is Behaviour.TAKEOFF and not self.takeoff_done:
             return LandedState.TAKEOFF
-        if self.mode.behaviour is Behaviour.LAND or self._unpowered:
+        if self.mode.behaviour is Behaviour.LAND or self.unpowered:
             return LandedState.LANDING
         return LandedState.IN_AIR
 
-    def _say(self, text: str, severity: Severity = Severity.INFO) -> None:
+    def armable(self, now_s: float) -> bool:
+        """The arming checks pass now (SYS_STATUS PREARM_CHECK, HEARTBEAT system_status):
+        SIM_ARM_DELAY has passed since boot and the personality's own checks pass."""
+        return now_s >= self.values["SIM_ARM_DELAY"] and \
+            self.personality.armable(self, now_s)
+
+    def say(self, text: str, severity: Severity = Severity.INFO) -> None:
         self.texts.append((severity, text[:50]))
 
-    # -- modes --------------------------------------------------------------
+    # -- primitives the personalities use -------------------------------------
 
-    def _enter(self, mode: WireMode, s: TrackState) -> None:
-        """Switch mode and set the behaviour's reference from the current state."""
+    def enter(self, mode: WireMode, s: TrackState) -> None:
+        """Switch mode and set the behaviour's reference from the current state: loiter
+        centre at the current position (PX4 Hold and ArduPlane LOITER / GUIDED circle
+        where the mode was entered), altitude and course held."""
         self.mode = mode
-        self._guided = _Guided()
-        self._target = None
-        self._takeoff_done = False
-        self._hold_alt = s.u_m
-        self._hold_chi = s.chi_rad
-        r = self.loiter_radius_m
-        # Loiter centre to the right of the track at R: the vehicle is already on the
-        # clockwise circle, tangentially.
-        self._centre = (s.e_m + r * math.sin(s.chi_rad), s.n_m - r * math.cos(s.chi_rad))
+        self.guided = _Guided()
+        self.target = None
+        self.takeoff_done = False
+        self.hold_alt = s.u_m
+        self.hold_chi = s.chi_rad
+        self.loiter_radius_override_m = None
+        self.reposition_speed_m_s = None
+        self.takeoff_alt_amsl_m = None
+        self.loiter_at(s.e_m, s.n_m)
         if mode.behaviour is Behaviour.RTL:
-            self._target = (0.0, 0.0, self.values[self.personality.p_rtl_alt])
+            self.target = (0.0, 0.0, self.values[self.personality.p_rtl_alt])
+        self.personality.on_enter(self, mode)
 
-    def _set_mode(self, mode: WireMode, now_s: float) -> MavResult:
-        s = self._last_state
-        b = mode.behaviour
-        if b is Behaviour.OFFBOARD and not self._offboard_ready(now_s):
-            self._say("Offboard: no setpoint stream, switch refused", Severity.WARNING)
-            return MavResult.TEMPORARILY_REJECTED
-        if not self.airborne:
-            if b is Behaviour.TAKEOFF:
-                self._enter(mode, s)
-                if self.armed:
-                    self._start_takeoff(None)
-                return MavResult.ACCEPTED
-            if b in (Behaviour.OFFBOARD, Behaviour.GUIDED, Behaviour.RTL, Behaviour.LAND):
-                self._say(f"Mode {mode.name} refused on the ground", Severity.WARNING)
-                return MavResult.DENIED
-        if mode is not self.mode:  # setting the current mode again changes nothing
-            self._enter(mode, s)
+    def loiter_at(self, e_m: float, n_m: float) -> None:
+        self.centre = (e_m, n_m)
+        self.loiter_ccw = self.values[self.personality.p_loiter_radius] < 0
+
+    def set_mode(self, mode: WireMode, now_s: float) -> MavResult:
+        """A commanded mode change: the personality's verdict, then the switch (setting
+        the current mode again changes nothing). On the ground the mode changes but
+        nothing flies, except TAKEOFF, which starts the climb once armed."""
+        result = self.personality.mode_change_result(self, mode, now_s)
+        if result is not MavResult.ACCEPTED:
+            return result
+        if mode is not self.mode:
+            self.offboard_fallback = False
+            self.enter(mode, self.state)
+        if not self.airborne and mode.behaviour is Behaviour.TAKEOFF and self.armed:
+            self.start_takeoff()
         return MavResult.ACCEPTED
 
-    def set_mode_custom(self, custom_mode: int, now_s: float) -> MavResult:
-        """SET_MODE message (custom_mode as in HEARTBEAT)."""
-        mode = self.personality.mode_from_custom(custom_mode)
-        if mode is None:
-            return MavResult.DENIED
-        return self._set_mode(mode, now_s)
+    def arm(self) -> None:
+        self.armed = True
+        self.say("Armed")
+        if self.mode.behaviour is Behaviour.TAKEOFF and not self.airborne:
+            self.start_takeoff()
 
-    def _start_takeoff(self, alt_amsl_m: float | None) -> None:
+    def disarm(self) -> None:
+        self.armed = False
+        self.say("Disarmed")
+        if self.airborne:
+            self.unpowered = True  # forced disarm in the air: unpowered glide to the ground
+
+    def cut_motors(self) -> None:
+        """Failsafe termination / glide: the motor stops, the plane glides down."""
+        self.unpowered = True
+
+    def start_takeoff(self) -> None:
         p = self.personality
-        alt = self.values[p.p_takeoff_alt] if alt_amsl_m is None else \
-            alt_amsl_m - self.config.home_alt_m
-        self._hold_alt = max(alt, self._last_state.u_m + 1.0)
+        alt = p.takeoff_altitude_m(self) if self.takeoff_alt_amsl_m is None else \
+            self.takeoff_alt_amsl_m - self.config.home_alt_m
+        self.hold_alt = max(alt, self.state.u_m + 1.0)
         self.airborne = True
-        self._say(f"Takeoff to {self._hold_alt:.0f} m")
+        self.say(f"Takeoff to {self.hold_alt:.0f} m")
+
+    def loiter(self, s: TrackState, speed: float) -> tuple[float, float, float]:
+        """Circle :attr:`centre` at :attr:`hold_alt`: the loiter radius, or the tightest
+        circle the airframe flies at this speed if that is wider."""
+        radius = max(self.loiter_radius_m,
+                     TIGHT_CIRCLE_FACTOR * speed / self.airframe.chi_rate_max_rad_s)
+        chi = loiter_course(s.e_m, s.n_m, self.centre, radius, clockwise=not self.loiter_ccw,
+                            lead_rad=speed / radius / self.airframe.c3_per_s)
+        return speed, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s,
+                                         self.airframe.gamma_max_rad), chi
+
+    def frozen_attitude(self, s: TrackState) -> tuple[float, float, float]:
+        """No position-controller output (PX4 FW offboard without a position): the last
+        attitude holds — the last speed and flight-path commands and the turn rate the
+        vehicle had (chi^c = chi + chi_dot / c3, so that eq. 3 keeps chi_dot)."""
+        v, gamma, _ = self.last_command
+        return v, gamma, s.chi_rad + self._turn_rate / self.airframe.c3_per_s
 
     # -- inputs -------------------------------------------------------------
 
+    def heartbeat_from(self, now_s: float, *, sysid: int, compid: int, mav_type: int,
+                       autopilot: int) -> None:
+        """A HEARTBEAT from another system or component. If it counts for this autopilot's
+        link failsafe, the failsafe timer restarts and a fired failsafe re-arms."""
+        if self.personality.heartbeat_counts(self, sysid=sysid, compid=compid,
+                                             mav_type=mav_type, autopilot=autopilot):
+            self.gcs_time = now_s
+            self.link_failsafe = False
+
     def companion_heartbeat(self, now_s: float) -> None:
-        """A HEARTBEAT from a GCS or companion (any other system that is not a vehicle).
-
-        The heartbeat-loss failsafe fires once per loss: a heartbeat re-arms it."""
-        self._companion_time = now_s
-        self._link_failsafe = False
-
-    def _offboard_ready(self, now_s: float) -> bool:
-        """PX4: setpoints must have streamed (> 2 Hz, no gap > 0.5 s) for over 1 s."""
-        return now_s - self._setpoint_time <= 0.5 and now_s - self._stream_start >= 1.0
+        """A heartbeat from the ground station (system 255, MAV_TYPE_GCS)."""
+        self.heartbeat_from(now_s, sysid=255, compid=190, mav_type=MAV_TYPE_GCS, autopilot=8)
 
     def setpoint(self, sp: Setpoint, now_s: float) -> bool:
         """SET_POSITION_TARGET_*: returns False (ignored) for non-finite or out-of-range
-        values (see MAX_POSITION_M, MAX_SPEED_M_S, MAX_ACCEL_M_S2)."""
+        values (see MAX_POSITION_M, MAX_SPEED_M_S, MAX_ACCEL_M_S2) or nothing to use;
+        otherwise the personality takes it (which may still ignore it, as ArduPlane
+        ignores horizontal targets) and True is returned."""
         for vec, limit in ((sp.position_enu_m, MAX_POSITION_M),
                            (sp.velocity_enu_m_s, MAX_SPEED_M_S),
                            (sp.acceleration_enu_m_s2, MAX_ACCEL_M_S2)):
             if vec is not None and not all(abs(c) <= limit for c in vec):  # NaN fails too
                 return False
+        if sp.z_up_m is not None and not abs(sp.z_up_m) <= MAX_POSITION_M:
+            return False
         if sp.position_enu_m is None and sp.velocity_enu_m_s is None:
             return False
-        if isinstance(self.personality, ArduPlane) and sp.velocity_enu_m_s is None:
-            # ArduPlane: a position target moves the guided point (it persists, as
-            # DO_REPOSITION); only meaningful in GUIDED
-            assert sp.position_enu_m is not None
-            if self._in_guided():
-                self._centre = (sp.position_enu_m[0], sp.position_enu_m[1])
-                self._hold_alt = sp.position_enu_m[2]
-            return True
-        if now_s - self._setpoint_time > 0.5:  # a gap over 0.5 s (< 2 Hz) restarts the stream
-            self._stream_start = now_s
-        self._setpoint = sp
-        self._setpoint_time = now_s
+        self.personality.setpoint(self, sp, now_s)
         return True
 
-    def command(self, cmd: Command, now_s: float) -> MavResult:
-        """COMMAND_LONG / COMMAND_INT addressed to this vehicle; the COMMAND_ACK result."""
-        handlers: dict[int, Callable[[Command, float], MavResult]] = {
-            Cmd.COMPONENT_ARM_DISARM: self._cmd_arm,
-            Cmd.DO_SET_MODE: self._cmd_set_mode,
-            Cmd.NAV_TAKEOFF: self._cmd_takeoff,
-            Cmd.NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
-            Cmd.NAV_LOITER_UNLIM: self._cmd_loiter,
-            Cmd.NAV_LAND: self._cmd_land,
-            Cmd.DO_CHANGE_SPEED: self._cmd_change_speed,
-            Cmd.DO_REPOSITION: self._cmd_reposition,
-            Cmd.GUIDED_CHANGE_SPEED: self._cmd_guided_speed,
-            Cmd.GUIDED_CHANGE_ALTITUDE: self._cmd_guided_alt,
-            Cmd.GUIDED_CHANGE_HEADING: self._cmd_guided_heading,
-        }
-        handler = handlers.get(cmd.command)
+    def command(self, cmd: Command, now_s: float) -> MavResult | None:
+        """COMMAND_LONG / COMMAND_INT addressed to this vehicle: the COMMAND_ACK result,
+        or ``None`` when the autopilot sends no ACK."""
+        handler = self._handlers.get(cmd.command)
         if handler is None:
             return MavResult.UNSUPPORTED
         return handler(cmd, now_s)
 
-    def _cmd_arm(self, cmd: Command, now_s: float) -> MavResult:
-        p1, p2 = cmd.params[0], cmd.params[1]
-        if not math.isfinite(p1) or p1 not in (0.0, 1.0):
-            return MavResult.DENIED
-        force = p2 == FORCE_ARM_DISARM_MAGIC
-        if p1 == 1.0:
-            if self.armed:
-                return MavResult.ACCEPTED
-            if now_s < self.values["SIM_ARM_DELAY"] and not force:
-                self._say("PreArm: EKF still settling", Severity.CRITICAL)
-                return MavResult.FAILED
-            self.armed = True
-            self._say("Armed")
-            if self.mode.behaviour is Behaviour.TAKEOFF and not self.airborne:
-                self._start_takeoff(None)
-            return MavResult.ACCEPTED
-        if not self.armed:
-            return MavResult.ACCEPTED
-        if self.airborne and not force:
-            self._say("Disarm refused: not landed", Severity.WARNING)
-            return MavResult.DENIED
-        self.armed = False
-        self._say("Disarmed")
-        if self.airborne:
-            self._unpowered = True  # forced disarm in the air: unpowered glide to the ground
-        return MavResult.ACCEPTED
+    def broadcast_command(self, cmd: Command, now_s: float) -> MavResult | None:
+        """A command with target_system 0: the ACK to send (``None``: none)."""
+        return self.personality.broadcast_command_result(self, cmd, now_s)
 
-    def _cmd_set_mode(self, cmd: Command, now_s: float) -> MavResult:
+    def cmd_set_mode(self, cmd: Command, now_s: float) -> MavResult:
         p = cmd.params
         mode = self.personality.mode_from_do_set_mode(p[0], p[1], p[2])
         if mode is None:
-            return MavResult.DENIED
-        return self._set_mode(mode, now_s)
+            return self.personality.unknown_mode_result()
+        return self.set_mode(mode, now_s)
 
-    def _cmd_takeoff(self, cmd: Command, now_s: float) -> MavResult:
-        if self.airborne:
-            return MavResult.DENIED
-        if not self.armed:
-            self._say("Takeoff refused: disarmed", Severity.WARNING)
-            return MavResult.DENIED
-        alt = cmd.params[6]
-        if math.isfinite(alt) and not abs(alt) <= MAX_ALTITUDE_M:
-            return MavResult.DENIED
-        self._enter(self.personality.mode_by_name(self.personality.takeoff_mode),
-                    self._last_state)
-        self._start_takeoff(alt if math.isfinite(alt) else None)
-        return MavResult.ACCEPTED
-
-    def _cmd_rtl(self, cmd: Command, now_s: float) -> MavResult:
-        return self._set_mode(self.personality.mode_by_name(self.personality.rtl_mode), now_s)
-
-    def _cmd_loiter(self, cmd: Command, now_s: float) -> MavResult:
-        return self._set_mode(self.personality.mode_by_name(self.personality.hold_mode), now_s)
-
-    def _cmd_land(self, cmd: Command, now_s: float) -> MavResult:
-        if self.personality.land_mode is None:
-            return MavResult.UNSUPPORTED
-        return self._set_mode(self.personality.mode_by_name(self.personality.land_mode), now_s)
-
-    def _cmd_change_speed(self, cmd: Command, now_s: float) -> MavResult:
-        if isinstance(self.personality, ArduPlane):
-            return self._cmd_change_speed_arduplane(cmd)
-        speed = cmd.params[1]
-        if not math.isfinite(speed):
-            return MavResult.DENIED
-        if speed == -1.0 or speed == -2.0:  # "no change" / "default"
-            return MavResult.ACCEPTED
-        if not self.airframe.v_min_m_s <= speed <= self.airframe.v_max_m_s:
-            return MavResult.DENIED
-        self.values[self.personality.p_cruise] = speed
-        return MavResult.ACCEPTED
-
-    def _cmd_change_speed_arduplane(self, cmd: Command) -> MavResult:
-        """ArduPlane's MAV_CMD_DO_CHANGE_SPEED: only in a mode that uses it (GUIDED here;
-        AUTO is not simulated), else FAILED; p1 = 0 or 2 airspeed in AIRSPEED_MIN..MAX;
-        p2 = -2 returns to AIRSPEED_CRUISE; anything refused by ``do_change_speed``
-        (other speed types, NaN, <= 0, outside the limits) -> FAILED. The new speed is a
-        GUIDED target (as GUIDED_CHANGE_SPEED with no slew): AIRSPEED_CRUISE is not
-        changed, and a mode change forgets it."""
-        if not self._in_guided():
-            return MavResult.FAILED
-        p1, speed = cmd.params[0], cmd.params[1]
-        g = self._guided
-        if speed == -2.0:
-            g.speed_target = None
-            g.speed_now = None
-            return MavResult.ACCEPTED
-        if not (math.isfinite(p1) and int(p1) in (SPEED_TYPE_AIRSPEED, 2)) \
-                or not math.isfinite(speed) \
-                or not (speed > 0 and self.airframe.v_min_m_s <= speed <= self.airframe.v_max_m_s):
-            return MavResult.FAILED
-        g.speed_target = speed
-        g.speed_accel = 0.0
-        g.speed_now = self._last_command[0]
-        return MavResult.ACCEPTED
-
-    def _cmd_reposition(self, cmd: Command, now_s: float) -> MavResult:
-        target = cmd.target_enu_m
-        if target is None or not self.airborne:
-            return MavResult.DENIED
-        s = self._last_state
-        if not all(abs(c) <= MAX_POSITION_M for c in target if math.isfinite(c)):
-            return MavResult.DENIED
-        e = target[0] if math.isfinite(target[0]) else s.e_m
-        n = target[1] if math.isfinite(target[1]) else s.n_m
-        u = target[2] if math.isfinite(target[2]) else s.u_m
-        p = self.personality
-        if isinstance(p, ArduPlane):
-            change_mode = math.isfinite(cmd.params[1]) and int(cmd.params[1]) & 1
-            if self.mode.behaviour is not Behaviour.GUIDED:
-                if not change_mode:
-                    return MavResult.FAILED
-                self._enter(p.mode_by_name(p.guided_mode), s)
-        else:
-            self._enter(p.mode_by_name(p.hold_mode), s)
-        self._centre = (e, n)
-        self._hold_alt = u
-        return MavResult.ACCEPTED
-
-    def _in_guided(self) -> bool:
-        return self.mode.behaviour is Behaviour.GUIDED and self.airborne
-
-    def _cmd_guided_speed(self, cmd: Command, now_s: float) -> MavResult:
-        # ArduPlane: only in GUIDED (else FAILED); only airspeed type (else DENIED);
-        # outside AIRSPEED_MIN..MAX -> FAILED (observed on 4.7 SITL, AUTOPILOT_FACTS).
-        if not isinstance(self.personality, ArduPlane):
-            return MavResult.UNSUPPORTED
-        if not self._in_guided():
-            return MavResult.FAILED
-        p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
-        if not (math.isfinite(p1) and int(p1) == SPEED_TYPE_AIRSPEED) or not math.isfinite(p2):
-            return MavResult.DENIED
-        if not self.airframe.v_min_m_s <= p2 <= self.airframe.v_max_m_s:
-            return MavResult.FAILED
-        g = self._guided
-        g.speed_target = p2
-        # param3 = acceleration, 0 (or NaN: unused) takes effect at once
-        g.speed_accel = abs(p3) if math.isfinite(p3) else 0.0
-        if g.speed_now is None:
-            g.speed_now = self._last_command[0]
-        return MavResult.ACCEPTED
-
-    def _cmd_guided_heading(self, cmd: Command, now_s: float) -> MavResult:
-        if not isinstance(self.personality, ArduPlane):
-            return MavResult.UNSUPPORTED
-        if not self._in_guided():
-            return MavResult.FAILED
-        p1, p2, p3 = cmd.params[0], cmd.params[1], cmd.params[2]
-        g = self._guided
-        if math.isfinite(p1) and int(p1) == HEADING_TYPE_DEFAULT:
-            # ArduPlane checks the heading range first, then clears the override; the
-            # heading itself is unused here, so NaN (MAVSDK's "unused") is accepted
-            if math.isfinite(p2) and not 0.0 <= p2 < 360.0:
-                return MavResult.DENIED
-            g.chi_target = None
-            g.chi_now = None
-            return MavResult.ACCEPTED
-        if not math.isfinite(p2) or not 0.0 <= p2 < 360.0:
-            return MavResult.DENIED
-        if not math.isfinite(p1) or int(p1) not in (HEADING_TYPE_COURSE_OVER_GROUND,
-                                                    HEADING_TYPE_HEADING):
-            return MavResult.DENIED
-        g.chi_target = heading_deg_to_chi(p2)
-        # param3 = lateral acceleration limit, at least 0.05 m/s^2 (ArduPlane)
-        g.chi_accel_m_s2 = max(p3, 0.05) if math.isfinite(p3) else 0.05
-        if g.chi_now is None:
-            g.chi_now = self._last_state.chi_rad
-        return MavResult.ACCEPTED
-
-    def _cmd_guided_alt(self, cmd: Command, now_s: float) -> MavResult:
-        if not isinstance(self.personality, ArduPlane):
-            return MavResult.UNSUPPORTED
-        if not self._in_guided():
-            return MavResult.FAILED
-        z = cmd.params[6]
-        if not abs(z) <= MAX_ALTITUDE_M or z in (-1.0, 0.0):  # ArduPlane refuses -1 and 0
-            return MavResult.DENIED
-        frame = Frame.GLOBAL_RELATIVE_ALT if cmd.frame is None else cmd.frame
-        if frame in (Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
-                     Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT):
-            target = z  # flat earth: terrain altitude is altitude above home
-        elif frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
-            target = z - self.config.home_alt_m
-        else:
-            return MavResult.DENIED
-        p3 = cmd.params[2]
-        g = self._guided
-        g.alt_target = target
-        g.alt_rate = abs(p3) if math.isfinite(p3) else 0.0
-        if g.alt_now is None:
-            g.alt_now = self._last_state.u_m
-        return MavResult.ACCEPTED
-
-    # -- failsafes ----------------------------------------------------------
-
-    def _failsafes(self, now_s: float, s: TrackState) -> None:
-        p = self.personality
-        b = self.mode.behaviour
-        if isinstance(p, Px4) and b is Behaviour.OFFBOARD and \
-                now_s - self._setpoint_time > self.values["COM_OF_LOSS_T"]:
-            act = int(self.values["COM_OBL_RC_ACT"])
-            name = {3: p.rtl_mode, 4: p.land_mode or p.hold_mode}.get(act, p.hold_mode)
-            self._say(f"Failsafe: offboard lost, {name}", Severity.CRITICAL)
-            self._enter(p.mode_by_name(name), s)
-            return
-        if self._companion_time is None or self._link_failsafe or not self.airborne:
-            return
-        silent = now_s - self._companion_time
-        if isinstance(p, ArduPlane):
-            if self.values["FS_GCS_ENABL"] < 1.0 or silent <= self.values["FS_LONG_TIMEOUT"]:
-                return
-            if b in (Behaviour.RTL, Behaviour.LAND):
-                return
-            act = int(self.values["FS_LONG_ACTN"])
-            self._link_failsafe = True
-            self._say("Failsafe: GCS heartbeat lost", Severity.CRITICAL)
-            self._enter(p.mode_by_name(p.rtl_mode), s)
-            if act == 2:
-                self._unpowered = True
-        elif isinstance(p, Px4):
-            act = int(self.values["NAV_DLL_ACT"])
-            if act == 0 or silent <= self.values["COM_DL_LOSS_T"]:
-                return
-            if b in (Behaviour.RTL, Behaviour.LAND):
-                return
-            self._link_failsafe = True
-            name = {1: p.hold_mode, 2: p.rtl_mode, 3: p.land_mode or p.hold_mode}[act]
-            self._say(f"Failsafe: data link lost, {name}", Severity.CRITICAL)
-            self._enter(p.mode_by_name(name), s)
+    def set_mode_custom(self, custom_mode: int, now_s: float) -> MavResult:
+        """SET_MODE message (custom_mode as in HEARTBEAT)."""
+        mode = self.personality.mode_from_custom(custom_mode)
+        if mode is None:
+            return self.personality.unknown_mode_result()
+        return self.set_mode(mode, now_s)
 
     # -- the control step ---------------------------------------------------
 
     def control(self, now_s: float, s: TrackState) -> tuple[float, float, float]:
         """Track command (v_g^c, gamma^c, chi^c) for the next dynamics step at ``now_s``."""
         dt = max(0.0, now_s - self._last_now)
+        if dt > 0.0:
+            self._turn_rate = wrap_pi(s.chi_rad - self.state.chi_rad) / dt
         self._last_now = now_s
-        self._last_state = s
-        self._failsafes(now_s, s)
+        self.state = s
+        p = self.personality
+        p.failsafes(self, now_s, s)
         af = self.airframe
-        cruise = min(max(self.cruise_m_s, af.v_min_m_s), af.v_max_m_s)
         if not self.airborne:
-            self._last_command = (0.0, 0.0, s.chi_rad)
-            return self._last_command
+            self.last_command = (0.0, 0.0, s.chi_rad)
+            return self.last_command
+        speed = p.auto_speed_m_s(self)
         b = self.mode.behaviour
-        if self._unpowered or b is Behaviour.LAND:
+        if self.unpowered or b is Behaviour.LAND:
             cmd = (af.v_min_m_s, -GLIDE_GAMMA_FRACTION * af.gamma_max_rad,
-                   s.chi_rad if self._unpowered else self._hold_chi)
-        elif b is Behaviour.TAKEOFF and not self._takeoff_done:
-            if s.u_m >= self._hold_alt - 1.0:  # climb done: loiter here
-                self._takeoff_done = True
-                self._enter_loiter_here(s)
-                if isinstance(self.personality, Px4):  # PX4 switches to Hold after takeoff
-                    self._enter(self.personality.mode_by_name(self.personality.hold_mode), s)
-            cmd = (cruise, gamma_for_altitude(s.u_m, self._hold_alt, s.v_m_s,
-                                              af.gamma_max_rad), self._hold_chi)
+                   s.chi_rad if self.unpowered else self.hold_chi)
+        elif b is Behaviour.TAKEOFF and not self.takeoff_done:
+            cmd = (speed, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s, af.gamma_max_rad),
+                   self.hold_chi)
+            if s.u_m >= self.hold_alt - 1.0:  # climb done
+                self.takeoff_done = True
+                p.after_takeoff(self, s)
         elif b is Behaviour.CRUISE:
-            cmd = (cruise, gamma_for_altitude(s.u_m, self._hold_alt, s.v_m_s,
-                                              af.gamma_max_rad), self._hold_chi)
-        elif b is Behaviour.RTL and self._target is not None:
-            cmd = self._goto(s, self._target, cruise)
-        elif b is Behaviour.OFFBOARD:
-            cmd = self._follow_setpoint(s, cruise) or self._loiter(s, cruise)
-        elif b is Behaviour.GUIDED:
-            cmd = self._guided_control(now_s, dt, s, cruise)
+            cmd = (self.cruise_m_s, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s,
+                                                       af.gamma_max_rad), self.hold_chi)
+        elif b is Behaviour.RTL and self.target is not None:
+            cmd = self._goto(s, self.target, speed)
+        elif b in (Behaviour.OFFBOARD, Behaviour.GUIDED):
+            cmd = p.companion_control(self, now_s, dt, s)
         else:  # LOITER, TAKEOFF done
-            cmd = self._loiter(s, cruise)
-        self._last_command = cmd
+            cmd = self.loiter(s, self.reposition_speed_m_s or speed)
+        self.last_command = cmd
         return cmd
 
     def touchdown(self) -> None:
         """The server reports the vehicle reached the ground (u <= 0): it lands, disarms."""
         if self.airborne:
             self.airborne = False
-            self._unpowered = False
+            self.unpowered = False
             if self.armed:
                 self.armed = False
-            self._say("Landed, disarmed")
-            self._enter(self.personality.mode_by_name(self.personality.hold_mode),
-                        self._last_state)
-
-    def _enter_loiter_here(self, s: TrackState) -> None:
-        r = self.loiter_radius_m
-        self._centre = (s.e_m + r * math.sin(s.chi_rad), s.n_m - r * math.cos(s.chi_rad))
-
-    def _loiter(self, s: TrackState, speed: float) -> tuple[float, float, float]:
-        chi = loiter_course(s.e_m, s.n_m, self._centre, self.loiter_radius_m)
-        return speed, gamma_for_altitude(s.u_m, self._hold_alt, s.v_m_s,
-                                         self.airframe.gamma_max_rad), chi
+            self.say("Landed, disarmed")
+            self.enter(self.personality.mode_by_name(self.personality.hold_mode), self.state)
 
     def _goto(self, s: TrackState, target: tuple[float, float, float],
               speed: float) -> tuple[float, float, float]:
         """Fly straight to the target, then loiter around it at its altitude."""
         de, dn = target[0] - s.e_m, target[1] - s.n_m
         if math.hypot(de, dn) <= self.loiter_radius_m:
-            self._centre = (target[0], target[1])
-            self._hold_alt = target[2]
-            self._target = None
-            return self._loiter(s, speed)
+            self.centre = (target[0], target[1])
+            self.hold_alt = target[2]
+            self.target = None
+            return self.loiter(s, speed)
         return speed, gamma_for_altitude(s.u_m, target[2], s.v_m_s,
                                          self.airframe.gamma_max_rad), math.atan2(dn, de)
-
-    def _follow_setpoint(self, s: TrackState,
-                         cruise: float) -> tuple[float, float, float] | None:
-        sp = self._setpoint
-        if sp is None:
-            return None
-        if sp.velocity_enu_m_s is not None:
-            track = velocity_to_track(sp.velocity_enu_m_s)
-            if track is None:  # zero velocity: hold the current track at the slowest speed
-                return self.airframe.v_min_m_s, 0.0, s.chi_rad
-            if sp.acceleration_enu_m_s2 is not None:
-                af = self.airframe
-                ff = acceleration_feedforward(track, sp.acceleration_enu_m_s2,
-                                              (af.c1_per_s, af.c2_per_s, af.c3_per_s))
-                # eq. (21): V^c = V + C^-1 W^-1 U
-                track = (track[0] + ff[0], track[1] + ff[1], track[2] + ff[2])
-            return track
-        assert sp.position_enu_m is not None
-        return self._goto(s, sp.position_enu_m, cruise)
-
-    def _guided_control(self, now_s: float, dt: float, s: TrackState,
-                        cruise: float) -> tuple[float, float, float]:
-        af = self.airframe
-        if self._setpoint is not None and \
-                now_s - self._setpoint_time <= self.values.get("GUID_TIMEOUT", 3.0):
-            follow = self._follow_setpoint(s, cruise)
-            if follow is not None:
-                self._hold_alt = s.u_m
-                self._enter_loiter_here(s)
-                return follow
-        speed, gamma, chi = self._loiter(s, cruise)
-        g = self._guided
-        if g.speed_target is not None and g.speed_now is not None:
-            step = g.speed_accel * dt if g.speed_accel > 0.0 else math.inf
-            g.speed_now += max(-step, min(step, g.speed_target - g.speed_now))
-            speed = g.speed_now
-        if g.alt_target is not None and g.alt_now is not None:
-            if g.alt_rate > 0.0:  # the observed ArduPlane slew, see ARDUPLANE_ALT_RATE_QUIRK
-                step = g.alt_rate * ARDUPLANE_ALT_RATE_QUIRK * dt
-                g.alt_now += max(-step, min(step, g.alt_target - g.alt_now))
-            else:  # 0: maximum rate (limited by gamma_max only)
-                g.alt_now = g.alt_target
-            self._hold_alt = g.alt_now
-            gamma = gamma_for_altitude(s.u_m, g.alt_now, s.v_m_s, af.gamma_max_rad)
-        if g.chi_target is not None and g.chi_now is not None:
-            # rate-limited turn: |chi_dot| <= a_lat / v (the lateral acceleration limit)
-            step = g.chi_accel_m_s2 / max(s.v_m_s, 1e-3) * dt
-            err = wrap_pi(g.chi_target - g.chi_now)
-            g.chi_now = wrap_pi(g.chi_now + max(-step, min(step, err)))
-            chi = g.chi_now
-            self._enter_loiter_here(s)
-        return speed, gamma, chi

@@ -7,14 +7,17 @@ JSON format (unknown keys are rejected)::
 
     {"vehicles": [
         {"position_m": [50, 50, 150], "speed_m_s": 100, "gamma_rad": 0, "chi_rad": 0,
-         "airborne": true, "cruise_m_s": 100,
+         "airborne": true, "preset": "paper", "cruise_m_s": 100,
          "airframe": {"v_min_m_s": 40, "v_max_m_s": 160},
-         "params": {"COM_OF_LOSS_T": 1.0}}
+         "firmware": "1.16", "params": {"COM_OF_LOSS_T": 1.0}}
     ]}
 
 Every key of a vehicle but ``position_m`` is optional: ``airborne`` defaults to true,
-``speed_m_s`` to the cruise speed, angles to 0, ``airframe`` fields to
-:class:`~sim_vehicle.dynamics.AirframeParams` defaults, ``params`` to none.
+``preset`` (one of :data:`~sim_vehicle.dynamics.AIRFRAME_PRESETS`: ``paper``,
+``arduplane-sitl``, ``px4-sih-plane``) to the command line's ``--airframe`` or ``paper``;
+``cruise_m_s`` and the ``airframe`` fields default to the preset's, ``speed_m_s`` to the
+cruise speed, angles to 0, ``firmware`` to the command line's ``--firmware`` or the
+personality's default, ``params`` to none.
 """
 
 from __future__ import annotations
@@ -22,11 +25,11 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from sim_vehicle.dynamics import PAPER_TABLE1, AirframeParams
+from sim_vehicle.dynamics import AIRFRAME_PRESETS, PAPER_TABLE1, AirframeParams
 from sim_vehicle.personality import SimError
 
 
@@ -50,6 +53,8 @@ class VehicleInit:
     """Dynamics parameters."""
     params: Mapping[str, float] = field(default_factory=dict)
     """Autopilot parameter boot values by name."""
+    firmware: str | None = None
+    """Firmware version the personality models (``None``: its default)."""
 
     def __post_init__(self) -> None:
         values = [*self.position_enu_m, self.speed_m_s, self.gamma_rad, self.chi_rad,
@@ -72,24 +77,36 @@ PAPER_TABLE_1: tuple[tuple[tuple[float, float, float], float, float, float], ...
 speed (m/s), gamma (rad), chi (rad)."""
 
 
+def _preset(name: str) -> tuple[AirframeParams, float]:
+    try:
+        p = AIRFRAME_PRESETS[name]
+    except KeyError:
+        raise SimError(f"unknown airframe preset {name!r}; choose from "
+                       f"{sorted(AIRFRAME_PRESETS)}") from None
+    return p.airframe, p.cruise_m_s
+
+
 def paper_init() -> list[VehicleInit]:
     """The paper's five vehicles, airborne, with the table 1 states."""
     return [VehicleInit(position_enu_m=p, speed_m_s=v, gamma_rad=g, chi_rad=c)
             for p, v, g, c in PAPER_TABLE_1]
 
 
-def parked_init(n: int, spacing_m: float = 30.0) -> list[VehicleInit]:
-    """``n`` vehicles parked on the ground along +Y (north) from home, disarmed."""
+def parked_init(n: int, spacing_m: float = 30.0, preset: str = "paper") -> list[VehicleInit]:
+    """``n`` vehicles of an airframe preset parked on the ground along +Y (north) from
+    home, disarmed."""
+    airframe, cruise = _preset(preset)
     return [VehicleInit(position_enu_m=(0.0, spacing_m * i, 0.0), speed_m_s=0.0,
-                        chi_rad=math.pi / 2, airborne=False) for i in range(n)]
+                        chi_rad=math.pi / 2, airborne=False, airframe=airframe,
+                        cruise_m_s=cruise) for i in range(n)]
 
 
 _VEHICLE_KEYS = {"position_m", "speed_m_s", "gamma_rad", "chi_rad", "airborne", "cruise_m_s",
-                 "airframe", "params"}
+                 "airframe", "params", "preset", "firmware"}
 _AIRFRAME_KEYS = {f.name for f in fields(AirframeParams)}
 
 
-def _vehicle_from_json(i: int, raw: Any) -> VehicleInit:
+def _vehicle_from_json(i: int, raw: Any, preset: str = "paper") -> VehicleInit:
     if not isinstance(raw, dict):
         raise SimError(f"vehicle {i}: expected an object")
     unknown = set(raw) - _VEHICLE_KEYS
@@ -106,9 +123,14 @@ def _vehicle_from_json(i: int, raw: Any) -> VehicleInit:
     if not isinstance(params, dict) or not all(
             isinstance(k, str) and isinstance(v, int | float) for k, v in params.items()):
         raise SimError(f"vehicle {i}: params must map names to numbers")
+    name = raw.get("preset", preset)
+    firmware = raw.get("firmware")
+    if not isinstance(name, str) or not (firmware is None or isinstance(firmware, str)):
+        raise SimError(f"vehicle {i}: preset and firmware must be strings")
+    base, base_cruise = _preset(name)
     try:
-        airframe = AirframeParams(**{k: float(v) for k, v in af_raw.items()})
-        cruise = float(raw.get("cruise_m_s", 100.0))
+        airframe = replace(base, **{k: float(v) for k, v in af_raw.items()})
+        cruise = float(raw.get("cruise_m_s", base_cruise))
         airborne = bool(raw.get("airborne", True))
         return VehicleInit(
             position_enu_m=(float(pos[0]), float(pos[1]), float(pos[2])),
@@ -116,7 +138,7 @@ def _vehicle_from_json(i: int, raw: Any) -> VehicleInit:
             gamma_rad=float(raw.get("gamma_rad", 0.0)),
             chi_rad=float(raw.get("chi_rad", 0.0)),
             airborne=airborne, cruise_m_s=cruise, airframe=airframe,
-            params={k: float(v) for k, v in params.items()},
+            params={k: float(v) for k, v in params.items()}, firmware=firmware,
         )
     except (TypeError, ValueError) as exc:
         if isinstance(exc, SimError):
@@ -124,8 +146,9 @@ def _vehicle_from_json(i: int, raw: Any) -> VehicleInit:
         raise SimError(f"vehicle {i}: {exc}") from exc
 
 
-def load_init(path: Path) -> list[VehicleInit]:
-    """Vehicles from a JSON file (format in the module docstring)."""
+def load_init(path: Path, preset: str = "paper") -> list[VehicleInit]:
+    """Vehicles from a JSON file (format in the module docstring); ``preset`` is the
+    airframe of vehicles that name none."""
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -133,22 +156,36 @@ def load_init(path: Path) -> list[VehicleInit]:
     if not isinstance(data, dict) or set(data) != {"vehicles"} or \
             not isinstance(data["vehicles"], list) or not data["vehicles"]:
         raise SimError(f"{path}: expected {{\"vehicles\": [ ... ]}} with at least one vehicle")
-    return [_vehicle_from_json(i, v) for i, v in enumerate(data["vehicles"])]
+    return [_vehicle_from_json(i, v, preset) for i, v in enumerate(data["vehicles"])]
 
 
-def resolve_init(spec: str | None, n: int | None) -> list[VehicleInit]:
-    """``--init`` and ``--vehicles`` together: ``paper``, a file, or ``n`` parked vehicles.
+def resolve_init(spec: str | None, n: int | None, *, preset: str | None = None,
+                 firmware: str | None = None) -> list[VehicleInit]:
+    """``--init``, ``--vehicles``, ``--airframe`` and ``--firmware`` together: ``paper``,
+    a file, or ``n`` parked vehicles.
 
     With ``paper`` or a file, ``n`` (if given) must not exceed the vehicles defined, and
-    the first ``n`` are used.
+    the first ``n`` are used. ``preset`` is the airframe of vehicles that name none
+    (``paper`` only with ``--init paper``: table 1 is the paper's aircraft); ``firmware``
+    the firmware of vehicles that name none.
     """
+    if spec == "paper" and preset not in (None, "paper"):
+        raise SimError(f"--init paper is the paper's aircraft; --airframe {preset} "
+                       "needs an init file or parked vehicles")
+    name = preset or "paper"
     if spec is None:
         if n is None:
             raise SimError("give --vehicles N or --init")
-        return parked_init(n)
-    inits: Sequence[VehicleInit] = paper_init() if spec == "paper" else load_init(Path(spec))
-    if n is None:
-        return list(inits)
-    if n > len(inits):
-        raise SimError(f"--vehicles {n} but the init defines only {len(inits)}")
-    return list(inits[:n])
+        inits: Sequence[VehicleInit] = parked_init(n, preset=name)
+    elif spec == "paper":
+        inits = paper_init()
+    else:
+        inits = load_init(Path(spec), name)
+    if n is not None and spec is not None:
+        if n > len(inits):
+            raise SimError(f"--vehicles {n} but the init defines only {len(inits)}")
+        inits = inits[:n]
+    if firmware is not None:
+        inits = [v if v.firmware is not None else replace(v, firmware=firmware)
+                 for v in inits]
+    return list(inits)
