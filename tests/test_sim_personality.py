@@ -844,3 +844,28 @@ def test_airframe_presets_are_valid_and_selectable() -> None:
     sitl = AIRFRAME_PRESETS["arduplane-sitl"]
     assert 22.0 <= sitl.cruise_m_s <= 27.0 and sitl.airframe.v_max_m_s >= 27.0  # 27 accepted
     assert 12.0 <= AIRFRAME_PRESETS["px4-sih-plane"].cruise_m_s <= 14.0
+
+
+def test_init_file_and_cli_select_preset_and_firmware(tmp_path: object) -> None:
+    import json
+    from pathlib import Path
+
+    from sim_vehicle.scenario import resolve_init
+
+    path = Path(str(tmp_path)) / "init.json"
+    path.write_text(json.dumps({"vehicles": [
+        {"position_m": [0, 0, 100], "preset": "arduplane-sitl", "firmware": "4.6"},
+        {"position_m": [0, 50, 100], "airframe": {"v_max_m_s": 25.0}},
+    ]}))
+    a, b = resolve_init(str(path), None, preset="px4-sih-plane", firmware="1.14")
+    assert a.airframe == AIRFRAME_PRESETS["arduplane-sitl"].airframe and a.speed_m_s == 22.0
+    assert a.firmware == "4.6"  # the vehicle's own choice wins
+    assert b.cruise_m_s == 13.0 and b.airframe.v_max_m_s == 25.0 and b.firmware == "1.14"
+    parked = resolve_init(None, 2, preset="arduplane-sitl")
+    assert all(v.cruise_m_s == 22.0 and not v.airborne for v in parked)
+    with pytest.raises(SimError, match="unknown airframe preset"):
+        resolve_init(None, 1, preset="concorde")
+    with pytest.raises(SimError, match="paper"):
+        resolve_init("paper", None, preset="arduplane-sitl")
+    with pytest.raises(SimError, match="unknown firmware"):
+        Harness("px4", firmware="4.6")
