@@ -996,3 +996,32 @@ def test_leg_rule_decides_connect_and_goal(reference: bool) -> None:
     assert tree.extend_first(near) is not None
     tree.reset()
     assert tree.extend_first(np.array([[560.0, 500.0, 300.0]])) is None  # 60 m < 88.7 m
+
+
+def test_climb_flattened_proposals_lie_between_the_sample_and_the_reference_line() -> None:
+    """ClimbFlattened: z' = z_ref + tan(gamma) (z - z_ref), x and y unchanged, NaN kept."""
+    from gcs.planning.samplers import ClimbFlattened
+
+    class Fixed:
+        def __init__(self, X: np.ndarray) -> None:
+            self.X = X
+
+        def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
+                    count: int) -> np.ndarray:
+            return self.X.copy()
+
+    problem = Problem.from_scene(make_scene("simple", 0))
+    tree = Tree(problem, FLY)
+    rng = np.random.default_rng(2)
+    X = rng.uniform(problem.bounds_min, problem.bounds_max, (50, 3))
+    X[::7] = np.nan
+    f = math.tan(math.radians(10.0))
+    out = ClimbFlattened(inner=Fixed(X), factor=f, m=5).propose(tree, SampleState(ellipsoid=None),
+                                                               rng, 50)
+    ok = ~np.isnan(X[:, 0])
+    assert np.all(np.isnan(out[~ok]))
+    np.testing.assert_array_equal(out[ok, :2], X[ok, :2])
+    c, g = problem.start, problem.goal
+    s = np.clip((X[ok, :2] - c[:2]) @ (g[:2] - c[:2]) / np.sum((g[:2] - c[:2]) ** 2), 0, 1)
+    z_ref = c[2] + (g[2] - c[2]) * s
+    np.testing.assert_allclose(out[ok, 2] - z_ref, f * (X[ok, 2] - z_ref), atol=1e-9)

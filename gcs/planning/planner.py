@@ -31,6 +31,7 @@ from gcs.planning.path import PathReport, evaluate_path
 from gcs.planning.problem import Problem
 from gcs.planning.samplers import (
     CentroidBiasSampler,
+    ClimbFlattened,
     Ellipsoid,
     EllipsoidRestricted,
     EllipsoidSampler,
@@ -136,12 +137,15 @@ def make_sampler(algorithm: Algorithm | str, params: PlannerParams) -> Sampler:
     """The sampler that makes ``algorithm`` out of the shared tree machinery."""
     alg = Algorithm(algorithm)
     if alg is Algorithm.IMPROVED:
+        base: Sampler = StallRecovery(base=CentroidBiasSampler(params=params),
+                                      recovery=SteerSampler(inner=EllipsoidSampler(),
+                                                            step_m=params.L0_m, omega=0.0),
+                                      stall_limit=params.stall_limit)
+        if params.max_climb_deg is not None and params.max_climb_deg < 45.0:
+            base = ClimbFlattened(inner=base, m=params.m,
+                                  factor=math.tan(math.radians(params.max_climb_deg)))
         return EllipsoidRestricted(inner=MixtureSampler(
-            p0=params.p0, heuristic=MidpointSampler(params=params),
-            base=StallRecovery(base=CentroidBiasSampler(params=params),
-                               recovery=SteerSampler(inner=EllipsoidSampler(),
-                                                     step_m=params.L0_m, omega=0.0),
-                               stall_limit=params.stall_limit)))
+            p0=params.p0, heuristic=MidpointSampler(params=params), base=base))
     if alg is Algorithm.INFORMED:
         return EllipsoidRestricted(inner=SteerSampler(inner=EllipsoidSampler(),
                                                       step_m=params.step_m, omega=0.0))

@@ -132,35 +132,52 @@ def lead_in(scene: Scene, position: FloatArray, velocity: FloatArray,
 
 
 def _turn_prefix(scene: Scene, start: FloatArray, u: FloatArray, side: float, seg_m: float,
-                 climb_rad: float, params: PlannerParams) -> FloatArray | None:
-    """A turn from ``start`` (unit velocity ``u``) towards the goal's bearing.
+                 climb_rad: float, params: PlannerParams,
+                 max_legs: int | None = None) -> list[FloatArray]:
+    """Turn prefixes from ``start`` (unit velocity ``u``) towards the goal's bearing.
 
     Each segment turns 0.9 theta_max further to ``side`` (+1 left, -1 right) in course, at
     the flight-path angle ``climb_rad``, so every turn, the first one against the velocity
     included, stays within theta_max (for a level or gently climbing velocity; the whole
     path is checked anyway). Every leg is at least R_t (tan(step / 2) + tan(theta_max / 2))
     long (the leg rule: its fillets at both ends fit, whatever the tree turns at its end),
-    so with a turn radius the flown prefix is a chain of R_t arcs. Returns the waypoints
-    (start first) once the course is within 60 degrees of the goal's bearing, or None when
-    a segment leaves the box or comes closer than r_safe + track_margin to an obstacle or
+    so with a turn radius the flown prefix is a chain of R_t arcs. The legs stop at the
+    first that leaves the box or comes closer than r_safe + track_margin to an obstacle or
     the ground.
+
+    ``max_legs`` None (a turn-around): the one prefix whose course is first within 60
+    degrees of the goal's bearing, or nothing. ``max_legs`` k (the fallback after a failed
+    direct plan): every clear prefix of 1..k legs (waypoints, start first), shortest first.
     """
     step = _TURN_STEP * params.theta_max_rad
     seg_m = max(seg_m, params.tangent_m(step) + params.tangent_m(params.theta_max_rad))
     heading = math.atan2(float(u[1]), float(u[0]))
     pts = [start]
-    for _ in range(int(math.ceil(math.pi / step)) + 1):
+    out: list[FloatArray] = []
+    legs = int(math.ceil(math.pi / step)) + 1 if max_legs is None else max_legs
+    for _ in range(legs):
         heading += side * step
         cg = math.cos(climb_rad)
         d = np.array([cg * math.cos(heading), cg * math.sin(heading), math.sin(climb_rad)])
         nxt = pts[-1] + seg_m * d
         if not _inside(scene, nxt) or not _clear(scene, pts[-1], nxt, params):
-            return None
+            return out
         pts.append(nxt)
+        if max_legs is not None:
+            out.append(np.array(pts))
+            continue
         to_goal = scene.goal - nxt
         if _angle_deg(d[:2], to_goal[:2]) <= _TURN_DONE_DEG:
-            return np.array(pts)
-    return None
+            return [np.array(pts)]
+    return out
+
+
+_FALLBACK_LEGS = 4
+"""Prefixes of 1..4 legs (up to 81 deg of course change at 0.9 theta_max = 22.5 deg) are
+tried when the direct plan failed although the goal is ahead (e.g. an obstacle just ahead
+that only a sustained, possibly climbing, turn clears)."""
+_FALLBACK_SAMPLES = 1500
+"""Sample budget of each fallback plan (there are many prefixes to try)."""
 
 
 class _Round:
@@ -187,11 +204,13 @@ class _Round:
             return None
         return replace(self.params, time_budget_s=left)
 
-    def plan(self, problem: Problem, rng: np.random.Generator,
-             algorithm: Algorithm | str) -> PlanResult | None:
+    def plan(self, problem: Problem, rng: np.random.Generator, algorithm: Algorithm | str,
+             max_samples_first: int | None = None) -> PlanResult | None:
         prm = self.budget()
         if prm is None:
             return None
+        if max_samples_first is not None:
+            prm = replace(prm, max_samples_first=max_samples_first)
         try:
             r = plan(problem, prm, algorithm=algorithm, rng=rng, clock=self.clock)
         except PlanningInputError:
@@ -219,10 +238,11 @@ def _joined(head: FloatArray, rest: PlanResult, whole: Problem,
 
 def _with_turn(scene: Scene, head: FloatArray, u: FloatArray, whole: Problem,
                rnd: _Round, rng: np.random.Generator,
-               algorithm: Algorithm | str) -> PlanResult | None:
-    """Plan through a turn-around prefix from ``head[-1]`` (see :func:`_turn_prefix`): level,
-    then climbing, then descending; a few segment lengths; both sides, the shorter way
-    first. The first whole path that passes the SPEC §5 check wins."""
+               algorithm: Algorithm | str, fallback: bool = False) -> PlanResult | None:
+    """Plan through a turn prefix from ``head[-1]`` (see :func:`_turn_prefix`): level, then
+    climbing, then descending; a few segment lengths; both sides, the shorter way first;
+    as a ``fallback`` every prefix of 1..4 legs with a smaller sample budget. The first
+    whole path that passes the SPEC §5 check wins."""
     root = head[-1]
     to_goal = scene.goal - root
     cross = float(u[0] * to_goal[1] - u[1] * to_goal[0])
@@ -231,20 +251,21 @@ def _with_turn(scene: Scene, head: FloatArray, u: FloatArray, whole: Problem,
     climbs = [c for c in _TURN_CLIMBS_DEG
               if params.max_climb_deg is None or abs(c) <= params.max_climb_deg]
     candidates = [(c, m, s) for c in climbs for m in _TURN_SEGMENTS_M for s in sides]
+    max_legs = _FALLBACK_LEGS if fallback else None
+    samples = min(params.max_samples_first, _FALLBACK_SAMPLES) if fallback else None
     for climb_deg, seg_m, side in candidates:
-        if rnd.budget() is None:
-            return None
-        prefix = _turn_prefix(scene, root, u, side, seg_m, math.radians(climb_deg), params)
-        if prefix is None:
-            continue
-        last = prefix[-1] - prefix[-2]
-        rest = rnd.plan(Problem.from_scene(scene, start=prefix[-1], velocity=last), rng,
-                        algorithm)
-        if rest is None or not rest.ok:
-            continue
-        joined = _joined(np.vstack([head[:-1], prefix]), rest, whole, params)
-        if joined is not None:
-            return joined
+        for prefix in _turn_prefix(scene, root, u, side, seg_m, math.radians(climb_deg),
+                                   params, max_legs):
+            if rnd.budget() is None:
+                return None
+            last = prefix[-1] - prefix[-2]
+            rest = rnd.plan(Problem.from_scene(scene, start=prefix[-1], velocity=last), rng,
+                            algorithm, max_samples_first=samples)
+            if rest is None or not rest.ok:
+                continue
+            joined = _joined(np.vstack([head[:-1], prefix]), rest, whole, params)
+            if joined is not None:
+                return joined
     return None
 
 
@@ -274,9 +295,10 @@ def plan_from_state(scene: Scene, *, position: FloatArray, velocity: FloatArray,
     path continues with a turn-around (legs each turning 0.9 theta_max, obeying the leg
     rule; both sides, a few leg lengths, level then climbing then descending, the shorter
     way first) and the tree plans on from its end. Closer to the bearing the tree plans
-    directly and the turn-around is the fallback. The whole path is re-checked against
-    SPEC §5 from the leader's state (turns against the velocity, clearance with the
-    margin, the ground, the leg rule).
+    directly; if that fails, turn prefixes of 1 to 4 such legs are tried before the tree
+    (a sustained, possibly climbing turn round an obstacle just ahead). The whole path is
+    re-checked against SPEC §5 from the leader's state (turns against the velocity,
+    clearance with the margin, the ground, the leg rule, the climb limit).
 
     Time: ``time_s`` covers the whole call (every :func:`plan` call, the turn-around
     attempts, the checks) and ``samples`` adds up all plan calls; with a ``clock`` the
@@ -311,7 +333,7 @@ def plan_from_state(scene: Scene, *, position: FloatArray, velocity: FloatArray,
         if joined is not None:
             return rnd.finish(joined)
     if not away:
-        turned = _with_turn(scene, head, u, whole, rnd, rng, algorithm)
+        turned = _with_turn(scene, head, u, whole, rnd, rng, algorithm, fallback=True)
         if turned is not None:
             return rnd.finish(turned)
     if rnd.last is not None and not rnd.last.ok:

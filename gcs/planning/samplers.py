@@ -34,6 +34,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "CentroidBiasSampler",
+    "ClimbFlattened",
     "Ellipsoid",
     "EllipsoidRestricted",
     "EllipsoidSampler",
@@ -357,6 +358,34 @@ class StallRecovery:
         if self.stall_limit > 0 and state.failures >= self.stall_limit:
             rows = np.arange(1, count, 2) if count > 1 else np.arange(1)
             X[rows] = self.recovery.propose(tree, state, rng, rows.size)
+        return X
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClimbFlattened:
+    """Proposals of ``inner`` flattened for a flight-path angle limit (addition to
+    algorithm 1 for ``max_climb_deg``): with X_center the centroid of the last m nodes and
+    z_ref(x) the height of the line X_center -> X_end at x's horizontal progress along it,
+    z <- z_ref + tan(gamma_max) (z - z_ref). A proposal about a step from the frontier then
+    lies within about gamma_max of it instead of being rejected as too steep. NaN rows stay
+    NaN; heights stay between z and z_ref, so inside the box."""
+
+    inner: Sampler
+    factor: float
+    """tan(max_climb_deg), at most 1."""
+    m: int
+
+    def propose(self, tree: Tree, state: SampleState, rng: np.random.Generator,
+                count: int) -> FloatArray:
+        X = np.array(self.inner.propose(tree, state, rng, count), dtype=np.float64)
+        n = tree.n
+        c = tree.pos[max(0, n - self.m):n].mean(axis=0)
+        g = tree.goal
+        h = g[:2] - c[:2]
+        hh = float(h @ h)
+        s = np.clip((X[:, :2] - c[:2]) @ h / max(hh, 1e-9), 0.0, 1.0)
+        z_ref = c[2] + (g[2] - c[2]) * s
+        X[:, 2] = z_ref + self.factor * (X[:, 2] - z_ref)
         return X
 
 
