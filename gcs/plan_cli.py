@@ -112,7 +112,7 @@ def _write_json(doc: object, target: str) -> None:
 def _params(args: argparse.Namespace) -> PlannerParams:
     """PlannerParams from the vehicle flags (defaults: the paper's benchmark, no vehicle)."""
     return PlannerParams(turn_radius_m=args.turn_radius, track_margin_m=args.track_margin,
-                         lead_in_latency_s=args.lead_in_latency)
+                         lead_in_latency_s=args.lead_in_latency, max_climb_deg=args.max_climb)
 
 
 def _state_velocity(args: argparse.Namespace) -> np.ndarray | None:
@@ -186,6 +186,8 @@ def _vehicle_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--track-margin", type=float, default=0.0, metavar="M",
                    help="guidance track margin, m: clearance >= r_safe + margin, "
                         "R = clip(d - margin, r_safe, R'_safe) (0: paper)")
+    p.add_argument("--max-climb", type=float, default=None, metavar="DEG",
+                   help="largest leg flight-path angle |gamma|, deg (default: unlimited)")
     p.add_argument("--lead-in-latency", type=float, default=0.0, metavar="S",
                    help="lead-in latency, s (lead-in = R_t tan(theta_max/2) + v * latency)")
     p.add_argument("--heading", type=float, default=None, metavar="DEG",

@@ -132,9 +132,10 @@ def test_bench_plan_takes_the_vehicle_params(tmp_path: Path,
     out = tmp_path / "bench.json"
     rc = _run(["bench", "plan", "--trials", "2", "--envs", "general", "--algorithms",
                "improved", "--turn-radius", "400", "--track-margin", "20", "--heading", "45",
-               "--json", str(out)])
+               "--max-climb", "10", "--json", str(out)])
     doc = json.loads(out.read_text())
     assert doc["params"]["turn_radius_m"] == 400.0 and doc["params"]["track_margin_m"] == 20.0
+    assert doc["params"]["max_climb_deg"] == 10.0
     assert doc["heading_deg"] == 45.0
     cell = doc["cells"]["general"]["improved"]
     assert rc == (0 if cell["success_rate"] == 1.0 else 1)
