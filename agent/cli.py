@@ -7,13 +7,18 @@ Subcommands so far:
 - ``swarm-agent bench``: cost of the control step (law + conversion) per follower count;
 - ``swarm-agent check-config FILE``: validate a mission config (TOML or JSON,
   :mod:`agent.config`) and summarise it; exit 2 with the key path and the reason when it is
-  not usable.
+  not usable;
+- ``swarm-agent run --id I --mavlink URL --config FILE [--zenoh-connect EP ...]
+  [--zenoh-listen EP ...] [--takeoff M]``: fly vehicle I of the mission
+  (:mod:`agent.runtime`); exit 0 when stopped by SIGINT / SIGTERM (the vehicle left in its
+  loiter mode), 1 on a runtime failure, 2 for a bad config or bad arguments.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -65,6 +70,62 @@ def _check_config(args: argparse.Namespace) -> int:
     return 0
 
 
+_MAVLINK_URL = re.compile(r"^((udpin|udpout|udp|udpbcast|tcp|tcpin):[^:\s]+:\d{1,5}"
+                          r"|/dev/\S+(,\d+)?)$")
+_ZENOH_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+
+
+def _run(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import threading
+
+    from agent.bus import BusConfig, BusError
+    from agent.config import ConfigError, load_config
+    from agent.runtime import RunOptions, run_agent
+
+    def bad(message: str) -> int:
+        print(f"swarm-agent run: {message}", file=sys.stderr)
+        return 2
+
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        return bad(f"{args.config}: {exc}")
+    try:
+        vehicle = cfg.vehicle(args.id)
+    except KeyError:
+        return bad(f"--id {args.id}: the mission has no such vehicle (ids "
+                   f"{', '.join(str(v.id) for v in cfg.vehicles)})")
+    if not _MAVLINK_URL.match(args.mavlink):
+        return bad(f"--mavlink {args.mavlink!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                   "tcp:HOST:PORT or a serial device")
+    for ep in (args.zenoh_connect or []) + (args.zenoh_listen or []):
+        if not _ZENOH_ENDPOINT.match(ep):
+            return bad(f"{ep!r} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")
+    if args.takeoff is not None and not 1.0 <= args.takeoff <= 1000.0:
+        return bad(f"--takeoff {args.takeoff}: the height must be within 1-1000 m")
+    try:
+        bus_config = BusConfig.from_section(cfg.bus, listen=args.zenoh_listen,
+                                            connect=args.zenoh_connect)
+    except BusError as exc:
+        return bad(str(exc))
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(f"swarm-agent run: vehicle {vehicle.id} ({vehicle.role}, output {vehicle.output}) "
+          f"on {args.mavlink}, swarm {cfg.swarm!r}", file=sys.stderr, flush=True)
+    try:
+        return run_agent(cfg, RunOptions(vehicle_id=vehicle.id, takeoff_alt_m=args.takeoff),
+                         mavlink_url=args.mavlink, bus_config=bus_config,
+                         should_stop=stop.is_set)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def _bench(args: argparse.Namespace) -> int:
     from agent import bench
 
@@ -82,6 +143,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-config", help="validate a mission config file (TOML or JSON)")
     p.add_argument("file", help="mission config, .toml or .json (see examples/paper_swarm.toml)")
     p.set_defaults(func=_check_config)
+    p = sub.add_parser("run", help="fly one vehicle of a mission (the onboard agent)")
+    p.add_argument("--id", type=int, required=True, help="mission id of this vehicle")
+    p.add_argument("--mavlink", required=True,
+                   help="autopilot endpoint: udpin:0.0.0.0:14540 (PX4 SITL), "
+                        "tcp:127.0.0.1:5762 (ArduPilot SITL), udpout:HOST:PORT, /dev/ttyX,BAUD")
+    p.add_argument("--config", required=True, help="mission config (.toml or .json)")
+    p.add_argument("--zenoh-connect", nargs="+", metavar="EP",
+                   help="Zenoh endpoints to connect to (replace the config's bus.connect)")
+    p.add_argument("--zenoh-listen", nargs="+", metavar="EP",
+                   help="Zenoh endpoints to listen on (replace the config's bus.listen)")
+    p.add_argument("--takeoff", type=float, metavar="M",
+                   help="arm and take off to M metres above home first (default: the "
+                        "vehicle is flying already and is never armed by the agent)")
+    p.add_argument("--log-level", default="info",
+                   choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=_run)
     return parser
 
 

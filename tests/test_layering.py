@@ -18,6 +18,8 @@ PURE_CORES = [
     "agent/law.py",
     "agent/estimator.py",
     "agent/guidance.py",
+    "agent/outputs.py",
+    "agent/roles.py",
     "sim_vehicle/dynamics.py",
     "gcs/offline.py",
     "gcs/scene.py",

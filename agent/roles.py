@@ -1,0 +1,431 @@
+"""One vehicle's control step, leader or follower, and the degraded policy. Pure numpy.
+
+The runtime (:mod:`agent.runtime`) calls these once per control period with the vehicle's
+own state from its autopilot and what the bus brought; they return the track command
+(v_g^c, gamma^c, chi^c) and what to publish. No clocks, sockets or threads: time comes in.
+
+**Leader** (:class:`LeaderCore`, issue 9 item 6): follows the current plan with
+:mod:`agent.guidance` (guidance parameters from the airframe, :func:`guidance_params_for`);
+a plan with a higher id is switched to with :func:`agent.guidance.switch` (the command filter
+carries over: no jump). The spacing d_FR = R / 2 of the segment the formation occupies
+(:func:`spacing_target`: narrow before a narrower segment, widen only once past it),
+smoothed by :class:`agent.formation.SpacingProfile`. rho = (r, v, a, j, d, d', d'') with r, v
+measured, a and j from the vehicle model (eq. 3) driven by the command and its rate
+(:func:`leader_reference`).
+
+**Follower** (:class:`FollowerCore`): law (13) in ``paper`` mode from the leader's rho, or in
+``distributed`` mode from its own consensus estimate (:mod:`agent.estimator`, its own row of
+A and K, only the inputs that are fresh), then conversion (21) with the held-command gain.
+
+**Degraded policy** (:class:`DegradedPolicy`, issue 9 item 7), the same for both roles:
+
+1. inputs stale (leader: no flyable plan, or its plan finished longer than ``plan_s`` ago;
+   follower: no fresh leader rho / neighbour estimate within ``leader_s`` / ``neighbour_s``)
+   -> ``hold``: cruise speed, the course at that moment, the altitude at that moment;
+2. still stale after ``degraded_hold_s`` -> ``loiter``: the runtime hands the vehicle to its
+   autopilot's own loiter mode where it is and stops streaming;
+3. inputs fresh again -> ``ok`` (from ``loiter`` the runtime re-enters the guided mode).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from agent import estimator, guidance
+from agent.estimator import EstimatorGains
+from agent.formation import A_, D_, R_, REF_DIM, V_, SpacingLimits, SpacingProfile, make_reference
+from agent.law import LawGains, local_law, paper_law
+from agent.topology import Topology
+from agent.track import SingularityGuard, hold_gain, kinematic_jet, track_command
+from sim_vehicle import dynamics
+from sim_vehicle.dynamics import AirframeParams, Fleet
+
+FloatArray = npt.NDArray[np.float64]
+Health = Literal["ok", "hold", "loiter"]
+
+
+def track_state(velocity_enu_m_s: FloatArray) -> FloatArray:
+    """(v_g, gamma, chi) of a ground-frame velocity (eq. 2 inverted)."""
+    v = np.asarray(velocity_enu_m_s, dtype=np.float64)
+    speed = float(np.linalg.norm(v))
+    gamma = math.asin(max(-1.0, min(1.0, v[2] / speed))) if speed > 1e-9 else 0.0
+    chi = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 1e-9 else 0.0
+    return np.array([speed, gamma, chi])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OwnState:
+    """The vehicle's own state as the runtime measured it (ENU about the mission home)."""
+
+    t: float
+    """Time of the state, s (the runtime's clock)."""
+    position_m: FloatArray
+    """(3,) r, m."""
+    velocity_m_s: FloatArray
+    """(3,) v, m/s."""
+
+    @property
+    def track(self) -> FloatArray:
+        """(v_g, gamma, chi) of the velocity."""
+        return track_state(self.velocity_m_s)
+
+
+def guidance_params_for(airframe: AirframeParams, cruise_m_s: float,
+                        climb_rate_max_m_s: float, dt_control_s: float
+                        ) -> guidance.GuidanceParams:
+    """Leader guidance scaled to the airframe (the defaults are the paper's 100 m/s UAV
+    with chi' <= 0.6 rad/s and c = 10 1/s).
+
+    Turn rates keep the defaults' shares of the airframe's turn-rate limit (nominal
+    0.25 / 0.6, largest 0.35 / 0.6), angular accelerations the defaults' ratios to them;
+    gamma_max 2/3 of the airframe's, within the climb-rate limit; the cross-track loop's
+    bandwidth 1/4 of the slower of c2, c3 (0.4 1/s of 10 in the defaults is 1/25, but a
+    slow plane's course lag 1/c3 of seconds leaves less room); the response lag 1/c3 plus
+    half a control period.
+    """
+    w_af = airframe.chi_rate_max_rad_s
+    nominal = 0.25 / 0.6 * w_af
+    c_min = min(airframe.c2_per_s, airframe.c3_per_s)
+    gamma_climb = math.asin(min(1.0, climb_rate_max_m_s / cruise_m_s))
+    gamma_max = min(2.0 / 3.0 * airframe.gamma_max_rad, gamma_climb)
+    return guidance.GuidanceParams(
+        cruise_speed_m_s=cruise_m_s,
+        turn_rate_nominal_rad_s=nominal,
+        turn_accel_nominal_rad_s2=nominal,
+        turn_jerk_nominal_rad_s3=2.0 * nominal,
+        bandwidth_rad_s=min(2.0, 2.0 * c_min),
+        cross_track_gain_per_s=min(0.4, 0.25 * c_min),
+        vertical_approach_angle_rad=min(math.radians(10.0), 0.5 * gamma_max),
+        response_lag_s=1.0 / airframe.c3_per_s + dt_control_s / 2.0,
+        speed_accel_max_m_s2=min(5.0, airframe.c1_per_s * 2.0),
+        speed_jerk_max_m_s3=min(5.0, airframe.c1_per_s * 2.0),
+        gamma_max_rad=gamma_max,
+        gamma_rate_max_rad_s=max(0.35 / 0.6 * w_af, nominal),
+        gamma_accel_max_rad_s2=2.4 * nominal,
+        turn_rate_max_rad_s=0.35 / 0.6 * w_af,
+        turn_accel_max_rad_s2=2.4 * nominal,
+    )
+
+
+def leader_reference(x0: FloatArray, vc0: FloatArray, cmd_rate: FloatArray, fleet: Fleet,
+                     spacing: tuple[float, float, float], hold_s: float = 0.0) -> FloatArray:
+    """rho of the leader from its state x0 = [r, v_g, gamma, chi], command and command rate.
+
+    V' from eq. (3) (its mean over the hold period when ``hold_s`` > 0); V'' = C (V^c' - V');
+    then v, a, j by :func:`agent.track.kinematic_jet` (as ``gcs.offline.leader_reference``,
+    which the agent cannot import).
+    """
+    xs = x0[None, :]
+    vcc = dynamics.clip_command(vc0[None, :], fleet)
+    held = replace(fleet, c=hold_gain(fleet, hold_s))
+    vdot = dynamics.track_rates(xs, vcc, held)
+    vddot = held.c * (cmd_rate[None, :] - vdot)
+    if abs(vdot[0, 2]) >= fleet.chi_rate_max[0] - 1e-12:
+        vddot[0, 2] = 0.0  # turn-rate limited: chi' is constant
+    v, a, j = kinematic_jet(xs[:, 3:], vdot, vddot)
+    return make_reference(x0[:3], v[0], a[0], j[0], spacing)
+
+
+def spacing_target(cum: FloatArray, radii: FloatArray, s: float, speed_m_s: float,
+                   limits: SpacingLimits) -> float:
+    """d_FR at the leader's progress s along a plan (polyline arc length ``cum``, R per
+    segment): segment i bounds d_FR <= R_i / 2 while ``cum_i - v T_i - e <= s <= cum_i+1 + e``
+    with T_i the time a change from d_max to R_i / 2 takes and e = d_max the formation's
+    extent (narrow early, widen late; as ``gcs.mission_flight.spacing_target``)."""
+    e = limits.d_max_m
+    half = np.asarray(radii, dtype=np.float64) / 2.0
+
+    def change_time(delta: float) -> float:
+        d = abs(delta)
+        return max(limits.min_duration_s, 1.875 * d / limits.rate_max_m_s,
+                   math.sqrt(5.774 * d / limits.accel_max_m_s2))
+
+    ahead = np.array([speed_m_s * change_time(limits.d_max_m - h) + e for h in half])
+    active = (cum[:-1] - ahead <= s) & (s <= cum[1:] + e)
+    d = float(half[active].min()) if active.any() else float(half[-1])
+    return min(max(d, limits.d_min_m), limits.d_max_m)
+
+
+# ------------------------------------------------------------------------ degraded
+
+
+@dataclass
+class DegradedPolicy:
+    """hold -> loiter on stale inputs, ok when they return (module docstring)."""
+
+    hold_s: float
+    """How long the hold lasts before the loiter, s (config ``degraded_hold_s``)."""
+    health: Health = "ok"
+    since_s: float = 0.0
+    """When the current health began, s."""
+    reason: str = ""
+    """Why the inputs are stale (for the event)."""
+    hold_course_rad: float = 0.0
+    hold_altitude_m: float = 0.0
+
+    def update(self, fresh: bool, reason: str, own: OwnState) -> tuple[Health, Health]:
+        """Advance with this step's input freshness; returns (before, after)."""
+        before = self.health
+        if fresh:
+            if self.health != "ok":
+                self.health, self.since_s, self.reason = "ok", own.t, ""
+        elif self.health == "ok":
+            self.health, self.since_s, self.reason = "hold", own.t, reason
+            self.hold_course_rad = float(own.track[2])
+            self.hold_altitude_m = float(own.position_m[2])
+        elif self.health == "hold" and own.t - self.since_s >= self.hold_s:
+            self.health, self.since_s = "loiter", own.t
+        return before, self.health
+
+    def hold_command(self, own: OwnState, cruise_m_s: float, airframe: AirframeParams,
+                     climb_rate_max_m_s: float) -> FloatArray:
+        """Cruise speed, the held course, and gamma^c holding the held altitude::
+
+            gamma^c = asin(clip(k (h_hold - h), +-climb_max) / v_c),  k = c2 / 4
+        """
+        k = airframe.c2_per_s / 4.0
+        climb = max(-climb_rate_max_m_s,
+                    min(climb_rate_max_m_s, k * (self.hold_altitude_m - own.position_m[2])))
+        gamma = math.asin(max(-1.0, min(1.0, climb / cruise_m_s)))
+        gamma = max(-airframe.gamma_max_rad, min(airframe.gamma_max_rad, gamma))
+        return np.array([cruise_m_s, gamma, self.hold_course_rad])
+
+
+# -------------------------------------------------------------------------- leader
+
+
+@dataclass(frozen=True)
+class LeaderOutput:
+    cmd: FloatArray
+    """(3,) [v_g^c, gamma^c, chi^c]."""
+    rho: FloatArray | None
+    """(REF_DIM,) the leader reference to publish (None while no plan is flown)."""
+    plan_id: int
+    """The plan being flown (-1: none)."""
+    switched: bool
+    """A new plan was taken this step."""
+
+
+class LeaderCore:
+    """The leader's guidance on the current plan, and its rho (module docstring)."""
+
+    def __init__(self, *, airframe: AirframeParams, cruise_m_s: float,
+                 climb_rate_max_m_s: float, spacing: SpacingLimits, dt_control_s: float,
+                 plan_timeout_s: float) -> None:
+        self.airframe = airframe
+        self.fleet = Fleet.uniform(1, airframe)
+        self.params = guidance_params_for(airframe, cruise_m_s, climb_rate_max_m_s,
+                                          dt_control_s)
+        self.spacing = spacing
+        self.dt = dt_control_s
+        self.plan_timeout_s = plan_timeout_s
+        self.state: guidance.GuidanceState | None = None
+        self.radii: FloatArray | None = None
+        self.profile: SpacingProfile | None = None
+        self.d_goal = spacing.d_max_m
+        self.finished_at: float | None = None
+
+    @property
+    def plan_id(self) -> int:
+        return -1 if self.state is None else self.state.plan_id
+
+    def offer_plan(self, plan_id: int, path_m: FloatArray, radii_m: FloatArray,
+                   own: OwnState) -> bool:
+        """Take a plan with a higher id than the current one; True when taken.
+
+        Raises :class:`agent.guidance.PathError` for a path the guidance cannot fly
+        (nothing changes then)."""
+        if plan_id <= self.plan_id:
+            return False
+        poly = guidance.Polyline.of(path_m)
+        if self.state is None:
+            self.state = guidance.start(poly, own.position_m, own.track, own.t, plan_id=plan_id)
+        else:
+            self.state = guidance.switch(self.state, poly, own.position_m, plan_id)
+        self.radii = np.asarray(radii_m, dtype=np.float64)
+        self.finished_at = None
+        return True
+
+    def fresh(self, t: float) -> tuple[bool, str]:
+        """Whether the leader has a current plan (stale: none, or finished > plan_s ago)."""
+        if self.state is None:
+            return False, "no plan"
+        if self.finished_at is not None and t - self.finished_at > self.plan_timeout_s:
+            return False, f"plan {self.plan_id} finished {t - self.finished_at:.0f} s ago"
+        return True, ""
+
+    def step(self, own: OwnState) -> LeaderOutput:
+        """Guidance command and rho at own.t (requires a plan: :meth:`fresh`)."""
+        assert self.state is not None and self.radii is not None
+        switched = self.state.track_s is None
+        cmd, cmd_rate, self.state = guidance.command(self.state, own.position_m, own.t,
+                                                     self.params)
+        if self.finished_at is None and guidance.finished(self.state):
+            self.finished_at = own.t
+        goal = spacing_target(self.state.path.cum, self.radii, self.state.progress_m,
+                              self.params.cruise_speed_m_s, self.spacing)
+        if self.profile is None:
+            self.profile = SpacingProfile.constant(goal, own.t)
+            self.d_goal = goal
+        elif goal != self.d_goal:
+            self.profile = self.profile.retarget(own.t, goal, self.spacing)
+            self.d_goal = goal
+        d = self.profile.evaluate(own.t)
+        x0 = np.concatenate((own.position_m, own.track))
+        rho = leader_reference(x0, cmd, cmd_rate, self.fleet, d, self.dt)
+        return LeaderOutput(cmd, rho, self.plan_id, switched)
+
+
+# ------------------------------------------------------------------------ follower
+
+
+@dataclass(frozen=True)
+class Heard:
+    """One rho (the leader's, or a neighbour's estimate) as received."""
+
+    rho: FloatArray
+    """(REF_DIM,) at ``t``."""
+    t: float
+    """When it was valid, s (the receiver's clock)."""
+    plan_id: int
+
+
+@dataclass(frozen=True)
+class FollowerOutput:
+    cmd: FloatArray
+    """(3,) [v_g^c, gamma^c, chi^c]."""
+    u: FloatArray
+    """(3,) the law's acceleration command, ENU m/s^2 (the velocity output's feed-forward)."""
+    estimate: FloatArray | None
+    """(REF_DIM,) this follower's estimate of rho at the step's time (distributed mode)."""
+    slot_error_m: float
+    """|r - r^d - delta|: distance to the (smoothed) slot, m."""
+    plan_id: int
+
+
+class FollowerCore:
+    """Law (13) for one follower (its row ``index`` of A and K)."""
+
+    def __init__(self, *, index: int, topology: Topology, slots: FloatArray,
+                 law_mode: Literal["paper", "distributed"], gains: LawGains,
+                 estimator_gains: EstimatorGains, airframe: AirframeParams,
+                 dt_control_s: float, leader_timeout_s: float,
+                 neighbour_timeout_s: float) -> None:
+        self.i = index
+        self.topology = topology
+        self.slot = np.asarray(slots, dtype=np.float64)[index:index + 1]
+        self.slots_all = np.asarray(slots, dtype=np.float64)
+        self.mode = law_mode
+        self.gains = gains
+        self.est_gains = estimator_gains
+        self.fleet = Fleet.uniform(1, airframe)
+        self.guard = SingularityGuard()
+        self.gain = hold_gain(self.fleet, dt_control_s)
+        self.dt = dt_control_s
+        self.leader_timeout = leader_timeout_s
+        self.neighbour_timeout = neighbour_timeout_s
+        self.estimate: FloatArray | None = None
+        self.estimate_t = 0.0
+        self.plan_id = 0
+        self._one = Topology.of([[0.0]], [1.0])
+
+    def fresh(self, t: float, leader: Heard | None,
+              neighbours: dict[int, Heard]) -> tuple[bool, str]:
+        """Whether this follower has what its law needs (fresh within the timeouts)."""
+        leader_ok = leader is not None and t - leader.t <= self.leader_timeout
+        if self.mode == "paper":
+            return (True, "") if leader_ok else (False, "leader rho stale")
+        hears_leader = self.topology.K[self.i] > 0
+        if hears_leader and leader_ok:
+            return True, ""
+        if any(t - h.t <= self.neighbour_timeout for h in neighbours.values()):
+            return True, ""
+        return False, ("leader and neighbour estimates stale" if hears_leader
+                       else "neighbour estimates stale")
+
+    def step(self, own: OwnState, leader: Heard | None,
+             neighbours: dict[int, Heard]) -> FollowerOutput:
+        """One control step at own.t (requires :meth:`fresh`). ``neighbours`` maps follower
+        index j (row of A) to its estimate."""
+        t = own.t
+        r = own.position_m[None, :]
+        v = own.velocity_m_s[None, :]
+        if self.mode == "paper":
+            assert leader is not None
+            rho = estimator.predict(leader.rho[None, :], max(t - leader.t, 0.0))[0]
+            # (L+K)^-1 e_x = -p: law (13)'s row i needs only its own error, so the law is
+            # evaluated with a one-follower topology (the same numbers as the full one)
+            out = paper_law(r, v, rho, self.slot, self._one, self.gains)
+            ref = rho
+            est = None
+            self.plan_id = leader.plan_id
+        else:
+            ref = self._estimate(t, leader, neighbours)
+            out = local_law(r, v, ref[None, :], self.slot, self.gains)
+            est = ref
+        cmd = track_command(own.track[None, :], out.u, self.fleet, self.guard, gain=self.gain)
+        slot_err = float(np.linalg.norm(r[0] - ref[R_] - out.offsets.delta[0]))
+        return FollowerOutput(cmd.vc[0], out.u[0], est, slot_err, self.plan_id)
+
+    def _estimate(self, t: float, leader: Heard | None,
+                  neighbours: dict[int, Heard]) -> FloatArray:
+        """Correct the own estimate with the fresh inputs (each predicted to t), as
+        :func:`agent.estimator.correct` for one row; stale ones are left out."""
+        n = self.topology.size
+        heard = np.zeros((n, REF_DIM))
+        a_row = np.zeros((1, n))
+        for j, h in neighbours.items():
+            if self.topology.A[self.i, j] > 0 and t - h.t <= self.neighbour_timeout:
+                heard[j] = estimator.predict(h.rho[None, :], max(t - h.t, 0.0))[0]
+                a_row[0, j] = self.topology.A[self.i, j]
+                self.plan_id = max(self.plan_id, h.plan_id)
+        lead = None
+        if leader is not None and self.topology.K[self.i] > 0 and \
+                t - leader.t <= self.leader_timeout:
+            lead = estimator.predict(leader.rho[None, :], max(t - leader.t, 0.0))[0]
+            self.plan_id = max(self.plan_id, leader.plan_id)
+        if self.estimate is None:  # first fresh input: start from it
+            self.estimate = lead if lead is not None else heard[np.flatnonzero(a_row[0])[0]]
+            self.estimate_t = t - self.dt
+        else:
+            self.estimate = estimator.predict(self.estimate[None, :],
+                                              max(t - self.estimate_t, 0.0))[0]
+        self.estimate = estimator.correct(self.estimate[None, :], heard, a_row,
+                                          self.topology.K[self.i:self.i + 1], lead,
+                                          self.est_gains, max(t - self.estimate_t, self.dt)
+                                          )[0]
+        self.estimate_t = t
+        return self.estimate.copy()
+
+
+def spacing_of(rho: FloatArray) -> float:
+    """d_FR of a rho vector, m."""
+    return float(rho[D_])
+
+
+def leader_velocity(rho: FloatArray) -> FloatArray:
+    return np.asarray(rho[V_], dtype=np.float64)
+
+
+def leader_accel(rho: FloatArray) -> FloatArray:
+    return np.asarray(rho[A_], dtype=np.float64)
+
+
+__all__ = [
+    "DegradedPolicy",
+    "FollowerCore",
+    "FollowerOutput",
+    "Heard",
+    "LeaderCore",
+    "LeaderOutput",
+    "OwnState",
+    "guidance_params_for",
+    "leader_reference",
+    "spacing_target",
+    "track_state",
+]

@@ -1,0 +1,575 @@
+"""The onboard agent's fixed-rate loop for one vehicle (issue 9 items 4-7).
+
+One thread owns everything that is not Zenoh's: the MAVLink link (:mod:`agent.autopilot.link`,
+pymavlink is not thread-safe), the role's core (:mod:`agent.roles`), the setpoint sink and
+the publishing. Zenoh's callbacks only hand validated samples to the bus's
+:class:`agent.bus.Inbox` (a latest-value slot per key under a lock), which the loop reads.
+
+Each control period (:meth:`Runtime.step`, at ``rates.control_hz``; time from an injected
+clock):
+
+1. poll the link (telemetry, acks), send our HEARTBEAT at 1 Hz (an onboard controller: it
+   stops when the loop stops);
+2. the role's step: the leader's guidance on the current plan (switching by plan id), the
+   follower's law (13) + conversion (21) from the bus inputs its topology allows;
+3. the degraded policy on stale inputs (:class:`agent.roles.DegradedPolicy`);
+4. the phase machine: ``connect`` (autopilot HEARTBEAT) -> ``setup`` (streams, a fresh
+   position) -> ``takeoff`` (only with ``--takeoff``) -> ``wait`` (inputs fresh) ->
+   ``engage`` (the guided mode: PX4 OFFBOARD after a setpoint, ArduPilot GUIDED, confirmed
+   from HEARTBEAT, retried) -> ``fly`` (setpoints at ``rates.setpoint_hz``) ->
+   ``loiter`` (the degraded policy's second stage: the autopilot's own loiter, no
+   streaming) or ``override`` (somebody else changed the mode: the agent stops streaming
+   and waits until the guided mode is back);
+5. publish the vehicle's state (and the leader's rho, or the follower's estimate) at
+   ``rates.state_hz``, and events on every transition.
+
+Safety: setpoints are computed each time from fresh telemetry; with the own position older
+than :attr:`RunOptions.own_stale_s` nothing is sent, and a stalled loop sends nothing at
+all (there is no second thread re-sending old setpoints), so the autopilot's own offboard
+failsafe fires (PX4: COM_OF_LOSS_T). On the way out (SIGINT / SIGTERM, a fatal error) the
+vehicle is put in its loiter mode, confirmed from HEARTBEAT: ArduPlane's heading override
+never times out by itself.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from agent import wire
+from agent.autopilot.flavours import Flavour, FlavourError, flavour_for
+from agent.autopilot.link import Link, PendingCommand
+from agent.autopilot.sinks import SetpointSink, SinkInput, make_sink
+from agent.bus import SwarmBus, hearing_of
+from agent.config import MissionConfig
+from agent.formation import REF_DIM
+from agent.outputs import TrackCmd
+from agent.roles import DegradedPolicy, FollowerCore, Heard, LeaderCore, OwnState, track_state
+
+LOG = logging.getLogger("swarmlink.agent")
+FloatArray = npt.NDArray[np.float64]
+
+
+class AgentError(RuntimeError):
+    """A runtime failure the agent cannot continue after (exit code 1)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """Options of ``swarm-agent run`` beyond the mission config."""
+
+    vehicle_id: int
+    """This agent's vehicle (mission id)."""
+    takeoff_alt_m: float | None = None
+    """Arm and take off to this height above home before engaging (None: the vehicle is
+    already flying; the agent never arms it then)."""
+    startup_timeout_s: float = 120.0
+    """Connect, setup and takeoff must finish within this, s (arming is retried meanwhile:
+    ArduPlane SITL is armable after about 23 s, ArduCopter about 42 s)."""
+    own_stale_s: float = 0.5
+    """The own position is too old to steer with after this, s."""
+    stall_s: float = 0.5
+    """A control period that starts this late is reported as a loop stall, s."""
+    safe_mode_timeout_s: float = 5.0
+    """How long shutdown tries to confirm the safe mode, s."""
+
+
+PHASES = ("connect", "setup", "takeoff", "wait", "engage", "fly", "loiter", "override")
+
+
+class Runtime:
+    """One vehicle's agent (module docstring). ``clock`` gives seconds (Unix time by
+    default: stamps on the bus are compared across processes)."""
+
+    def __init__(self, config: MissionConfig, options: RunOptions, link: Link, bus: SwarmBus,
+                 *, clock: Callable[[], float] = time.time,
+                 log: logging.Logger = LOG) -> None:
+        self.cfg = config
+        self.opt = options
+        if link.clock is not clock:
+            raise ValueError("the link and the runtime must share one clock")
+        self.link = link
+        self.bus = bus
+        self.clock = clock
+        self.log = log
+        self.vehicle = config.vehicle(options.vehicle_id)
+        self.af_cfg = self.vehicle.airframe_params
+        self.af = self.af_cfg.to_params()
+        self.dt = 1.0 / config.rates.control_hz
+        self.role = self.vehicle.role
+        t = config.timeouts
+        if self.role == "leader":
+            self.leader: LeaderCore | None = LeaderCore(
+                airframe=self.af, cruise_m_s=self.af_cfg.cruise_m_s,
+                climb_rate_max_m_s=self.af_cfg.climb_rate_max_m_s,
+                spacing=config.formation.spacing.to_limits(), dt_control_s=self.dt,
+                plan_timeout_s=t.plan_s)
+            self.follower: FollowerCore | None = None
+            self.index = -1
+        else:
+            self.leader = None
+            self.index = config.follower_index(options.vehicle_id)
+            self.follower = FollowerCore(
+                index=self.index, topology=config.topology, slots=np.array(config.slots),
+                law_mode=config.law_mode, gains=config.gains.law(),
+                estimator_gains=config.gains.estimator(), airframe=self.af,
+                dt_control_s=self.dt, leader_timeout_s=t.leader_s,
+                neighbour_timeout_s=t.neighbour_s)
+        self.policy = DegradedPolicy(hold_s=t.degraded_hold_s)
+        self.sink: SetpointSink = make_sink(
+            self.vehicle.output, home=config.home, v_min_m_s=self.af_cfg.v_min_m_s,
+            v_max_m_s=self.af_cfg.v_max_m_s, turn_rate_max_rad_s=self.af.chi_rate_max_rad_s,
+            ack_s=t.ack_s)
+        self.hearing = hearing_of(config, options.vehicle_id)
+        self.follower_ids = [v.id for v in config.followers]
+        self.phase = "connect"
+        self.phase_since = clock()
+        self.started = self.phase_since
+        self.flavour: Flavour | None = None
+        self.cmd: FloatArray | None = None
+        self.accel: FloatArray | None = None
+        self.rho_out: FloatArray | None = None
+        self.plan_id = 0
+        self.last_heartbeat_sent = -math.inf
+        self.last_setpoint = -math.inf
+        self.last_state = -math.inf
+        self.last_try = -math.inf
+        self.pending: PendingCommand | None = None
+        self.setpoints_sent = 0
+        self.setpoints_in_phase = 0
+        self.seq = {"state": 0, "rho": 0, "event": 0}
+        self.flags: set[str] = set()
+        self.events_sent: list[tuple[str, str]] = []
+        self.slot_error_m = math.nan
+        self.we_changed_mode = False
+
+    # ------------------------------------------------------------------ helpers
+
+    def event(self, kind: str, text: str, severity: str = "info") -> None:
+        """Publish an event (and log it)."""
+        getattr(self.log, "warning" if severity in ("warning", "error", "critical")
+                else "info")("vehicle %d: %s: %s", self.vehicle.id, kind, text)
+        self.events_sent.append((kind, text))
+        try:
+            self.bus.publish_event(wire.build(
+                wire.Event, source=f"vehicle.{self.vehicle.id}", time_s=max(self.clock(), 0.0),
+                seq=self.seq["event"], kind=kind, severity=severity, text=text[:500],
+                vehicle_id=self.vehicle.id))
+            self.seq["event"] += 1
+        except Exception as exc:  # a closed bus must not stop a safety action
+            self.log.debug("event not published: %s", exc)
+
+    def _enter(self, phase: str, now: float) -> None:
+        if phase != self.phase:
+            self.log.info("vehicle %d: phase %s -> %s", self.vehicle.id, self.phase, phase)
+            self.phase, self.phase_since = phase, now
+            self.pending = None
+            self.last_try = -math.inf
+            self.setpoints_in_phase = 0
+
+    def own_state(self, now: float) -> OwnState | None:
+        te = self.link.telemetry
+        if te.position_t is None or now - te.position_t > self.opt.own_stale_s:
+            return None
+        return OwnState(t=now, position_m=te.position_enu_m.copy(),
+                        velocity_m_s=te.velocity_enu_m_s.copy())
+
+    def _heard(self, msg: wire.LeaderReference | None, now: float) -> Heard | None:
+        if msg is None:
+            return None
+        return Heard(msg.to_array(), min(msg.time_s, now), msg.plan_id)
+
+    # ------------------------------------------------------------------ core
+
+    def _core(self, own: OwnState) -> tuple[bool, str]:
+        """Run the role's step; sets :attr:`cmd`; returns (fresh, reason)."""
+        now = own.t
+        if self.leader is not None:
+            plan = self.bus.inbox.latest(self.bus.keys.plan)
+            if plan is not None and plan.flyable and plan.plan_id > self.leader.plan_id:
+                try:
+                    if self.leader.offer_plan(plan.plan_id, plan.path_array(),
+                                              np.array(plan.safety_radii_m), own):
+                        self.event("plan_switched", f"flying plan {plan.plan_id}")
+                except ValueError as exc:
+                    if f"plan{plan.plan_id}" not in self.flags:
+                        self.flags.add(f"plan{plan.plan_id}")
+                        self.event("plan_refused", f"plan {plan.plan_id}: {exc}", "warning")
+            fresh, reason = self.leader.fresh(now)
+            if fresh:
+                out = self.leader.step(own)
+                self.cmd, self.rho_out, self.plan_id = out.cmd, out.rho, out.plan_id
+                self.accel = None if out.rho is None else out.rho[6:9].copy()
+            return fresh, reason
+        assert self.follower is not None
+        keys = self.bus.keys
+        leader_id = self.cfg.leader.id
+        leader = self._heard(self.bus.inbox.latest(keys.rho(leader_id))
+                             if leader_id in self.hearing.rhos else None, now)
+        neighbours: dict[int, Heard] = {}
+        for j, fid in enumerate(self.follower_ids):
+            if fid in self.hearing.rhos and fid != self.vehicle.id:
+                h = self._heard(self.bus.inbox.latest(keys.rho(fid)), now)
+                if h is not None:
+                    neighbours[j] = h
+        fresh, reason = self.follower.fresh(now, leader, neighbours)
+        if fresh:
+            out = self.follower.step(own, leader, neighbours)
+            self.cmd, self.accel, self.plan_id = out.cmd, out.u, out.plan_id
+            self.rho_out = out.estimate
+            self.slot_error_m = out.slot_error_m
+        return fresh, reason
+
+    # ------------------------------------------------------------------ one step
+
+    def step(self) -> None:
+        """One control period."""
+        now = self.clock()
+        self.link.poll()
+        if now - self.last_heartbeat_sent >= 1.0:
+            self.link.heartbeat()
+            self.last_heartbeat_sent = now
+        te = self.link.telemetry
+        hb_ok = te.heartbeat_t is not None and now - te.heartbeat_t <= self.cfg.timeouts.heartbeat_s
+        if self.phase == "connect":
+            self._connect(now, hb_ok)
+            return
+        if not hb_ok:
+            if "hb_lost" not in self.flags:
+                self.flags.add("hb_lost")
+                self.event("link_lost", f"no autopilot HEARTBEAT for over "
+                           f"{self.cfg.timeouts.heartbeat_s:g} s: not streaming", "error")
+            return
+        if "hb_lost" in self.flags:
+            self.flags.discard("hb_lost")
+            self.event("link_recovered", "autopilot HEARTBEAT back")
+        own = self.own_state(now)
+        if own is None:
+            if self.phase == "fly" and "own_stale" not in self.flags:
+                self.flags.add("own_stale")
+                self.event("telemetry_stale", "own position older than "
+                           f"{self.opt.own_stale_s:g} s: not streaming", "warning")
+            if self.phase in ("setup", "takeoff") and now - self.started > \
+                    self.opt.startup_timeout_s:
+                raise AgentError(f"no position from the autopilot within "
+                                 f"{self.opt.startup_timeout_s:g} s")
+            if self.phase == "setup":
+                self._setup(now, None)
+            return
+        if "own_stale" in self.flags:
+            self.flags.discard("own_stale")
+            self.event("telemetry_recovered", "own position fresh again")
+        fresh, reason = self._core(own)
+        before, after = self.policy.update(fresh, reason, own)
+        if self.phase in ("fly", "loiter", "engage") and before != after:
+            if after == "hold":
+                self.event("degraded", f"{reason}: holding course "
+                           f"{math.degrees(self.policy.hold_course_rad):.0f} deg and altitude "
+                           f"{self.policy.hold_altitude_m:.0f} m for "
+                           f"{self.policy.hold_s:g} s", "warning")
+            elif after == "loiter":
+                self.event("degraded_loiter", f"{self.policy.reason} for "
+                           f"{self.policy.hold_s:g} s: handing over to the autopilot's "
+                           f"{self.flavour.safe_mode if self.flavour else 'loiter'}",
+                           "warning")
+            elif after == "ok":
+                self.event("recovered", f"inputs fresh again (was {before})")
+        if self.policy.health == "hold":
+            self.cmd = self.policy.hold_command(own, self.af_cfg.cruise_m_s, self.af,
+                                                self.af_cfg.climb_rate_max_m_s)
+            self.accel = None
+        getattr(self, f"_{self.phase}")(now, own)
+        if now - self.last_state >= 1.0 / self.cfg.rates.state_hz - 1e-6:
+            self._publish(now, own)
+            self.last_state = now
+
+    # ------------------------------------------------------------------ phases
+
+    def _connect(self, now: float, hb_ok: bool) -> None:
+        te = self.link.telemetry
+        if not hb_ok:
+            if now - self.started > self.opt.startup_timeout_s:
+                raise AgentError(f"no HEARTBEAT from system {self.vehicle.sysid} on "
+                                 f"{self.link.url} within {self.opt.startup_timeout_s:g} s")
+            return
+        assert te.autopilot is not None and te.mav_type is not None
+        try:
+            self.flavour = flavour_for(te.autopilot, te.mav_type)
+        except FlavourError as exc:
+            raise AgentError(str(exc)) from None
+        self.event("connected", f"{self.flavour.name} autopilot, system {self.vehicle.sysid}, "
+                   f"mode {self.flavour.mode_name(te.custom_mode)}, output "
+                   f"{self.vehicle.output}")
+        pos_hz = min(self.cfg.rates.control_hz, 50.0)
+        asked = self.flavour.request_streams(self.link, position_hz=pos_hz,
+                                             timeout_s=self.cfg.timeouts.ack_s)
+        self.sink.prepare(self.link, now)
+        self._enter("setup", now)
+        self.pending = asked[-1] if asked else None
+
+    def _setup(self, now: float, own: OwnState | None) -> None:
+        if self.pending is not None:
+            p = self.pending
+            if p.result is not None or p.expired(now):
+                if not p.accepted and "streams" not in self.flags:
+                    self.flags.add("streams")
+                    self.event("streams", f"{p.describe()} (telemetry at the default rates)",
+                               "warning")
+                self.pending = None
+        if own is None:
+            return
+        te = self.link.telemetry
+        if self.opt.takeoff_alt_m is not None and not (
+                te.armed and te.relative_alt_m > 0.8 * self.opt.takeoff_alt_m):
+            self._enter("takeoff", now)
+        else:
+            self._enter("wait", now)
+
+    def _takeoff(self, now: float, own: OwnState) -> None:
+        assert self.flavour is not None and self.opt.takeoff_alt_m is not None
+        te = self.link.telemetry
+        if now - self.started > self.opt.startup_timeout_s:
+            raise AgentError(f"takeoff not done within {self.opt.startup_timeout_s:g} s"
+                             + (f" (last: {self.pending.describe()})" if self.pending else ""))
+        if te.armed and te.relative_alt_m >= 0.8 * self.opt.takeoff_alt_m:
+            self.event("takeoff_done", f"at {te.relative_alt_m:.0f} m")
+            self._enter("wait", now)
+            return
+        if now - self.last_try < max(self.cfg.timeouts.ack_s, 1.0):
+            return
+        if self.pending is not None and self.pending.result not in (None, 0):
+            self.log.info("vehicle %d: %s, retrying", self.vehicle.id, self.pending.describe())
+        self.pending = self.flavour.takeoff_step(
+            self.link, te, altitude_m=self.opt.takeoff_alt_m,
+            home_alt_amsl_m=self.cfg.home.alt_m, timeout_s=self.cfg.timeouts.ack_s)
+        self.last_try = now
+
+    def _wait(self, now: float, own: OwnState) -> None:
+        if self.policy.health == "ok" and self.cmd is not None:
+            self._enter("engage", now)
+
+    def _engage(self, now: float, own: OwnState) -> None:
+        assert self.flavour is not None
+        fl, te = self.flavour, self.link.telemetry
+        if self.policy.health == "loiter":
+            self._enter("loiter", now)
+            return
+        if fl.in_guided(te):
+            self.event("engaged", f"{fl.guided_mode}, flying {self.role}")
+            self.sink.prepare(self.link, now)
+            self.we_changed_mode = False
+            self._enter("fly", now)
+            self._emit(now, own)
+            return
+        if fl.needs_setpoint_before_guided:
+            # PX4: OFFBOARD needs a setpoint younger than COM_OF_LOSS_T (one is enough)
+            if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+                self._emit(now, own)
+            if self.setpoints_in_phase < 1:
+                return
+        if now - self.last_try >= max(self.cfg.timeouts.ack_s, 1.0):
+            if self.pending is not None and self.pending.result not in (None, 0):
+                self.log.info("vehicle %d: %s", self.vehicle.id, self.pending.describe())
+            self.pending = fl.set_mode(self.link, fl.guided_mode, armed=te.armed,
+                                       timeout_s=self.cfg.timeouts.ack_s)
+            self.we_changed_mode = True
+            self.last_try = now
+            if now - self.phase_since > 20.0 and "engage_slow" not in self.flags:
+                self.flags.add("engage_slow")
+                self.event("engage_slow", f"{fl.guided_mode} not confirmed after 20 s "
+                           f"(mode {fl.mode_name(te.custom_mode)}); retrying", "warning")
+
+    def _fly(self, now: float, own: OwnState) -> None:
+        assert self.flavour is not None
+        fl, te = self.flavour, self.link.telemetry
+        if not fl.in_guided(te):
+            self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} by "
+                       "the autopilot or another client: not streaming until "
+                       f"{fl.guided_mode} is back", "warning")
+            self._enter("override", now)
+            return
+        if self.policy.health == "loiter":
+            self._enter("loiter", now)
+            self._loiter(now, own)
+            return
+        if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+            self._emit(now, own)
+        for problem in self.sink.problems(now):
+            self.event("command_refused", problem, "warning")
+
+    def _loiter(self, now: float, own: OwnState) -> None:
+        assert self.flavour is not None
+        fl, te = self.flavour, self.link.telemetry
+        if self.policy.health == "ok":
+            self._enter("engage", now)
+            return
+        if not fl.in_mode(te, fl.safe_mode) and now - self.last_try >= max(
+                self.cfg.timeouts.ack_s, 1.0):
+            self.pending = fl.set_mode(self.link, fl.safe_mode, armed=te.armed,
+                                       timeout_s=self.cfg.timeouts.ack_s)
+            self.last_try = now
+
+    def _override(self, now: float, own: OwnState) -> None:
+        assert self.flavour is not None
+        if self.flavour.in_guided(self.link.telemetry):
+            self.event("engaged", f"{self.flavour.guided_mode} back: flying again")
+            self.sink.prepare(self.link, now)
+            self._enter("fly", now)
+
+    def _emit(self, now: float, own: OwnState) -> None:
+        if self.cmd is None:
+            return
+        te = self.link.telemetry
+        wind = 0.0
+        if te.airspeed_m_s is not None and te.groundspeed_m_s is not None:
+            wind = float(np.clip(te.airspeed_m_s - te.groundspeed_m_s, -10.0, 10.0))
+        cmd = TrackCmd(float(self.cmd[0]), float(self.cmd[1]), float(self.cmd[2]))
+        self.sink.emit(self.link, cmd, SinkInput(
+            now_s=now, position_enu_m=own.position_m, relative_alt_m=te.relative_alt_m,
+            accel_enu_m_s2=self.accel, airspeed_minus_groundspeed_m_s=wind))
+        self.last_setpoint = now
+        self.setpoints_sent += 1
+        self.setpoints_in_phase += 1
+
+    # ------------------------------------------------------------------ publishing
+
+    def _publish(self, now: float, own: OwnState) -> None:
+        te = self.link.telemetry
+        V = track_state(own.velocity_m_s)
+        health = {"ok": "ok", "hold": "degraded", "loiter": "degraded"}[self.policy.health]
+        if self.phase == "override":
+            health = "failsafe"
+        mode = self.flavour.mode_name(te.custom_mode) if self.flavour else ""
+        try:
+            self.bus.publish_state(wire.build(
+                wire.VehicleState, vehicle_id=self.vehicle.id, time_s=now,
+                seq=self.seq["state"], position_enu_m=own.position_m.tolist(),
+                velocity_enu_m_s=own.velocity_m_s.tolist(),
+                acceleration_enu_m_s2=np.clip(te.acceleration_enu_m_s2, -999, 999).tolist(),
+                v_g_m_s=float(V[0]), gamma_rad=float(V[1]), chi_rad=float(V[2]),
+                mode=mode[:64], armed=te.armed, health=health,
+                link_quality=te.link_quality(now, min(self.cfg.rates.control_hz, 50.0))))
+            self.seq["state"] += 1
+            # the leader's rho while it flies a plan; a follower relays its estimate only
+            # while healthy, so a dead leader's staleness propagates through the graph
+            if self.rho_out is not None and self.policy.health == "ok" and \
+                    self.rho_out.shape == (REF_DIM,):
+                self.bus.publish_rho(wire.LeaderReference.from_array(
+                    self.rho_out, vehicle_id=self.vehicle.id,
+                    source="leader" if self.leader is not None else "estimate",
+                    time_s=now, seq=self.seq["rho"], plan_id=max(self.plan_id, 0)))
+                self.seq["rho"] += 1
+        except wire.WireError as exc:
+            if "publish" not in self.flags:
+                self.flags.add("publish")
+                self.log.warning("vehicle %d: state not publishable: %s", self.vehicle.id, exc)
+
+    # ------------------------------------------------------------------ shutdown
+
+    def shutdown(self, reason: str) -> bool:
+        """Leave the vehicle safe: stop streaming, put it in its loiter mode if the agent
+        had it in the guided mode (confirmed from HEARTBEAT, retried), undo the sink's
+        changes. Returns True when the vehicle is known to be safe (or was never ours)."""
+        fl = self.flavour
+        if fl is None or self.phase in ("connect", "setup", "wait"):
+            self.event("stopped", f"{reason}; the vehicle was not under agent control")
+            return True
+        self.sink.finish(self.link, self.clock())
+        te = self.link.telemetry
+        ours = self.phase in ("engage", "fly", "takeoff") or fl.in_guided(te)
+        if not ours:
+            self.event("stopped", f"{reason}; vehicle in {fl.mode_name(te.custom_mode)}")
+            return True
+        deadline = time.monotonic() + self.opt.safe_mode_timeout_s
+        last = -math.inf
+        while time.monotonic() < deadline:
+            self.link.poll()
+            if fl.in_mode(te, fl.safe_mode):
+                self.event("stopped", f"{reason}; vehicle left in {fl.safe_mode}")
+                return True
+            if time.monotonic() - last >= 0.5:
+                fl.set_mode(self.link, fl.safe_mode, armed=te.armed, timeout_s=1.0)
+                self.link.set_mode_message(fl.modes[fl.safe_mode])  # no ACK on 4.6+
+                self.link.heartbeat()
+                last = time.monotonic()
+            time.sleep(0.02)
+        self.event("stop_unsafe", f"{reason}; {fl.safe_mode} not confirmed within "
+                   f"{self.opt.safe_mode_timeout_s:g} s (mode {fl.mode_name(te.custom_mode)})",
+                   "critical")
+        return False
+
+
+def run_loop(rt: Runtime, *, should_stop: Callable[[], bool],
+             monotonic: Callable[[], float] = time.monotonic,
+             sleep: Callable[[float], None] = time.sleep) -> None:
+    """Call :meth:`Runtime.step` at the control rate until ``should_stop()``.
+
+    A period that starts more than ``stall_s`` late is reported (the setpoints simply were
+    not sent meanwhile); the schedule then restarts from now, it never catches up in a burst.
+    """
+    period = rt.dt
+    nxt = monotonic()
+    while not should_stop():
+        rt.step()
+        nxt += period
+        now = monotonic()
+        late = now - nxt
+        if late > rt.opt.stall_s:
+            rt.event("loop_stalled", f"control loop {late:.2f} s late: no setpoints were sent "
+                     "meanwhile", "warning")
+            nxt = now
+        elif late < 0:
+            sleep(-late)
+
+
+def describe_exception(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def run_agent(config: MissionConfig, options: RunOptions, *, mavlink_url: str,
+              bus_config: Any, should_stop: Callable[[], bool],
+              log: logging.Logger = LOG) -> int:
+    """Open the bus and the link, run the loop, leave the vehicle safe. Exit code 0 when
+    stopped on request, 1 on a runtime failure."""
+    from agent.bus import BusError
+
+    try:
+        bus = SwarmBus.open(bus_config, config.swarm, log=log)
+    except BusError as exc:
+        log.error("%s", exc)
+        return 1
+    code = 0
+    with bus:
+        bus.announce(options.vehicle_id)
+        bus.listen(hearing_of(config, options.vehicle_id))
+        if config.vehicle(options.vehicle_id).role == "leader":
+            bus.listen_mission()
+        try:
+            link = Link(mavlink_url, target_system=config.vehicle(options.vehicle_id).sysid,
+                        home=config.home, clock=time.time)
+        except Exception as exc:
+            log.error("%s", describe_exception(exc))
+            return 1
+        rt = Runtime(config, options, link, bus, log=log)
+        reason = "stopped on request"
+        try:
+            run_loop(rt, should_stop=should_stop)
+        except Exception as exc:  # fatal: leave the vehicle safe, then exit 1
+            log.error("vehicle %d: fatal: %s", options.vehicle_id, describe_exception(exc))
+            reason = f"fatal error: {describe_exception(exc)}"
+            code = 1
+        finally:
+            if not rt.shutdown(reason):
+                code = 1
+            link.close()
+    return code
+
+
+__all__ = ["PHASES", "AgentError", "RunOptions", "Runtime", "run_agent", "run_loop"]

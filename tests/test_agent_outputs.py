@@ -1,0 +1,230 @@
+"""Pure mapping of track commands to each output's numbers (agent/outputs.py), and the pure
+role cores and degraded policy (agent/roles.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent import outputs
+from agent.config import AIRFRAME_PRESETS
+from agent.estimator import EstimatorGains
+from agent.formation import REF_DIM, SpacingLimits, make_reference
+from agent.law import LawGains
+from agent.outputs import TrackCmd
+from agent.roles import (
+    DegradedPolicy,
+    FollowerCore,
+    Heard,
+    LeaderCore,
+    OwnState,
+    guidance_params_for,
+    spacing_target,
+    track_state,
+)
+from agent.topology import Topology
+
+angles = st.floats(-math.pi, math.pi)
+speeds = st.floats(1.0, 200.0)
+gammas = st.floats(-1.2, 1.2)
+
+
+def test_ned_and_heading_conventions() -> None:
+    # flying north (chi = 90 deg) is heading 0, east (chi = 0) is heading 90 (SPEC §2)
+    assert outputs.heading_deg_from_chi(math.pi / 2) == pytest.approx(0.0, abs=1e-9)
+    assert outputs.heading_deg_from_chi(0.0) == pytest.approx(90.0)
+    assert outputs.heading_deg_from_chi(-math.pi / 2) == pytest.approx(180.0)
+    assert outputs.heading_deg_from_chi(math.pi) == pytest.approx(270.0)
+    assert outputs.yaw_from_chi(0.0) == pytest.approx(math.pi / 2)
+    v = outputs.velocity_enu(TrackCmd(10.0, 0.0, math.pi / 2))  # north
+    np.testing.assert_allclose(v, [0.0, 10.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(outputs.enu_to_ned(np.array([1.0, 2.0, 3.0])), [2.0, 1.0, -3.0])
+
+
+@given(speeds, gammas, angles)
+def test_velocity_setpoint_is_eq2_in_ned(v: float, g: float, c: float) -> None:
+    sp = outputs.velocity_setpoint(TrackCmd(v, g, c), np.array([0.5, -1.0, 0.2]))
+    n, e, d = sp.velocity_ned_m_s
+    assert math.hypot(math.hypot(n, e), d) == pytest.approx(v)
+    assert -d == pytest.approx(v * math.sin(g), abs=1e-9)
+    if math.cos(g) > 1e-3:
+        assert math.atan2(n, e) == pytest.approx(c, abs=1e-6) or abs(
+            abs(math.atan2(n, e) - c) - 2 * math.pi) < 1e-6
+    np.testing.assert_allclose(sp.acceleration_ned_m_s2, [-1.0, 0.5, -0.2])
+    assert sp.type_mask == 2055  # velocity + acceleration + yaw; position, yaw rate ignored
+    assert outputs.velocity_setpoint(TrackCmd(v, g, c), None).type_mask == 3527
+
+
+@given(speeds, st.floats(-0.5, 0.5), angles)
+@settings(max_examples=200)
+def test_px4_point_ahead_lies_on_the_commanded_track(v: float, g: float, c: float) -> None:
+    r = np.array([120.0, -40.0, 80.0])
+    p = outputs.Px4PlaneParams()
+    sp = outputs.px4_plane_setpoint(TrackCmd(v, g, c), r, p)
+    d = sp.position_enu_m - r
+    ahead = max(v * p.lookahead_s, p.min_lookahead_m)
+    assert math.hypot(d[0], d[1]) == pytest.approx(ahead)
+    # the path through the point along the velocity passes through the vehicle: no
+    # cross-track error, so PX4's path controller flies course chi^c
+    vel_enu = outputs.ned_to_enu(sp.velocity_ned_m_s)
+    cross = d[0] * vel_enu[1] - d[1] * vel_enu[0]
+    assert abs(cross) <= 1e-9 * max(1.0, ahead * v)
+    assert d[2] == pytest.approx(p.altitude_lead_s * v * math.sin(g))
+    assert sp.type_mask == 3520  # position + velocity; no acceleration, yaw, yaw rate
+
+
+def test_px4_trim_airspeed_channel() -> None:
+    cmd = TrackCmd(14.0, 0.0, 0.0)
+    assert outputs.px4_trim_airspeed(cmd, v_min_m_s=10, v_max_m_s=20) == 14.0
+    assert outputs.px4_trim_airspeed(cmd, v_min_m_s=10, v_max_m_s=20,
+                                     airspeed_minus_groundspeed_m_s=3.0) == 17.0
+    assert outputs.px4_trim_airspeed(TrackCmd(40.0, 0.0, 0.0), v_min_m_s=10,
+                                     v_max_m_s=20) == 20.0
+    assert outputs.px4_trim_airspeed(TrackCmd(3.0, 0.0, 0.0), v_min_m_s=10,
+                                     v_max_m_s=20) == 10.0
+
+
+def test_ardupilot_plane_targets() -> None:
+    p = outputs.ArduPlaneParams()
+    af = AIRFRAME_PRESETS["arduplane-sitl"]
+    w = math.radians(af.turn_rate_max_deg_s)
+    climb = TrackCmd(25.0, math.radians(5.0), math.pi / 2)
+    tg = outputs.ardupilot_plane_targets(climb, altitude_rel_m=100.0, v_min_m_s=20,
+                                         v_max_m_s=30, turn_rate_max_rad_s=w, params=p)
+    assert tg.heading_deg == pytest.approx(0.0, abs=1e-9)  # north
+    assert tg.airspeed_m_s == pytest.approx(25.0 * math.cos(math.radians(5)))
+    assert tg.altitude_rel_m == pytest.approx(100.0 + 3.0 * 25.0 * math.sin(math.radians(5)))
+    # the lateral limit turns at the airframe's rate at v_max (p3 = 0 barely turns)
+    assert tg.lateral_accel_m_s2 == pytest.approx(30.0 * w)
+    assert tg.lateral_accel_m_s2 >= p.lateral_accel_min_m_s2 > 0
+    # the band clips, and the altitude never becomes ArduPlane's 0 / -1 "no change" values
+    low = outputs.ardupilot_plane_targets(TrackCmd(5.0, -0.5, 0.0), altitude_rel_m=0.5,
+                                          v_min_m_s=20, v_max_m_s=30, turn_rate_max_rad_s=w,
+                                          params=p)
+    assert low.airspeed_m_s == 20.0 and low.altitude_rel_m >= 1.0
+    a_max = outputs.lateral_accel_for_turn_rate(100.0, 1.0, p)
+    assert a_max == pytest.approx(outputs.G_M_S2)
+
+
+@pytest.mark.parametrize("bad", [TrackCmd(math.nan, 0, 0), TrackCmd(10, 0, math.inf),
+                                 TrackCmd(0.0, 0, 0), TrackCmd(10, 1.6, 0)])
+def test_bad_commands_are_refused(bad: TrackCmd) -> None:
+    with pytest.raises(ValueError):
+        outputs.velocity_setpoint(bad, None)
+    with pytest.raises(ValueError):
+        outputs.px4_plane_setpoint(bad, np.zeros(3), outputs.Px4PlaneParams())
+
+
+def test_resend_rule() -> None:
+    r = outputs.Resend(deadband=1.0, keepalive_s=2.0, min_interval_s=0.1, circular=True)
+    assert r.due(10.0, None, None, 0.0)
+    assert not r.due(10.5, 10.0, 0.0, 0.5)      # inside the deadband
+    assert r.due(11.5, 10.0, 0.0, 0.5)          # beyond it
+    assert not r.due(30.0, 10.0, 0.0, 0.05)     # rate limit
+    assert r.due(10.0, 10.0, 0.0, 2.0)          # keep-alive
+    assert not r.due(359.5, 0.2, 0.0, 0.5)      # 0.7 deg across north: inside
+    assert outputs.angle_diff_deg(359.0, 1.0) == pytest.approx(2.0)
+
+
+# ------------------------------------------------------------------------ roles
+
+
+def _own(t: float, r: list[float], v: list[float]) -> OwnState:
+    return OwnState(t=t, position_m=np.array(r, float), velocity_m_s=np.array(v, float))
+
+
+@pytest.mark.parametrize("preset", sorted(AIRFRAME_PRESETS))
+def test_guidance_params_fit_every_preset(preset: str) -> None:
+    af = AIRFRAME_PRESETS[preset]
+    g = guidance_params_for(af.to_params(), af.cruise_m_s, af.climb_rate_max_m_s, 0.05)
+    assert g.turn_rate_max_rad_s <= af.to_params().chi_rate_max_rad_s
+    assert g.cruise_speed_m_s * math.sin(g.gamma_max_rad) <= af.climb_rate_max_m_s + 1e-9
+    assert g.gamma_max_rad < af.to_params().gamma_max_rad
+
+
+def test_leader_switches_plans_without_a_jump() -> None:
+    af = AIRFRAME_PRESETS["arduplane-sitl"]
+    core = LeaderCore(airframe=af.to_params(), cruise_m_s=24.0, climb_rate_max_m_s=4.8,
+                      spacing=SpacingLimits(d_min_m=25, d_max_m=60, rate_max_m_s=3,
+                                            accel_max_m_s2=1), dt_control_s=0.05,
+                      plan_timeout_s=30.0)
+    own = _own(0.0, [0, 0, 100], [24, 0, 0])
+    assert core.fresh(0.0) == (False, "no plan")
+    assert core.offer_plan(3, np.array([[0, 0, 100], [5000, 0, 100]]), np.array([100.0]), own)
+    assert not core.offer_plan(2, np.array([[0, 0, 100], [0, 5000, 100]]), np.array([100.0]),
+                               own)  # older ids are ignored
+    prev = None
+    x = np.array([0.0, 0, 100])
+    for k in range(200):
+        t = k * 0.05
+        if k == 100:
+            assert core.offer_plan(4, np.array([x, x + [3000, 1500, 0]]), np.array([50.0]),
+                                   _own(t, list(x), [24, 0, 0]))
+        out = core.step(_own(t, list(x), [24, 0, 0]))
+        assert out.rho is not None and out.rho.shape == (REF_DIM,)
+        if prev is not None:  # bounded command steps, across the switch too
+            assert abs(out.cmd[2] - prev[2]) <= 0.35 * 0.05 + 1e-9
+        prev = out.cmd
+        x = x + 0.05 * np.array([24.0, 0, 0])
+    assert core.plan_id == 4
+    # the spacing follows R / 2 of plan 4 (25 m), smoothly (never below d_min)
+    assert 25.0 <= out.rho[12] <= 60.0
+
+
+def test_spacing_target_narrows_before_a_narrow_segment() -> None:
+    lim = SpacingLimits(d_min_m=25, d_max_m=100, rate_max_m_s=20, accel_max_m_s2=8)
+    cum = np.array([0.0, 2000.0, 4000.0])
+    radii = np.array([200.0, 50.0])
+    assert spacing_target(cum, radii, 0.0, 100.0, lim) == 100.0
+    assert spacing_target(cum, radii, 1500.0, 100.0, lim) == 25.0  # ahead of segment 1
+    assert spacing_target(cum, radii, 3000.0, 100.0, lim) == 25.0
+
+
+def test_follower_paper_and_distributed_agree_with_exact_inputs() -> None:
+    af = AIRFRAME_PRESETS["paper-100"].to_params()
+    topo = Topology.of([[0, 0], [1, 0]], [1, 0])
+    slots = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    rho = make_reference(np.array([0.0, 0, 100]), np.array([100.0, 0, 0]), np.zeros(3),
+                         np.zeros(3), (50.0, 0.0, 0.0))
+    own = _own(1.0, [-10, -40, 95], [95, 3, 0])
+    kw = dict(topology=topo, slots=slots, gains=LawGains(), estimator_gains=EstimatorGains(),
+              airframe=af, dt_control_s=0.02, leader_timeout_s=1.0, neighbour_timeout_s=1.0)
+    paper = FollowerCore(index=0, law_mode="paper", **kw)  # type: ignore[arg-type]
+    dist = FollowerCore(index=0, law_mode="distributed", **kw)  # type: ignore[arg-type]
+    heard = Heard(rho, 1.0, 7)
+    a = paper.step(own, heard, {})
+    b = dist.step(own, heard, {})
+    np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    np.testing.assert_allclose(a.cmd, b.cmd, atol=1e-9)
+    assert b.estimate is not None and b.plan_id == 7
+    # the slot is 50 m to the right of the leader (O_r: Y_r to the right = -north)
+    assert a.slot_error_m == pytest.approx(float(np.linalg.norm([-10, 10, -5])), abs=1e-6)
+    # follower 1 hears only follower 0: fresh only while follower 0's estimate is fresh
+    f1 = FollowerCore(index=1, law_mode="distributed", **kw)  # type: ignore[arg-type]
+    assert f1.fresh(5.0, heard, {})[0] is False  # it does not hear the leader
+    assert f1.fresh(5.0, None, {0: Heard(rho, 4.5, 7)})[0] is True
+    assert f1.fresh(5.0, None, {0: Heard(rho, 3.0, 7)})[0] is False
+
+
+def test_degraded_policy_hold_then_loiter_then_recover() -> None:
+    pol = DegradedPolicy(hold_s=10.0)
+    own = _own(0.0, [0, 0, 120], [0, 20, 0])
+    assert pol.update(True, "", own) == ("ok", "ok")
+    assert pol.update(False, "leader rho stale", own) == ("ok", "hold")
+    assert pol.hold_course_rad == pytest.approx(math.pi / 2)
+    assert pol.hold_altitude_m == 120.0
+    af = AIRFRAME_PRESETS["arduplane-sitl"]
+    cmd = pol.hold_command(_own(5.0, [0, 100, 110], [0, 20, 0]), 24.0, af.to_params(), 4.8)
+    assert cmd[0] == 24.0 and cmd[2] == pytest.approx(math.pi / 2) and cmd[1] > 0  # climb back
+    assert pol.update(False, "x", _own(9.9, [0, 0, 120], [0, 20, 0]))[1] == "hold"
+    assert pol.update(False, "x", _own(10.0, [0, 0, 120], [0, 20, 0]))[1] == "loiter"
+    assert pol.update(True, "", _own(12.0, [0, 0, 120], [0, 20, 0])) == ("loiter", "ok")
+
+
+def test_track_state_inverts_eq2() -> None:
+    V = track_state(outputs.velocity_enu(TrackCmd(30.0, 0.1, -2.0)))
+    np.testing.assert_allclose(V, [30.0, 0.1, -2.0], atol=1e-12)
