@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from agent import wire
 from agent.cliargs import non_negative_int, positive_int
 from gcs.clearance import point_clearance
 from gcs.planning import (
@@ -35,7 +36,7 @@ from gcs.planning import (
 )
 from gcs.scene import ENV_SPHERES, Scene, SceneError, make_scene
 
-SCHEMA = "swarmlink.plan/1"
+SCHEMA = wire.schema_of(wire.Plan)  # "swarmlink.plan/2": the bus's plan message
 ENVS = tuple(ENV_SPHERES)
 ALGORITHMS = tuple(a.value for a in Algorithm)
 
@@ -77,27 +78,20 @@ def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def plan_to_json(scene: Scene, params: PlannerParams, result: PlanResult) -> dict[str, Any]:
-    """The ``swarmlink.plan/1`` document for one planning round."""
-    return {
-        "schema": SCHEMA,
-        "scene": scene.to_dict(),
-        "params": params.to_dict(),
-        "algorithm": result.algorithm.value,
-        "path": result.path.tolist(),
-        "safety_radii": result.safety_radii.tolist(),
-        "iterations": [
-            {"samples": it.samples, "time_s": it.time_s, "cost": _num(it.cost),
-             "length_m": _num(it.length_m)}
-            for it in result.iterations
-        ],
-        "time_s": result.time_s,
-        "samples": result.samples,
-        "cost": _num(result.cost),
-        "length_m": _num(result.length_m),
-        "mean_turn_deg": _num(result.mean_turn_deg),
-        "status": result.status.value,
-    }
+def plan_to_json(scene: Scene, params: PlannerParams, result: PlanResult, *,
+                 plan_id: int = 0, time_s: float = 0.0) -> dict[str, Any]:
+    """The plan document of one planning round: the wire's :class:`agent.wire.Plan`
+    (the message the ground station publishes), as plain JSON data."""
+    msg = wire.make_plan(
+        plan_id=plan_id, time_s=time_s, path=result.path, safety_radii=result.safety_radii,
+        status=result.status.value, algorithm=result.algorithm.value, cost=result.cost,
+        length_m=result.length_m, mean_turn_deg=result.mean_turn_deg,
+        planning_time_s=result.time_s, samples=result.samples,
+        report=wire.plan_report(scene.to_dict(), params.to_dict(), [
+            {"samples": it.samples, "time_s": it.time_s, "cost": it.cost,
+             "length_m": it.length_m} for it in result.iterations]))
+    doc: dict[str, Any] = json.loads(wire.encode(msg, fmt="json"))
+    return doc
 
 
 def _write_json(doc: object, target: str) -> None:

@@ -11,12 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent import wire
 from gcs.plan_cli import PAPER_TABLE2, SCHEMA, register_bench_plan, register_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TOP_KEYS = {"schema", "scene", "params", "algorithm", "path", "safety_radii", "iterations",
-            "time_s", "samples", "cost", "length_m", "mean_turn_deg", "status"}
+TOP_KEYS = {"schema", "plan_id", "time_s", "status", "algorithm", "path_m", "safety_radii_m",
+            "cost", "length_m", "mean_turn_deg", "planning_time_s", "samples", "reason",
+            "report"}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,23 +38,28 @@ def _run(argv: list[str]) -> int:
 
 def _check_doc(doc: dict, env: str, seed: int, alg: str) -> None:
     assert set(doc) == TOP_KEYS
-    assert doc["schema"] == SCHEMA and doc["algorithm"] == alg and doc["status"] == "ok"
-    sc = doc["scene"]
-    assert set(sc) == {"env", "seed", "bounds", "spheres", "cones", "start", "goal",
-                       "goal_radius"}
+    assert doc["schema"] == SCHEMA == "swarmlink.plan/2"
+    assert doc["algorithm"] == alg and doc["status"] == "ok"
+    # The file is the bus's plan message: the wire decoder takes it as it is.
+    msg = wire.decode(json.dumps(doc).encode(), fmt="json")
+    assert isinstance(msg, wire.Plan) and msg.plan_id == 0
+    rep = doc["report"]
+    sc = rep["scene"]
+    assert set(sc) == {"env", "seed", "bounds", "spheres", "cones", "start_m", "goal_m",
+                       "goal_radius_m"}
     assert sc["env"] == env and sc["seed"] == seed
-    assert set(sc["bounds"]) == {"min", "max"}
-    assert all(set(s) == {"center", "radius"} for s in sc["spheres"])
-    assert all(set(c) == {"base_center", "base_radius", "height"} for c in sc["cones"])
+    assert set(sc["bounds"]) == {"min_m", "max_m"}
+    assert all(set(s) == {"center_enu_m", "radius_m"} for s in sc["spheres"])
+    assert all(set(c) == {"base_center_en_m", "base_radius_m", "height_m"} for c in sc["cones"])
     for key in ("r_safe", "theta_max_deg", "d0", "weights", "k", "p0", "v_m", "m", "r", "L0"):
-        assert key in doc["params"]
-    path = np.array(doc["path"])
-    np.testing.assert_allclose(path[0], sc["start"])
-    np.testing.assert_allclose(path[-1], sc["goal"])
-    assert len(doc["safety_radii"]) == len(path) - 1
-    assert len(doc["iterations"]) == doc["params"]["k"]
-    assert all(set(i) == {"samples", "time_s", "cost", "length_m"} for i in doc["iterations"])
-    assert doc["samples"] == sum(i["samples"] for i in doc["iterations"])
+        assert key in rep["params"]
+    path = np.array(doc["path_m"])
+    np.testing.assert_allclose(path[0], sc["start_m"])
+    np.testing.assert_allclose(path[-1], sc["goal_m"])
+    assert len(doc["safety_radii_m"]) == len(path) - 1
+    assert len(rep["iterations"]) == rep["params"]["k"]
+    assert all(set(i) == {"samples", "time_s", "cost", "length_m"} for i in rep["iterations"])
+    assert doc["samples"] == sum(i["samples"] for i in rep["iterations"])
     assert doc["length_m"] == pytest.approx(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 

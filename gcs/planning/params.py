@@ -194,7 +194,7 @@ class PlannerParams:
         return self.tangent_m(self.theta_max_rad) + speed_mps * self.lead_in_latency_s
 
     def to_dict(self) -> dict[str, object]:
-        """Every parameter, named as in the ``swarmlink.plan/1`` ``params`` object."""
+        """Every parameter, named as in the plan message's ``report.params`` object."""
         d: dict[str, object] = dict(asdict(self))
         out: dict[str, object] = {
             "r_safe": d.pop("r_safe_m"),
