@@ -128,7 +128,7 @@ class Scene:
             object.__setattr__(self, name, v)
 
     def to_dict(self) -> dict[str, object]:
-        """Plain-data form turned into the plan message's ``report.scene`` (``agent.wire.plan_report``)."""
+        """Plain data, turned into the plan message's ``report.scene`` by ``wire.plan_report``."""
         o = self.obstacles
         return {
             "env": self.env,
