@@ -1,7 +1,7 @@
 """``swarm-sim``: N track-layer vehicles (eq. 1-3) that speak MAVLink like autopilots.
 
     swarm-sim --vehicles N --mavlink URL [--personality {px4,ardupilot-plane}]
-              [--firmware {4.6,4.7}] [--link {onboard,gcs}] [--init FILE|paper]
+              [--firmware VERSION] [--link {onboard,gcs}] [--init FILE|paper]
               [--home LAT,LON,ALT] [--speedup X] [--seed S] [--rate-hz R]
     swarm-sim bench [--vehicles 1,10,50,100,200] [--seconds S] [--realtime N] [--json FILE]
 
@@ -19,6 +19,7 @@ import sys
 from collections.abc import Sequence
 from types import FrameType
 
+from sim_vehicle.dynamics import AIRFRAME_PRESETS
 from sim_vehicle.endpoint import EndpointError, EndpointUrl
 from sim_vehicle.link import Home
 from sim_vehicle.personality import PERSONALITIES, SimError
@@ -50,8 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, help="number of vehicles (default: all of --init)")
     p.add_argument("--mavlink", required=True, help="endpoint URL of vehicle 0")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="px4")
-    p.add_argument("--firmware", choices=("4.6", "4.7"), default="4.7",
-                   help="ArduPlane firmware whose quirks to reproduce (default 4.7)")
+    p.add_argument("--airframe", choices=sorted(AIRFRAME_PRESETS),
+                   help="airframe preset of vehicles the init names none for (default paper)")
+    p.add_argument("--firmware", help="firmware whose behaviour to reproduce: PX4 1.14, "
+                                      "1.15, 1.16 (default); ArduPlane 4.6, 4.7 (default)")
     p.add_argument("--link", choices=("onboard", "gcs"), default="onboard",
                    help="PX4 stream rates of the onboard link (SITL port 14540+i, default) "
                         "or of a normal GCS link")
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         url = EndpointUrl.parse(args.mavlink)
-        inits = resolve_init(args.init, args.vehicles)
+        inits = resolve_init(args.init, args.vehicles, preset=args.airframe)
         config = ServerConfig(url=url, personality=args.personality, firmware=args.firmware,
                               link=args.link, home=args.home,
                               speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -28,6 +29,23 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sim_vehicle.dynamics import Fleet, FloatArray, clip_command, track_rates, velocity
 from sim_vehicle.endpoint import Endpoint
 from sim_vehicle.personality import (
+    MSG_ALTITUDE,
+    MSG_ATTITUDE,
+    MSG_ATTITUDE_QUATERNION,
+    MSG_AUTOPILOT_VERSION,
+    MSG_BATTERY_STATUS,
+    MSG_EKF_STATUS_REPORT,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_GPS_RAW_INT,
+    MSG_HEARTBEAT,
+    MSG_HOME_POSITION,
+    MSG_LOCAL_POSITION_NED,
+    MSG_ODOMETRY,
+    MSG_RAW_IMU,
+    MSG_SYS_STATUS,
+    MSG_SYSTEM_TIME,
+    MSG_VFR_HUD,
     STANDARD_GRAVITY_M_S2,
     Autopilot,
     Cmd,
@@ -40,10 +58,10 @@ from sim_vehicle.personality import (
 log = logging.getLogger(__name__)
 
 MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
+MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
 
+CMD_DO_SET_MODE = 176
 CMD_GET_HOME_POSITION = 410
 CMD_GET_MESSAGE_INTERVAL = 510
 CMD_SET_MESSAGE_INTERVAL = 511
@@ -51,39 +69,8 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_PROTOCOL_VERSION = 519
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
-MSG_HEARTBEAT = 0
-MSG_SYS_STATUS = 1
-MSG_SYSTEM_TIME = 2
-MSG_GPS_RAW_INT = 24
-MSG_ATTITUDE = 30
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_VFR_HUD = 74
-MSG_AUTOPILOT_VERSION = 148
-MSG_HOME_POSITION = 242
-MSG_EXTENDED_SYS_STATE = 245
-
-PX4_DEFAULT_RATES_HZ: dict[int, float] = {
-    MSG_SYS_STATUS: 1.0,
-    MSG_SYSTEM_TIME: 1.0,
-    MSG_GPS_RAW_INT: 5.0,
-    MSG_ATTITUDE: 20.0,
-    MSG_LOCAL_POSITION_NED: 50.0,
-    MSG_GLOBAL_POSITION_INT: 50.0,
-    MSG_VFR_HUD: 4.0,
-    MSG_HOME_POSITION: 0.5,
-    MSG_EXTENDED_SYS_STATE: 1.0,
-}
-"""Streams of the PX4 personality at boot (PX4 streams without being asked)."""
-
-ARDUPILOT_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    2: (MSG_SYS_STATUS, MSG_GPS_RAW_INT, MSG_EXTENDED_SYS_STATE),  # EXTENDED_STATUS
-    6: (MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED),  # POSITION
-    10: (MSG_ATTITUDE,),  # EXTRA1
-    11: (MSG_VFR_HUD,),  # EXTRA2
-    12: (MSG_SYSTEM_TIME, MSG_HOME_POSITION),  # EXTRA3
-}
-"""REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids) of the ArduPilot personality; 0 = all."""
+LINK_KINDS = ("onboard", "gcs")
+"""Stream-rate tables of a link: PX4's onboard link (SITL port 14540 + i) or a GCS link."""
 
 SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 32768 | 2097152
 """SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control,
@@ -187,8 +174,14 @@ class VehicleLink:
     """Message types a ground station or companion sends that this autopilot ignores."""
 
     def __init__(self, *, index: int, sysid: int, autopilot: Autopilot, endpoint: Endpoint,
-                 home: Home, max_rate_hz: float) -> None:
+                 home: Home, max_rate_hz: float, link_kind: str = "onboard") -> None:
+        if link_kind not in LINK_KINDS:
+            raise ValueError(f"link kind must be one of {LINK_KINDS}, got {link_kind!r}")
         self.index = index
+        self.pers = autopilot.personality
+        self.link_kind = link_kind
+        self.default_rates_hz = self.pers.stream_rates_hz.get(link_kind, {})
+        """The streams at boot (and what interval 0 restores), message id -> Hz."""
         self.sysid = sysid
         self.ap = autopilot
         self.endpoint = endpoint
@@ -207,13 +200,8 @@ class VehicleLink:
         self._next_heartbeat = 0.0
         self._earliest = 0.0
         self._builder_table = self._builders()
-        if autopilot.personality.streams_by_default:
-            for msg_id, hz in PX4_DEFAULT_RATES_HZ.items():
-                self._set_interval(msg_id, 1.0 / hz, 0.0)
-        else:  # ArduPlane: SRx stream groups at their 1 Hz defaults from boot
-            for group in ARDUPILOT_STREAM_GROUPS.values():
-                for msg_id in group:
-                    self._set_interval(msg_id, 1.0, 0.0)
+        for msg_id, hz in self.default_rates_hz.items():  # both stream from boot
+            self._set_interval(msg_id, 1.0 / hz, 0.0)
         self._handlers: dict[str, Callable[[mav.MAVLink_message, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -264,18 +252,33 @@ class VehicleLink:
                       exc_info=True)
 
     def _on_heartbeat(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        if msg.get_srcSystem() != self.sysid and msg.autopilot == MAV_AUTOPILOT_INVALID:
-            self.ap.companion_heartbeat(now_s)
+        """Every HEARTBEAT but the vehicle's own goes to the autopilot, which decides
+        what keeps its link failsafe quiet (ArduPlane: the GCS system id; PX4: a GCS)."""
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if sysid == self.sysid and compid == 1:
+            return
+        self.ap.heartbeat_from(now_s, sysid=sysid, compid=compid, mav_type=int(msg.type),
+                               autopilot=int(msg.autopilot))
 
     def _ack(self, msg: mav.MAVLink_message, command: int, result: int) -> None:
         self._out.append(mav.MAVLink_command_ack_message(
             command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
-    def _for_autopilot(self, msg: mav.MAVLink_message) -> bool:
-        return int(getattr(msg, "target_component", 0)) in (0, 1)
+    def _taken(self, msg: mav.MAVLink_message) -> bool:
+        """Whether the personality handles a command so addressed; if not, answer as it
+        does (PX4: FAILED for a broadcast or another component; ArduPilot: silence)."""
+        ts, tc = int(msg.target_system), int(msg.target_component)
+        if self.pers.takes_command(int(msg.command), ts, tc, self.sysid):
+            return True
+        result = self.pers.not_taken_result(int(msg.command), ts)
+        self.once(f"cmd-not-taken:{ts}:{tc}", f"command {msg.command} to {ts}/{tc} not "
+                  f"taken -> {'no ACK' if result is None else result.name}", logging.INFO)
+        if result is not None:
+            self._ack(msg, msg.command, result)
+        return False
 
     def _on_command_long(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        if not self._for_autopilot(msg):
+        if not self._taken(msg):
             return
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
              msg.param7)
@@ -283,10 +286,11 @@ class VehicleLink:
         if msg.command == Cmd.DO_REPOSITION and _finite(p[4], p[5]):  # lat/lon deg, alt AMSL
             alt = p[6] if math.isfinite(p[6]) else math.nan
             target = self._target_enu(p[4], p[5], alt, Frame.GLOBAL)
-        self._command(msg, Command(command=msg.command, params=p, target_enu_m=target), now_s)
+        self._command(msg, Command(command=msg.command, params=p, target_enu_m=target,
+                                   via_int=False), now_s)
 
     def _on_command_int(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        if not self._for_autopilot(msg):
+        if not self._taken(msg):
             return
         lat, lon = msg.x / 1e7, msg.y / 1e7
         p = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, msg.z)
@@ -294,7 +298,7 @@ class VehicleLink:
         if msg.command == Cmd.DO_REPOSITION:
             target = self._target_enu(lat, lon, msg.z, msg.frame)
         self._command(msg, Command(command=msg.command, params=p, frame=msg.frame,
-                                   target_enu_m=target), now_s)
+                                   target_enu_m=target, via_int=True), now_s)
 
     def _target_enu(self, lat: float, lon: float, alt: float,
                     frame: int) -> tuple[float, float, float] | None:
@@ -312,6 +316,9 @@ class VehicleLink:
         return e, n, (u if math.isfinite(alt_amsl) else math.nan)
 
     def _command(self, msg: mav.MAVLink_message, cmd: Command, now_s: float) -> None:
+        """Run a command; the messages it asks for go out first, then its COMMAND_ACK
+        (both autopilots send MESSAGE_INTERVAL / the requested message before the ACK);
+        a ``None`` result sends no ACK at all."""
         local = {
             CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
             CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
@@ -319,41 +326,45 @@ class VehicleLink:
             CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
             CMD_GET_HOME_POSITION: self._cmd_home,
         }.get(cmd.command)
+        result: MavResult | None
         if local is not None:
             result = local(cmd, now_s)
         else:
             result = self.ap.command(cmd, now_s)
+        self._flush_extra()
+        if result is None:
+            self.once(f"cmd:{cmd.command}:none", f"command {cmd.command} params "
+                      f"{cmd.params}: no ACK", logging.INFO)
+            return
         if result is not MavResult.ACCEPTED:
             self.once("cmd:unsupported" if result is MavResult.UNSUPPORTED else
                       f"cmd:{cmd.command}:{int(result)}",
                       f"command {cmd.command} params {cmd.params} -> {result.name}",
                       logging.INFO)
         self._ack(msg, cmd.command, result)
-        self._flush_extra()
 
     def _cmd_set_interval(self, cmd: Command, now_s: float) -> MavResult:
+        """SET_MESSAGE_INTERVAL: param1 message id, param2 interval (us; -1 stop, 0
+        default); params 3..7 as each autopilot checks them (NaN never crashes here)."""
+        refusal = self.pers.message_interval_refusal(cmd.params)
+        if refusal is not None:
+            return refusal
         msg_id, interval_us = cmd.params[0], cmd.params[1]
-        if not _finite(msg_id, interval_us) or int(msg_id) not in self._builder_table:
+        if not _finite(msg_id, interval_us) or not 0 <= msg_id < 2**24:
             return MavResult.DENIED
-        if int(msg_id) == MSG_HEARTBEAT:
-            return MavResult.ACCEPTED  # the heartbeat stays at 1 Hz
-        if interval_us == -1:
-            self._set_interval(int(msg_id), 0.0, now_s)
-        elif interval_us == 0:
-            self._set_interval(int(msg_id), self._default_interval_s(int(msg_id)), now_s)
-        elif interval_us > 0:
-            self._set_interval(int(msg_id), interval_us * 1e-6, now_s)
-        else:
-            return MavResult.DENIED
+        mid = int(round(msg_id))
+        if mid == MSG_HEARTBEAT:  # the heartbeat stays at 1 Hz either way
+            return self.pers.heartbeat_interval_result
+        if mid not in self.pers.streamable or mid not in self._builder_table:
+            return self.pers.unknown_message_interval_result
+        interval_s = self.pers.interval_request_s(interval_us, self._default_interval_s(mid))
+        self._set_interval(mid, interval_s, now_s)
         return MavResult.ACCEPTED
 
     def _default_interval_s(self, msg_id: int) -> float:
-        """Interval of ``msg_id`` at boot, s (0: not streamed)."""
-        if self.ap.personality.streams_by_default:
-            hz = PX4_DEFAULT_RATES_HZ.get(msg_id, 0.0)
-            return 1.0 / hz if hz > 0 else 0.0
-        in_group = any(msg_id in g for g in ARDUPILOT_STREAM_GROUPS.values())
-        return 1.0 if in_group else 0.0
+        """Interval of ``msg_id`` at boot on this link, s (0: not streamed)."""
+        hz = self.default_rates_hz.get(msg_id, 0.0)
+        return 1.0 / hz if hz > 0 else 0.0
 
     def _cmd_get_interval(self, cmd: Command, now_s: float) -> MavResult:
         msg_id = cmd.params[0]
@@ -361,22 +372,23 @@ class VehicleLink:
             return MavResult.DENIED
         # MESSAGE_INTERVAL.interval_us: > 0 the interval in force, -1 not streamed,
         # 0 not available (a message this simulator cannot send)
-        mid = int(msg_id)
+        mid = int(round(msg_id))
         interval = 1.0 if mid == MSG_HEARTBEAT else self._intervals.get(mid, 0.0)
         if interval > 0:
             value = int(round(interval * 1e6))
         else:
-            value = -1 if mid in self._builder_table else 0
+            value = -1 if mid in self.pers.streamable else 0
         self._extra(mav.MAVLink_message_interval_message(mid, value))
         return MavResult.ACCEPTED
 
     def _cmd_request_message(self, cmd: Command, now_s: float) -> MavResult:
         msg_id = cmd.params[0]
-        if not math.isfinite(msg_id):
-            return MavResult.DENIED
-        build = self._builder_table.get(int(msg_id))
-        if build is None or self._view is None:
-            return MavResult.DENIED
+        if not math.isfinite(msg_id) or not 0 <= msg_id < 2**24:
+            return self.pers.unknown_request_message_result
+        mid = int(round(msg_id))
+        build = self._builder_table.get(mid)
+        if build is None or mid not in self.pers.streamable or self._view is None:
+            return self.pers.unknown_request_message_result
         self._extra(build())
         return MavResult.ACCEPTED
 
@@ -389,7 +401,7 @@ class VehicleLink:
         return MavResult.ACCEPTED
 
     def _extra(self, msg: mav.MAVLink_message) -> None:
-        """A message that must follow the COMMAND_ACK (MAVLink request semantics)."""
+        """A message a request asked for: it goes out before the COMMAND_ACK."""
         self._pending_extra.append(msg)
 
     def _flush_extra(self) -> None:
@@ -397,21 +409,58 @@ class VehicleLink:
         self._pending_extra = []
 
     def _on_set_mode(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        """SET_MODE (message 11). PX4 turns it into DO_SET_MODE (base mode, main and sub
+        mode from custom_mode) and commander acknowledges that (176); ArduPlane 4.6+
+        changes the mode and sends no ACK."""
+        if self.pers.acks_set_mode_message:
+            cm = int(msg.custom_mode)
+            p = (float(msg.base_mode), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF),
+                 math.nan, math.nan, math.nan, math.nan)
+            result = self.ap.command(Command(command=CMD_DO_SET_MODE, params=p), now_s)
+            if result is not None:
+                self._ack(msg, CMD_DO_SET_MODE, result)
+            return
         result = self.ap.set_mode_custom(int(msg.custom_mode), now_s)
-        self._ack(msg, 176, result)  # ArduPilot acknowledges SET_MODE as DO_SET_MODE
+        if result is not MavResult.ACCEPTED:
+            self.once(f"set-mode:{int(result)}", f"SET_MODE {msg.custom_mode} -> "
+                      f"{result.name} (no ACK, as ArduPlane)", logging.INFO)
 
     # -- parameters ---------------------------------------------------------
 
-    def _param_value(self, name: str) -> mav.MAVLink_message:
+    def _param_type(self, name: str) -> int:
+        return int(self.ap.specs[name].mav_type)
+
+    def _encode(self, name: str) -> tuple[float, int]:
+        """(param_value, param_type) on the wire: PX4 INT32 bytewise (the int32's bytes in
+        the float field), ArduPilot C-cast (the value as a float, its native type)."""
+        value, ptype = self.ap.values[name], self._param_type(name)
+        if ptype == MAV_PARAM_TYPE_INT32 and self.pers.int32_params_bytewise:
+            as_int = max(-2**31, min(2**31 - 1, int(round(value))))
+            return struct.unpack("<f", struct.pack("<i", as_int))[0], ptype
+        return float(value), ptype
+
+    def _param_value(self, name: str, index: int | None = None) -> mav.MAVLink_message:
         names = self.ap.param_names
+        value, ptype = self._encode(name)
         return mav.MAVLink_param_value_message(
-            name.encode(), float(self.ap.values[name]), MAV_PARAM_TYPE_REAL32, len(names),
-            names.index(name))
+            name.encode(), value, ptype, len(names),
+            names.index(name) if index is None else index)
+
+    def _params_for_us(self, msg: mav.MAVLink_message) -> bool:
+        ts, tc = int(msg.target_system), int(msg.target_component)
+        if self.pers.params_need_exact_sysid and ts != self.sysid:
+            self.once("param-broadcast", f"{msg.get_type()} to system {ts} ignored "
+                      f"(needs {self.sysid})", logging.INFO)
+            return False
+        return tc in (0, 1)
 
     def _on_param_request_list(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        self._out.extend(self._param_value(n) for n in self.ap.param_names)
+        if self._params_for_us(msg):
+            self._out.extend(self._param_value(n) for n in self.ap.param_names)
 
     def _on_param_request_read(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if not self._params_for_us(msg):
+            return
         names = self.ap.param_names
         if msg.param_index >= 0:
             if msg.param_index < len(names):
@@ -422,57 +471,95 @@ class VehicleLink:
             self._out.append(self._param_value(name))
 
     def _on_param_set(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        """PARAM_SET. Unknown names and NaN / infinite values are dropped silently (no
+        PARAM_VALUE). PX4: a param_type other than the parameter's is dropped silently,
+        INT32 decoded bytewise; ArduPilot: the float value whatever param_type says, the
+        answer's param_index -1."""
+        if not self._params_for_us(msg):
+            return
         name = _param_name(msg.param_id)
         if name not in self.ap.values:
-            self.once("param-unknown", f"PARAM_SET of unknown parameter {name!r}")
+            self.once("param-unknown", f"PARAM_SET of unknown parameter {name!r} dropped")
             return
-        if not self.ap.set_param(name, float(msg.param_value)):
-            self.once("param-refused:" + name, f"PARAM_SET {name}={msg.param_value} refused")
-        self._out.append(self._param_value(name))  # the value in force, set or not
+        raw = float(msg.param_value)
+        ptype = self._param_type(name)
+        if self.pers.int32_params_bytewise:
+            if int(msg.param_type) != ptype:
+                self.once("param-type:" + name, f"PARAM_SET {name} type {msg.param_type} "
+                          f"!= {ptype}: dropped")
+                return
+            if ptype == MAV_PARAM_TYPE_INT32:
+                raw = float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        if not math.isfinite(raw):
+            self.once("param-nan:" + name, f"PARAM_SET {name}={raw} dropped")
+            return
+        if not self.ap.set_param(name, raw):
+            self.once("param-refused:" + name, f"PARAM_SET {name}={raw} refused")
+        self._out.append(self._param_value(name, self.pers.param_set_reply_index))
 
     # -- guidance -----------------------------------------------------------
 
     def _on_setpoint_local(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        frame, mask = msg.coordinate_frame, msg.type_mask
-        if frame not in (Frame.LOCAL_NED, Frame.LOCAL_OFFSET_NED, Frame.BODY_NED,
-                         Frame.BODY_OFFSET_NED, Frame.BODY_FRD):
-            self.once(f"sp-frame:{frame}", f"setpoint frame {frame} not supported")
+        """SET_POSITION_TARGET_LOCAL_NED in a frame the autopilot takes (PX4: LOCAL_NED,
+        BODY_NED with velocity / acceleration rotated by the yaw and no position;
+        ArduPlane: LOCAL_OFFSET_NED, an offset from the vehicle); others are dropped."""
+        if int(msg.target_component) not in (0, 1):
+            return
+        frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
+        if frame not in self.pers.setpoint_local_frames:
+            self.once(f"sp-frame:{frame}", f"SET_POSITION_TARGET_LOCAL_NED frame {frame} "
+                      f"dropped (as {self.pers.key} does)")
             return
         s = self._view.x[self.index] if self._view is not None else None
-        rot = frame in (Frame.BODY_OFFSET_NED, Frame.BODY_FRD)
-        psi = (math.pi / 2 - s[5]) if (rot and s is not None) else 0.0
+        body = frame in (Frame.BODY_NED, Frame.BODY_OFFSET_NED, Frame.BODY_FRD)
+        psi = (math.pi / 2 - s[5]) if (body and s is not None) else 0.0
 
         def vec(a: float, b: float, c: float) -> tuple[float, float, float]:
-            if rot:  # body forward/right -> north/east by the heading
+            if body:  # rotated by the yaw only: forward/right -> north/east
                 a, b = a * math.cos(psi) - b * math.sin(psi), a * math.sin(psi) + b * math.cos(psi)
             return _ned_to_enu(a, b, c)
 
         pos = None
-        if not mask & 0b111:
+        if not mask & 0b111 and frame in (Frame.LOCAL_NED, Frame.LOCAL_OFFSET_NED):
             pos = vec(msg.x, msg.y, msg.z)
-            if frame in (Frame.LOCAL_OFFSET_NED, Frame.BODY_OFFSET_NED, Frame.BODY_FRD) \
-                    and s is not None:
+            if frame == Frame.LOCAL_OFFSET_NED and s is not None:
                 pos = (pos[0] + s[0], pos[1] + s[1], pos[2] + s[2])
         vel = None if mask & 0b111000 == 0b111000 else vec(msg.vx, msg.vy, msg.vz)
         acc = None if mask & 0b111000000 == 0b111000000 else vec(msg.afx, msg.afy, msg.afz)
+        z_up = -float(msg.z) if math.isfinite(msg.z) else None
         if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
-                                         acceleration_enu_m_s2=acc), now_s):
+                                         acceleration_enu_m_s2=acc, frame=frame,
+                                         type_mask=mask, z_up_m=z_up), now_s):
             self.once("sp-bad", f"setpoint ignored (non-finite or empty): {msg}")
 
     def _on_setpoint_global(self, msg: mav.MAVLink_message, now_s: float) -> None:
-        mask = msg.type_mask
+        """SET_POSITION_TARGET_GLOBAL_INT in a frame the autopilot takes (PX4: 5, 6, 11;
+        ArduPlane: the global frames); velocity and acceleration are NED."""
+        if int(msg.target_component) not in (0, 1):
+            return
+        frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
+        if frame not in self.pers.setpoint_global_frames:
+            self.once(f"spg-frame:{frame}", f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} "
+                      f"dropped (as {self.pers.key} does)")
+            return
         pos = None
         if not mask & 0b111:
-            pos = self._target_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt,
-                                   msg.coordinate_frame)
+            pos = self._target_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt, frame)
             if pos is None:
-                self.once("spg-frame", f"global setpoint frame {msg.coordinate_frame} refused")
+                self.once("spg-pos", "global setpoint with an invalid position dropped")
                 return
         vel = None if mask & 0b111000 == 0b111000 else _ned_to_enu(msg.vx, msg.vy, msg.vz)
         acc = None if mask & 0b111000000 == 0b111000000 else \
             _ned_to_enu(msg.afx, msg.afy, msg.afz)
+        z_up = None
+        if math.isfinite(msg.alt):  # above home: relative/terrain as is, AMSL minus home
+            z_up = float(msg.alt) if frame in (
+                Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
+                Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT) \
+                else float(msg.alt) - self.home.alt_m
         if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
-                                         acceleration_enu_m_s2=acc), now_s):
+                                         acceleration_enu_m_s2=acc, frame=frame,
+                                         type_mask=mask, z_up_m=z_up), now_s):
             self.once("spg-bad", "global setpoint ignored (non-finite or empty)")
 
     # -- streams ------------------------------------------------------------
@@ -489,10 +576,16 @@ class VehicleLink:
         self._update_earliest()
 
     def _on_request_data_stream(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        """ArduPilot: a stream group (0: all) at req_message_rate Hz, or stopped; PX4
+        has no handler (ignored)."""
+        if not self.pers.handles_request_data_stream:
+            self.once("rds-ignored", "REQUEST_DATA_STREAM ignored (no handler, as "
+                      f"{self.pers.key})", logging.INFO)
+            return
         stream, rate, start = msg.req_stream_id, msg.req_message_rate, msg.start_stop
-        groups = ARDUPILOT_STREAM_GROUPS.values() if stream == 0 else \
-            [ARDUPILOT_STREAM_GROUPS.get(stream, ())]
-        for group in groups:
+        groups = self.pers.stream_groups
+        chosen = groups.values() if stream == 0 else [groups.get(stream, ())]
+        for group in chosen:
             for msg_id in group:
                 self._set_interval(msg_id, 1.0 / rate if (start and rate > 0) else 0.0, now_s)
 
@@ -520,6 +613,12 @@ class VehicleLink:
             MSG_AUTOPILOT_VERSION: self._autopilot_version,
             MSG_HOME_POSITION: self._home_position,
             MSG_EXTENDED_SYS_STATE: self._extended_sys_state,
+            MSG_ATTITUDE_QUATERNION: self._attitude_quaternion,
+            MSG_ALTITUDE: self._altitude,
+            MSG_BATTERY_STATUS: self._battery_status,
+            MSG_ODOMETRY: self._odometry,
+            MSG_RAW_IMU: self._raw_imu,
+            MSG_EKF_STATUS_REPORT: self._ekf_status_report,
         }
 
     def stagger(self, rng: np.random.Generator) -> None:
@@ -573,17 +672,16 @@ class VehicleLink:
         return self._view, self.index
 
     def _heartbeat(self) -> mav.MAVLink_message:
-        ap = self.ap
+        """base_mode and system_status as the autopilot fills them (personality)."""
+        ap, p = self.ap, self.pers
+        failsafe = bool(getattr(ap, "failsafe_active", False))
         return mav.MAVLink_heartbeat_message(
-            ap.personality.vehicle_type, ap.personality.autopilot, ap.base_mode, ap.custom_mode,
-            MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY, 3)
+            p.vehicle_type, p.autopilot, p.heartbeat_base_mode(ap.mode, ap.armed),
+            ap.custom_mode, p.heartbeat_system_status(ap.armed, ap.airborne, failsafe), 3)
 
     def _armable(self) -> bool:
         view, _ = self._v()
-        armable = getattr(self.ap, "armable", None)
-        if callable(armable):
-            return bool(armable(view.time_s))
-        return view.time_s >= self.ap.values["SIM_ARM_DELAY"]
+        return bool(self.ap.armable(view.time_s))
 
     def _sys_status(self) -> mav.MAVLink_message:
         # PREARM_CHECK present and enabled always, healthy once armable (MAVSDK's
@@ -652,6 +750,66 @@ class VehicleLink:
     def _extended_sys_state(self) -> mav.MAVLink_message:
         return mav.MAVLink_extended_sys_state_message(0, int(self.ap.landed_state))
 
+    def _attitude_quaternion(self) -> mav.MAVLink_message:
+        """ATTITUDE's Euler angles (roll phi, pitch theta, yaw psi; ZYX) as a quaternion:
+        q = (c_phi c_th c_psi + s_phi s_th s_psi, s_phi c_th c_psi - c_phi s_th s_psi,
+        c_phi s_th c_psi + s_phi c_th s_psi, c_phi c_th s_psi - s_phi s_th c_psi),
+        half angles."""
+        view, _ = self._v()
+        roll, pitch, yaw, pitch_rate, yaw_rate = self._attitude_angles()
+        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+        return mav.MAVLink_attitude_quaternion_message(
+            int(view.time_s * 1000) & 0xFFFFFFFF, cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, 0.0, pitch_rate, yaw_rate, [0.0] * 4)
+
+    def _altitude(self) -> mav.MAVLink_message:
+        """ALTITUDE: AMSL = home alt + u; local = u (NED z = -u); relative = u; no
+        terrain or bottom clearance known (NaN / -1 as the spec allows)."""
+        view, i = self._v()
+        u = view.x[i][2]
+        amsl = self.home.alt_m + u
+        return mav.MAVLink_altitude_message(int(view.time_s * 1e6), amsl, amsl, u, u,
+                                            math.nan, -1.0)
+
+    def _battery_status(self) -> mav.MAVLink_message:
+        """A full 3S battery (12.6 V), as SYS_STATUS reports it."""
+        cells = [4200, 4200, 4200] + [65535] * 7
+        return mav.MAVLink_battery_status_message(0, 1, 1, 32767, cells, 500, -1, -1, 100)
+
+    def _odometry(self) -> mav.MAVLink_message:
+        """ODOMETRY in LOCAL_NED (frame 1), body-frame velocity (child frame BODY_FRD 12):
+        v_body = R(q)^T v_ned with the attitude of ATTITUDE_QUATERNION."""
+        view, i = self._v()
+        x, v = view.x[i], view.vel_enu[i]
+        q_msg = self._attitude_quaternion()
+        q = [q_msg.q1, q_msg.q2, q_msg.q3, q_msg.q4]
+        w, a, b, c = q
+        vn, ve, vd = v[1], v[0], -v[2]
+        # rotate NED -> body with the conjugate quaternion (R^T)
+        r = ((1 - 2 * (b * b + c * c), 2 * (a * b + w * c), 2 * (a * c - w * b)),
+             (2 * (a * b - w * c), 1 - 2 * (a * a + c * c), 2 * (b * c + w * a)),
+             (2 * (a * c + w * b), 2 * (b * c - w * a), 1 - 2 * (a * a + b * b)))
+        vb = [r[k][0] * vn + r[k][1] * ve + r[k][2] * vd for k in range(3)]
+        return mav.MAVLink_odometry_message(
+            int(view.time_s * 1e6), 1, 12, x[1], x[0], -x[2], q, vb[0], vb[1], vb[2],
+            q_msg.rollspeed, q_msg.pitchspeed, q_msg.yawspeed, [math.nan] + [0.0] * 20,
+            [math.nan] + [0.0] * 20, 0, 0, 100)
+
+    def _raw_imu(self) -> mav.MAVLink_message:
+        """RAW_IMU: 1 g on the z axis (level flight), raw units mg."""
+        view, _ = self._v()
+        return mav.MAVLink_raw_imu_message(int(view.time_s * 1e6), 0, 0, -1000, 0, 0, 0,
+                                           0, 0, 0)
+
+    def _ekf_status_report(self) -> mav.MAVLink_message:
+        """EKF_STATUS_REPORT: attitude, velocity and position solutions good once the
+        vehicle is armable (flags 0x33F), none before."""
+        flags = 0x33F if self._armable() else 0
+        return mav.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
+
     def _home_position(self) -> mav.MAVLink_message:
         h = self.home
         view = self._view
@@ -661,10 +819,7 @@ class VehicleLink:
             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t)
 
     def _autopilot_version(self) -> mav.MAVLink_message:
-        caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+        caps = self.pers.capabilities  # as each autopilot sets them
         uid = 0x5357_4100_0000_0000 | self.sysid
         return mav.MAVLink_autopilot_version_message(
             caps, self.ap.personality.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,

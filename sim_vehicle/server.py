@@ -43,8 +43,9 @@ class ServerConfig:
     """Endpoint of vehicle 0; vehicle i uses port + i and system id i + 1."""
     personality: str = "px4"
     """``px4`` or ``ardupilot-plane``."""
-    firmware: str = "4.7"
-    """ArduPlane firmware whose behaviour to reproduce: ``4.6`` or ``4.7``."""
+    firmware: str | None = None
+    """Firmware whose behaviour to reproduce (PX4 ``1.14``-``1.16``, ArduPlane ``4.6`` /
+    ``4.7``; ``None``: the personality's default) where the init names none."""
     link: str = "onboard"
     """PX4 stream rates: ``onboard`` (SITL port 14540 + i) or ``gcs`` (a normal link)."""
     home: Home = DEFAULT_HOME
@@ -62,8 +63,7 @@ class ServerConfig:
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and not math.isnan(self.speedup)):
             raise SimError(f"speedup must be > 0, got {self.speedup}")
-        if self.firmware not in ("4.6", "4.7"):
-            raise SimError(f"firmware must be 4.6 or 4.7, got {self.firmware!r}")
+        personality(self.personality, self.firmware)  # SimError for an unknown one
         if self.link not in ("onboard", "gcs"):
             raise SimError(f"link must be onboard or gcs, got {self.link!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
@@ -87,7 +87,8 @@ class Server:
         self.autopilots = [
             Autopilot(
                 VehicleConfig(sysid=i + 1, airframe=v.airframe, cruise_m_s=v.cruise_m_s,
-                              home_alt_m=config.home.alt_m, param_overrides=v.params),
+                              home_alt_m=config.home.alt_m, param_overrides=v.params,
+                              firmware=v.firmware or config.firmware),
                 personality(config.personality),
                 TrackState(e_m=v.position_enu_m[0], n_m=v.position_enu_m[1],
                            u_m=v.position_enu_m[2], v_m_s=v.speed_m_s, gamma_rad=v.gamma_rad,
@@ -111,7 +112,7 @@ class Server:
         rng = np.random.default_rng(config.seed)
         self.links = [
             VehicleLink(index=i, sysid=i + 1, autopilot=ap, endpoint=ep, home=config.home,
-                        max_rate_hz=config.rate_hz)
+                        max_rate_hz=config.rate_hz, link_kind=config.link)
             for i, (ap, ep) in enumerate(zip(self.autopilots, self.endpoints, strict=True))
         ]
         for link in self.links:

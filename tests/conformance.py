@@ -373,9 +373,16 @@ class Target:
         self._unseen.clear()
 
     def wait_for(self, kind: str, pred: Callable[[Any], bool] = lambda m: True,
-                 timeout_s: float = 10.0, *, any_system: bool = False) -> Any:
+                 timeout_s: float = 10.0, *, any_system: bool = False,
+                 fresh: bool = False) -> Any:
         """The next message of type ``kind`` from the vehicle (system id, unless
-        ``any_system``) that satisfies ``pred``; AssertionError after ``timeout_s``."""
+        ``any_system``) that satisfies ``pred``; AssertionError after ``timeout_s``.
+
+        Messages are queued from the last read on, so after a :meth:`sleep` the next one
+        may be old: ``fresh=True`` first drops what is queued (a current reading)."""
+        if fresh:
+            self.poll(0.0)
+            self._unseen.clear()
         end = time.monotonic() + timeout_s
         while True:
             while self._unseen:
@@ -396,6 +403,20 @@ class Target:
         """Wall-clock timeout for something that takes ``sim_s`` simulated seconds."""
         return sim_s / self.speedup + margin_s
 
+    def rate_hz(self, kind: str, sim_s: float) -> float:
+        """Rate of ``kind`` over the next ``sim_s`` simulated seconds, measured on the
+        vehicle's clock (time_boot_ms, or time_usec), so wall-clock jitter does not count."""
+        self.poll(0.0)
+        start = len(self.received)
+        self.sleep(sim_s)
+        stamps = sorted({int(m.time_boot_ms if hasattr(m, "time_boot_ms")
+                             else m.time_usec // 1000)
+                         for m in self.received[start:]
+                         if m.get_type() == kind and m.get_srcSystem() == self.sysid})
+        if len(stamps) < 3:
+            return 0.0 if not stamps else 1.0 / max(sim_s, 1e-9)
+        return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+
     # -- commands -----------------------------------------------------------
 
     def _target(self, target: int | None) -> int:
@@ -408,13 +429,25 @@ class Target:
         self.send(mav.MAVLink_command_long_message(self._target(target), component, command,
                                                    0, *p))
 
+    def _wait_ack(self, command: int, start: int, timeout_s: float) -> int:
+        """The first ACK for ``command``; what arrived before it (since ``start``, e.g. the
+        message a request asked for) stays queued for :meth:`wait_for`."""
+        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        before = [m for m in self.received[start:] if m is not ack]
+        after = self._unseen
+        queued = {id(m) for m in after}
+        self._unseen = [m for m in before if id(m) not in queued] + after
+        return int(ack.result)
+
     def command_long(self, command: int, *params: float, target: int | None = None,
                      component: int = 1, timeout_s: float = 5.0) -> int:
-        """Send COMMAND_LONG, return the first COMMAND_ACK result for it."""
+        """Send COMMAND_LONG, return the first COMMAND_ACK result for it (messages that
+        came before the ACK stay queued for :meth:`wait_for`)."""
+        self.poll(0.0)
         self._unseen = [m for m in self._unseen if not _is_ack(m, command)]
+        start = len(self.received)
         self.send_command_long(command, *params, target=target, component=component)
-        return int(self.wait_for("COMMAND_ACK", lambda m: m.command == command,
-                                 timeout_s).result)
+        return self._wait_ack(command, start, timeout_s)
 
     def send_command_int(self, command: int, frame: int, p1: float = 0.0, p2: float = 0.0,
                          p3: float = 0.0, p4: float = 0.0, x: int = 0, y: int = 0,
@@ -428,11 +461,12 @@ class Target:
                     *, target: int | None = None, component: int = 1,
                     timeout_s: float = 5.0) -> int:
         """Send COMMAND_INT, return the first COMMAND_ACK result for it."""
+        self.poll(0.0)
         self._unseen = [m for m in self._unseen if not _is_ack(m, command)]
+        start = len(self.received)
         self.send_command_int(command, frame, p1, p2, p3, p4, x, y, z, target=target,
                               component=component)
-        return int(self.wait_for("COMMAND_ACK", lambda m: m.command == command,
-                                 timeout_s).result)
+        return self._wait_ack(command, start, timeout_s)
 
     def command_acks(self, command: int, *params: float, window_s: float = 1.5,
                      target: int | None = None, component: int = 1) -> list[int]:
@@ -475,10 +509,10 @@ class Target:
     # -- reaching states, as a real autopilot gets there -----------------------
 
     def heartbeat_msg(self, pred: Callable[[Any], bool] = lambda m: True,
-                      timeout_s: float = 5.0) -> Any:
+                      timeout_s: float = 5.0, *, fresh: bool = False) -> Any:
         """The next vehicle HEARTBEAT (component 1) satisfying ``pred``."""
         return self.wait_for("HEARTBEAT", lambda m: m.get_srcComponent() == 1 and pred(m),
-                             timeout_s)
+                             timeout_s, fresh=fresh)
 
     def custom_mode(self, name: str) -> int:
         """HEARTBEAT.custom_mode of the mode called ``name`` (PX4 or ArduPlane names)."""
@@ -541,7 +575,7 @@ class Target:
 
     def relative_alt_m(self, timeout_s: float = 5.0) -> float:
         """Altitude above home from the next GLOBAL_POSITION_INT, m."""
-        return float(self.wait_for("GLOBAL_POSITION_INT", timeout_s=timeout_s)
+        return float(self.wait_for("GLOBAL_POSITION_INT", timeout_s=timeout_s, fresh=True)
                      .relative_alt) / 1000.0
 
     def airborne(self, mode: str | None = None, timeout_s: float = 180.0) -> None:

@@ -191,21 +191,32 @@ class Client:
             self.poll(0.05)
         raise AssertionError(f"no {kind} within {timeout_s} s")
 
+    def _ack_result(self, command: int, start: int, timeout_s: float) -> int:
+        """The first ACK for ``command``; messages that came before it since ``start``
+        (what a request asked for: real autopilots send it before the ACK) stay queued."""
+        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        queued = {id(m) for m in self._unseen}
+        self._unseen = [m for m in self.received[start:] if m is not ack
+                        and id(m) not in queued] + self._unseen
+        return int(ack.result)
+
     def command_long(self, command: int, *params: float, target: int = 1,
                      timeout_s: float = 5.0) -> int:
         """Send COMMAND_LONG (missing params NaN) and return the ACK's result."""
         p = list(params) + [NAN] * (7 - len(params))
+        self.poll(0.0)
+        start = len(self.received)
         self.send(mav.MAVLink_command_long_message(target, 1, command, 0, *p))
-        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
-        return int(ack.result)
+        return self._ack_result(command, start, timeout_s)
 
     def command_int(self, command: int, frame: int, p1: float = 0.0, p2: float = 0.0,
                     p3: float = 0.0, p4: float = 0.0, x: int = 0, y: int = 0, z: float = 0.0,
                     target: int = 1, timeout_s: float = 5.0) -> int:
+        self.poll(0.0)
+        start = len(self.received)
         self.send(mav.MAVLink_command_int_message(target, 1, frame, command, 0, 0, p1, p2, p3,
                                                   p4, x, y, z))
-        ack = self.wait_for("COMMAND_ACK", lambda m: m.command == command, timeout_s)
-        return int(ack.result)
+        return self._ack_result(command, start, timeout_s)
 
     def heartbeat(self) -> None:
         self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,

@@ -275,7 +275,8 @@ def test_mavproxy_connects_and_reports_and_changes_the_mode(tmp_path) -> None:  
             deadline = time.monotonic() + 40
             for line in proc.stdout:
                 lines.append(line)
-                if "Received 16 parameters" in line or time.monotonic() > deadline:
+                if ("Received" in line and "parameters" in line) or \
+                        time.monotonic() > deadline:
                     break
             out = "".join(lines)
             assert "online system 1" in out and "Mode LOITER" in out, out
@@ -490,6 +491,10 @@ def test_geodesy_of_global_position_matches_pymap3d() -> None:
     with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--home",
                                        "10.0,20.0,100.0",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        for msg_id in (32, 33):  # both at every step, so their time stamps pair up
+            assert gcs.command_long(511, msg_id, 10_000, 0, 0, 0, 0, 0) == \
+                mav.MAV_RESULT_ACCEPTED
+        gcs.clear()
         lp = gcs.wait_for("LOCAL_POSITION_NED")
         gp = gcs.wait_for("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms == lp.time_boot_ms)
         lat, lon, alt = pymap3d.enu2geodetic(lp.y, lp.x, -lp.z, 10.0, 20.0, 100.0)
@@ -540,9 +545,10 @@ def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> 
         assert _interval_us(gcs, 33) == 1_000_000
         assert _interval_us(gcs, 0) == 1_000_000
         assert _interval_us(gcs, 9999) == 0  # a message it cannot send: not available
-        # ATTITUDE at 5 Hz, GLOBAL_POSITION_INT at 2 Hz
-        assert gcs.command_long(511, 30, 200_000) == mav.MAV_RESULT_ACCEPTED
-        assert gcs.command_long(511, 33, 500_000) == mav.MAV_RESULT_ACCEPTED
+        # ATTITUDE at 5 Hz, GLOBAL_POSITION_INT at 2 Hz (param3 0: ArduPilot 4.6+ DENIES
+        # any other response target, NaN included)
+        assert gcs.command_long(511, 30, 200_000, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_long(511, 33, 500_000, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
         assert _interval_us(gcs, 30) == 200_000
         assert _interval_us(gcs, 33) == 500_000
         t0 = _sim_ms(gcs)
@@ -552,7 +558,7 @@ def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> 
         assert att == pytest.approx(5.0, rel=0.2)
         assert gpi == pytest.approx(2.0, rel=0.2)
         # -1 stops ATTITUDE (GLOBAL_POSITION_INT goes on)
-        assert gcs.command_long(511, 30, -1) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_long(511, 30, -1, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
         t_stop = _sim_ms(gcs)
         gcs.clear()
         _wait_sim(gcs, t_stop + 5_000)
@@ -562,7 +568,7 @@ def test_arduplane_set_message_interval_rates_stop_and_default_on_the_wire() -> 
                         t_stop + 5_000) == pytest.approx(2.0, rel=0.2)
         assert _interval_us(gcs, 30) == -1
         # 0 restores the default: the SRx rate of its group, 1 Hz (not "off")
-        assert gcs.command_long(511, 33, 0) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_long(511, 33, 0, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
         t_def = _sim_ms(gcs)
         gcs.clear()
         _wait_sim(gcs, t_def + 10_600)
@@ -575,7 +581,8 @@ def test_px4_set_message_interval_zero_restores_the_default_rate() -> None:
     with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup", "5",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
-        assert _interval_us(gcs, 30) == 50_000  # PX4 streams ATTITUDE at 20 Hz by default
+        # PX4 streams ATTITUDE at 100 Hz by default on the onboard link (14540 + i)
+        assert _interval_us(gcs, 30) == 10_000
         assert gcs.command_long(511, 30, 200_000) == mav.MAV_RESULT_ACCEPTED
         assert _interval_us(gcs, 30) == 200_000
         t0 = _sim_ms(gcs)
@@ -583,12 +590,12 @@ def test_px4_set_message_interval_zero_restores_the_default_rate() -> None:
         assert _rate_hz(gcs.received, "ATTITUDE", t0 + 300, t0 + 10_300) == \
             pytest.approx(5.0, rel=0.2)
         assert gcs.command_long(511, 30, 0) == mav.MAV_RESULT_ACCEPTED
-        assert _interval_us(gcs, 30) == 50_000
+        assert _interval_us(gcs, 30) == 10_000
         t1 = _sim_ms(gcs)
         gcs.clear()
         _wait_sim(gcs, t1 + 5_500)
         assert _rate_hz(gcs.received, "ATTITUDE", t1 + 300, t1 + 5_300) == \
-            pytest.approx(20.0, rel=0.2)
+            pytest.approx(100.0, rel=0.2)
 
 
 def _stream_global_velocity(c: Client, v_ned: tuple[float, float, float], sim_s: float,
@@ -649,10 +656,12 @@ def test_set_mode_message_and_global_int_velocity_setpoints(pers: str) -> None:
 def test_attitude_and_vfr_hud_agree_with_velocity_and_gps_on_the_wire() -> None:
     """While turning and climbing (PX4 OFFBOARD velocity): ATTITUDE yaw = atan2(vy, vx) and
     pitch = gamma = atan2(-vz, |v_h|) of LOCAL_POSITION_NED at the same instant; VFR_HUD
-    groundspeed = GPS_RAW_INT vel = |v_h|, heading = cog, climb = -vz, airspeed = |v|."""
+    groundspeed = GPS_RAW_INT vel = |v_h|, heading = cog, climb = -vz, airspeed = |v|.
+    PX4 1.14 (``--firmware 1.14``) flies velocity-only setpoints as course and climb; 1.15+
+    fixed-wing does not fly them at all."""
     speedup = 2.0
     with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup",
-                                       str(speedup),
+                                       str(speedup), "--firmware", "1.14",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
         v_ned = (70.0, -70.0, -8.0)
