@@ -583,6 +583,10 @@ class Personality:
         """Airspeed of the autonomous modes (loiter, return, takeoff)."""
         return ap.cruise_m_s
 
+    def climb_max_m_s(self, ap: Autopilot) -> float:
+        """Largest climb / sink rate of the altitude-holding behaviours (gamma_max aside)."""
+        return math.inf
+
 
 def _px4_custom(main: int, sub: int = 0) -> int:
     """PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
@@ -1102,6 +1106,20 @@ class ArduPlane(Personality):
     def _speed_limit_type(self) -> ParamType:
         return ParamType.INT16  # AP_Int16 airspeed_min / airspeed_max
 
+    def _flight_params(
+        self, airframe: AirframeParams, cruise_m_s: float
+    ) -> tuple[ParamSpec, ...]:
+        return super()._flight_params(airframe, cruise_m_s) + (
+            ParamSpec(name="TECS_CLMB_MAX",
+                      default=round(cruise_m_s * math.sin(airframe.gamma_max_rad), 2),
+                      doc="largest climb (and sink) rate of TECS, m/s; default the climb at "
+                          "cruise speed and gamma_max (the SITL plane: ~4.8, observed)"),
+        )
+
+    def climb_max_m_s(self, ap: Autopilot) -> float:
+        # TECS limits the climb rate whatever the speed: 4.7 SITL climbed ~4.8 m/s
+        return _clamp(ap.values["TECS_CLMB_MAX"], 0.1, 1.0e4)
+
     def _loiter_radius_type(self) -> ParamType:
         return ParamType.INT16  # AP_Int16 loiter_radius / takeoff altitude
 
@@ -1397,7 +1415,7 @@ class ArduPlane(Personality):
                 g.alt_now += max(-step, min(step, g.alt_target - g.alt_now))
             else:  # 0: maximum rate (limited by gamma_max only)
                 g.alt_now = g.alt_target
-            gamma = gamma_for_altitude(s.u_m, g.alt_now, s.v_m_s, af.gamma_max_rad)
+            gamma = ap.gamma_to(s, g.alt_now)
         if g.chi_target is not None:
             bank_limit = min(math.atan(g.chi_accel_m_s2 / STANDARD_GRAVITY_M_S2),
                              math.radians(ARDUPLANE_ROLL_LIMIT_DEG))
@@ -1741,8 +1759,13 @@ class Autopilot:
                      TIGHT_CIRCLE_FACTOR * speed / self.airframe.chi_rate_max_rad_s)
         chi = loiter_course(s.e_m, s.n_m, self.centre, radius, clockwise=not self.loiter_ccw,
                             lead_rad=speed / radius / self.airframe.c3_per_s)
-        return speed, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s,
-                                         self.airframe.gamma_max_rad), chi
+        return speed, self.gamma_to(s, self.hold_alt), chi
+
+    def gamma_to(self, s: TrackState, u_target_m: float) -> float:
+        """Flight-path command towards an altitude, within gamma_max and the personality's
+        climb-rate limit."""
+        return gamma_for_altitude(s.u_m, u_target_m, s.v_m_s, self.airframe.gamma_max_rad,
+                                  self.personality.climb_max_m_s(self))
 
     def frozen_attitude(self, s: TrackState) -> tuple[float, float, float]:
         """No position-controller output (PX4 FW offboard without a position): the last
@@ -1830,14 +1853,12 @@ class Autopilot:
             cmd = (af.v_min_m_s, -GLIDE_GAMMA_FRACTION * af.gamma_max_rad,
                    s.chi_rad if self.unpowered else self.hold_chi)
         elif b is Behaviour.TAKEOFF and not self.takeoff_done:
-            cmd = (speed, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s, af.gamma_max_rad),
-                   self.hold_chi)
+            cmd = (speed, self.gamma_to(s, self.hold_alt), self.hold_chi)
             if s.u_m >= self.hold_alt - 1.0:  # climb done
                 self.takeoff_done = True
                 p.after_takeoff(self, s)
         elif b is Behaviour.CRUISE:
-            cmd = (self.cruise_m_s, gamma_for_altitude(s.u_m, self.hold_alt, s.v_m_s,
-                                                       af.gamma_max_rad), self.hold_chi)
+            cmd = (self.cruise_m_s, self.gamma_to(s, self.hold_alt), self.hold_chi)
         elif b is Behaviour.RTL and self.target is not None:
             cmd = self._goto(s, self.target, speed)
         elif b in (Behaviour.OFFBOARD, Behaviour.GUIDED):
@@ -1866,5 +1887,4 @@ class Autopilot:
             self.hold_alt = target[2]
             self.target = None
             return self.loiter(s, speed)
-        return speed, gamma_for_altitude(s.u_m, target[2], s.v_m_s,
-                                         self.airframe.gamma_max_rad), math.atan2(dn, de)
+        return speed, self.gamma_to(s, target[2]), math.atan2(dn, de)

@@ -31,11 +31,15 @@ MASK_POS_VEL = 0b110111000000
 SIH = {"preset": "px4-sih-plane"}
 ALT_M = 80.0  # flight altitude above home of the tests
 FAST = 10.0  # sim speed-up of the longer flights (the vehicle clock is what counts)
+OFFBOARD_SPEEDUP = 5.0
+"""Sim speed-up of the PX4 offboard flights: COM_OF_LOSS_T (1 s) is then 0.2 s of wall
+time, ten times the 0.02 s the stream loop sends at."""
+STREAM_WALL_S = 0.02
 
 
 def _target(factory: Callable[..., Target], kind: str, **vehicle: Any) -> Target:
     if kind == "sim":
-        return factory("px4", "sim", speedup=FAST, sim_args=("--link", "gcs"),
+        return factory("px4", "sim", speedup=OFFBOARD_SPEEDUP, sim_args=("--link", "gcs"),
                        vehicle={**SIH, **vehicle})
     return factory("px4", kind)
 
@@ -89,6 +93,25 @@ def _fly(t: Target, sim_s: float, each: Callable[[], None] | None = None,
 
 def _mode(t: Target) -> str | None:
     return t.mode_name(t.heartbeat_msg(fresh=True).custom_mode)
+
+
+def _last_mode(t: Target) -> str | None:
+    """The mode of the last vehicle HEARTBEAT received (no wait: a setpoint stream that
+    pauses to wait would trip COM_OF_LOSS_T)."""
+    for m in reversed(t.received):
+        if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == t.sysid and \
+                m.get_srcComponent() == 1:
+            return t.mode_name(m.custom_mode)
+    return None
+
+
+def _enter_offboard(t: Target, send: Callable[[], None]) -> None:
+    """Stream ``send`` and switch to OFFBOARD (DO_SET_MODE as MAVSDK's ``start()``),
+    streaming on until HEARTBEAT shows OFFBOARD."""
+    send()
+    t.send_command_long(176, *t.do_set_mode_params("OFFBOARD"))
+    _fly(t, 2.0, send, STREAM_WALL_S)
+    assert _last_mode(t) == "OFFBOARD"
 
 
 def _int32_bytewise(value: int) -> float:
@@ -149,10 +172,9 @@ def test_velocity_only_setpoints_are_not_flown(target_factory: Callable[..., Tar
 
     def north() -> None:
         _local_velocity_sp(t, 0.0, 12.0, 0.0)
-    north()
-    t.set_mode("OFFBOARD")
-    gps = _fly(t, 20.0, north)
-    assert _mode(t) == "OFFBOARD"
+    _enter_offboard(t, north)
+    gps = _fly(t, 20.0, north, STREAM_WALL_S)
+    assert _last_mode(t) == "OFFBOARD"
     late = [m for m in gps if m.time_boot_ms - gps[0].time_boot_ms >= 10_000]
     on_course = [abs((_course_deg(m) - 90.0 + 180.0) % 360.0 - 180.0) < 20.0 for m in late]
     # a plane following the setpoint would hold north nearly all the time
@@ -166,17 +188,17 @@ def test_position_setpoint_is_flown_at_trim_then_circled_tightly(
     # (12-14 m/s for the SIH plane; 11.1 measured) and then circled 8-23 m from it
     t = _target(target_factory, kind)
     t.airborne()
-    goal = (400.0, 0.0, ALT_M)
+    goal = (250.0, 0.0, ALT_M)
 
     def send() -> None:
         _global_sp(t, *goal)
-    send()
-    t.set_mode("OFFBOARD")
-    gps = _fly(t, 90.0, send)
+    _enter_offboard(t, send)
+    gps = _fly(t, 60.0, send, STREAM_WALL_S)
+    assert _last_mode(t) == "OFFBOARD"
     t0 = gps[0].time_boot_ms
-    cruise = [m for m in gps if 5_000 <= m.time_boot_ms - t0 <= 15_000]
+    cruise = [m for m in gps if 3_000 <= m.time_boot_ms - t0 <= 10_000]
     assert all(10.0 <= _speed(m) <= 15.0 for m in cruise)
-    late = [m for m in gps if m.time_boot_ms - t0 >= 60_000]
+    late = [m for m in gps if m.time_boot_ms - t0 >= 40_000]
     dists = [math.hypot(_enu(m)[0] - goal[0], _enu(m)[1] - goal[1]) for m in late]
     assert 8.0 <= min(dists) and max(dists) <= 23.0
 
@@ -189,16 +211,17 @@ def test_position_and_velocity_is_a_path_through_the_point_at_trim(
     # effect in OFFBOARD (18 asked -> 11.7 m/s flown)
     t = _target(target_factory, kind)
     t.airborne()
-    point = (0.0, 250.0, ALT_M)  # an eastbound line 250 m north of home
+    point = (0.0, 150.0, ALT_M)  # an eastbound line 150 m north of home
 
     def send() -> None:
         _global_sp(t, *point, mask=MASK_POS_VEL, v_en=(25.0, 0.0))
+    _enter_offboard(t, send)
     send()
-    t.set_mode("OFFBOARD")
     assert t.command_long(178, 0, 18.0, -1) == ACCEPTED  # always ACCEPTED (navigator)
-    gps = _fly(t, 90.0, send)
-    late = [m for m in gps if m.time_boot_ms - gps[0].time_boot_ms >= 70_000]
-    assert all(abs(_enu(m)[1] - 250.0) < 10.0 for m in late)
+    gps = _fly(t, 60.0, send, STREAM_WALL_S)
+    assert _last_mode(t) == "OFFBOARD"
+    late = [m for m in gps if m.time_boot_ms - gps[0].time_boot_ms >= 45_000]
+    assert all(abs(_enu(m)[1] - 150.0) < 10.0 for m in late)
     assert all(abs(_course_deg(m)) < 10.0 for m in late)
     assert all(10.0 <= _speed(m) <= 15.0 for m in late)  # neither 25 nor 18 m/s
 
@@ -219,15 +242,13 @@ def test_offboard_loss_flies_position_mode_and_clears_when_setpoints_return(
 
     def send() -> None:
         _global_sp(t, *goal)
-    send()
-    t.set_mode("OFFBOARD")
-    _fly(t, 3.0, send)
+    _enter_offboard(t, send)
     t.heartbeat_msg(lambda m: m.custom_mode == t.custom_mode("POSCTL"), t.wall(3.0))
     gps = _fly(t, 10.0)
     courses = [_course_deg(m) for m in gps[len(gps) // 2:]]
     assert max(courses) - min(courses) < 5.0  # straight
-    _fly(t, 1.0, send)
-    t.heartbeat_msg(lambda m: m.custom_mode == t.custom_mode("OFFBOARD"), t.wall(3.0))
+    _fly(t, 2.0, send, STREAM_WALL_S)
+    assert _last_mode(t) == "OFFBOARD"
 
 
 def test_data_link_loss_counts_only_gcs_heartbeats(px4_target: Target) -> None:
@@ -247,9 +268,9 @@ def test_data_link_loss_counts_only_gcs_heartbeats(px4_target: Target) -> None:
     def companion() -> None:
         t.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER,
                                              mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 4))
-    _fly(t, 3.5, companion, every_wall_s=0.2)
+    _fly(t, 2.5, companion, every_wall_s=0.2)  # + up to 1.5 s until the HEARTBEAT read
     assert _mode(t) == "AUTO.LOITER"
-    _fly(t, 3.0, companion, every_wall_s=0.2)
+    _fly(t, 4.0, companion, every_wall_s=0.2)
     assert _mode(t) == "AUTO.RTL"
 
 
