@@ -59,9 +59,6 @@ class Cmd(IntEnum):
     DO_CHANGE_SPEED = 178
     DO_REPOSITION = 192
     COMPONENT_ARM_DISARM = 400
-    REQUEST_PROTOCOL_VERSION = 519
-    REQUEST_AUTOPILOT_CAPABILITIES = 520
-    REQUEST_MESSAGE = 512
     GUIDED_CHANGE_SPEED = 43000
     GUIDED_CHANGE_ALTITUDE = 43001
     GUIDED_CHANGE_HEADING = 43002
@@ -532,11 +529,6 @@ class Personality:
             Cmd.DO_REPOSITION: lambda c, t: self.reposition(ap, c, t),
         }
 
-    def broadcast_command_result(self, ap: Autopilot, cmd: Command,
-                                 now_s: float) -> MavResult | None:
-        """A command with target_system 0: handled as if addressed, unless overridden."""
-        return ap.command(cmd, now_s)
-
     def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
         raise NotImplementedError
 
@@ -795,16 +787,6 @@ class Px4(Personality):
             self.mode_by_name("AUTO.LAND"), t)
         # NAV_LOITER_UNLIM has no commander/navigator handler: UNSUPPORTED (1.16.2 SITL)
         return handlers
-
-    def broadcast_command_result(self, ap: Autopilot, cmd: Command,
-                                 now_s: float) -> MavResult | None:
-        """``mavlink_receiver.cpp`` ``evaluate_target_ok``: a command for system 0 is
-        refused FAILED, except the capability / version requests, which are answered;
-        a broadcast REQUEST_MESSAGE got no ACK on 1.16.2 SITL (AUTOPILOT_FACTS)."""
-        if cmd.command in (Cmd.REQUEST_AUTOPILOT_CAPABILITIES, Cmd.REQUEST_PROTOCOL_VERSION,
-                           Cmd.REQUEST_MESSAGE):
-            return None
-        return MavResult.FAILED
 
     def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
         """Commander's ARM_DISARM: param1 not 0/1 -> no ACK ("Unsupported ARM_DISARM
@@ -1551,8 +1533,9 @@ class _Guided:
 class Autopilot:
     """Mode and command state machine of one vehicle (PX4 or ArduPlane personality).
 
-    The adapter calls :meth:`command` (or :meth:`broadcast_command`),
-    :meth:`set_mode_custom`, :meth:`setpoint`, :meth:`heartbeat_from`, :meth:`set_param`
+    The adapter calls :meth:`command` (for commands the personality's
+    ``takes_command`` accepts, broadcasts included), :meth:`set_mode_custom`,
+    :meth:`setpoint`, :meth:`heartbeat_from`, :meth:`set_param`
     as messages arrive, then once per dynamics step :meth:`control` for the track
     command. ``airborne`` tells the server whether to integrate the dynamics (a landed
     vehicle stands still).
@@ -1813,10 +1796,6 @@ class Autopilot:
         if handler is None:
             return MavResult.UNSUPPORTED
         return handler(cmd, now_s)
-
-    def broadcast_command(self, cmd: Command, now_s: float) -> MavResult | None:
-        """A command with target_system 0: the ACK to send (``None``: none)."""
-        return self.personality.broadcast_command_result(self, cmd, now_s)
 
     def cmd_set_mode(self, cmd: Command, now_s: float) -> MavResult:
         p = cmd.params

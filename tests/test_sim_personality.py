@@ -664,8 +664,12 @@ def test_px4_command_answers() -> None:
     assert any("Disarming denied" in t for _, t in h.ap.texts)
     assert h.command(ARM, 0, 21196) is MavResult.ACCEPTED  # forced disarm: it glides
     assert h.ap.landed_state is LandedState.LANDING
-    assert h.ap.broadcast_command(_cmd(Cmd.NAV_RETURN_TO_LAUNCH), 0.0) is MavResult.FAILED
-    assert h.ap.broadcast_command(_cmd(Cmd.REQUEST_MESSAGE, 148), 0.0) is None
+    # mavlink_receiver.cpp evaluate_target_ok: broadcasts refused FAILED, except the
+    # capability / version requests; a broadcast REQUEST_MESSAGE got no ACK (1.16.2 SITL)
+    pers = h.ap.personality
+    assert not pers.takes_command(20, 0, 1, 1) and pers.not_taken_result(20, 0) is \
+        MavResult.FAILED
+    assert pers.not_taken_result(512, 0) is None and pers.takes_command(520, 0, 0, 1)
 
 
 def test_arduplane_command_answers() -> None:
@@ -688,8 +692,7 @@ def test_arduplane_command_answers() -> None:
     assert h.command(Cmd.NAV_LOITER_UNLIM) is MavResult.ACCEPTED
     assert h.command(Cmd.NAV_RETURN_TO_LAUNCH) is MavResult.ACCEPTED
     assert h.ap.mode.name == "RTL"
-    assert h.ap.broadcast_command(_cmd(Cmd.NAV_LOITER_UNLIM), h.t) is MavResult.ACCEPTED
-    assert h.ap.mode.name == "LOITER"  # ArduPilot handles broadcasts as addressed
+    assert h.ap.personality.takes_command(17, 0, 0, 1)  # ArduPilot: broadcasts handled
 
 
 def test_arduplane_do_change_speed_as_plane_do_change_speed() -> None:
