@@ -164,22 +164,25 @@ class PositionSetpoint(NamedTuple):
 
 
 def px4_plane_setpoint(cmd: TrackCmd, position_enu_m: FloatArray,
-                       params: Px4PlaneParams) -> PositionSetpoint:
+                       params: Px4PlaneParams, *,
+                       altitude_change_m: float | None = None) -> PositionSetpoint:
     """The point ahead on the commanded track, with the commanded velocity as its tangent::
 
         p = r + L (cos chi^c, sin chi^c, 0) + (0, 0, T_alt v_g^c sin gamma^c)
         L = max(v_g^c T_look, L_min)
 
     (``position_enu_m``: the vehicle's own position; the point is returned in the same
-    ENU frame, the velocity in NED)."""
+    ENU frame, the velocity in NED). ``altitude_change_m``, when given, replaces the
+    climb term: the altitude the role wants ahead (see :func:`altitude_change`)."""
     check_command(cmd)
     r = np.asarray(position_enu_m, dtype=np.float64)
     if r.shape != (3,) or not np.isfinite(r).all():
         raise ValueError(f"position must be 3 finite numbers, got {r}")
     v, g, c = cmd
     ahead = max(v * params.lookahead_s, params.min_lookahead_m)
-    p = r + np.array([ahead * math.cos(c), ahead * math.sin(c),
-                      params.altitude_lead_s * v * math.sin(g)])
+    dz = params.altitude_lead_s * v * math.sin(g) if altitude_change_m is None else \
+        _finite(altitude_change_m, "altitude change")
+    p = r + np.array([ahead * math.cos(c), ahead * math.sin(c), dz])
     return PositionSetpoint(p, enu_to_ned(velocity_enu(cmd)), POSITION_VELOCITY_MASK)
 
 
@@ -250,7 +253,8 @@ def lateral_accel_for_turn_rate(v_m_s: float, turn_rate_rad_s: float,
 def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: float,
                             v_max_m_s: float, turn_rate_max_rad_s: float,
                             params: ArduPlaneParams,
-                            airspeed_minus_groundspeed_m_s: float = 0.0) -> ArduPlaneTargets:
+                            airspeed_minus_groundspeed_m_s: float = 0.0,
+                            altitude_change_m: float | None = None) -> ArduPlaneTargets:
     """Airspeed, course, lateral-acceleration limit and altitude target::
 
         airspeed = clip(v_g^c cos gamma^c + (airspeed - groundspeed), band)
@@ -259,20 +263,42 @@ def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: 
         h^c      = h + T_alt v_g^c sin gamma^c               (relative altitude ahead)
 
     ``altitude_rel_m`` is the vehicle's altitude above the autopilot's home (the frame
-    GLOBAL_RELATIVE_ALT the command is sent in). The altitude target never equals 0 or -1
-    (ArduPlane's "no change" values): it is kept >= 1 m.
+    GLOBAL_RELATIVE_ALT the command is sent in). ``altitude_change_m``, when given,
+    replaces the climb term T_alt v_g^c sin gamma^c (see :func:`altitude_change`). The
+    altitude target never equals 0 or -1 (ArduPlane's "no change" values): it is kept
+    >= 1 m.
     """
     check_command(cmd)
     if not math.isfinite(altitude_rel_m):
         raise ValueError(f"altitude must be finite, got {altitude_rel_m}")
     v, g, c = cmd
     airspeed = min(max(v * math.cos(g) + airspeed_minus_groundspeed_m_s, v_min_m_s), v_max_m_s)
-    climb = params.altitude_lead_s * v * math.sin(g)
+    climb = params.altitude_lead_s * v * math.sin(g) if altitude_change_m is None else \
+        _finite(altitude_change_m, "altitude change")
     if abs(climb) < params.min_altitude_step_m:
         climb = 0.0
     alt = max(altitude_rel_m + climb, 1.0)
     a_lat = lateral_accel_for_turn_rate(v_max_m_s, turn_rate_max_rad_s, params)
     return ArduPlaneTargets(float(airspeed), heading_deg_from_chi(c), a_lat, float(alt))
+
+
+def _finite(x: float, what: str) -> float:
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {x}")
+    return float(x)
+
+
+def altitude_change(target_m: float, target_rate_m_s: float, altitude_m: float,
+                    lead_s: float) -> float:
+    """The altitude change to ask for when the role knows the altitude it wants::
+
+        dh = (h* + T_lead h*') - h
+
+    (h* the follower's slot altitude or the leader's track altitude, h*' its rate). Both
+    plane autopilots take altitude targets, not flight-path angles, and fly them with their
+    own altitude loop (TECS); a target derived from gamma^c alone would feed the vehicle's
+    own climb back into the next target (conversion (21) starts from the current gamma)."""
+    return _finite(target_m + lead_s * target_rate_m_s - altitude_m, "altitude target")
 
 
 def angle_diff_deg(a: float, b: float) -> float:
@@ -318,6 +344,7 @@ __all__ = [
     "Resend",
     "TrackCmd",
     "VelocitySetpoint",
+    "altitude_change",
     "angle_diff_deg",
     "ardupilot_plane_targets",
     "check_command",

@@ -209,6 +209,10 @@ class LeaderOutput:
     """The plan being flown (-1: none)."""
     switched: bool
     """A new plan was taken this step."""
+    altitude_target_m: float
+    """The track's altitude abeam the leader (its altitude less the vertical error e_v), m."""
+    altitude_rate_m_s: float
+    """v_c sin gamma^c, m/s."""
 
 
 class LeaderCore:
@@ -278,7 +282,9 @@ class LeaderCore:
         d = self.profile.evaluate(own.t)
         x0 = np.concatenate((own.position_m, own.track))
         rho = leader_reference(x0, cmd, cmd_rate, self.fleet, d, self.dt)
-        return LeaderOutput(cmd, rho, self.plan_id, switched)
+        e_v = self.state.errors[1]
+        return LeaderOutput(cmd, rho, self.plan_id, switched,
+                            float(own.position_m[2] - e_v), float(cmd[0] * math.sin(cmd[1])))
 
 
 # ------------------------------------------------------------------------ follower
@@ -306,6 +312,10 @@ class FollowerOutput:
     slot_error_m: float
     """|r - r^d - delta|: distance to the (smoothed) slot, m."""
     plan_id: int
+    altitude_target_m: float
+    """The slot's altitude (r^d + delta)_z, m."""
+    altitude_rate_m_s: float
+    """Its rate (v^d + delta')_z, m/s."""
 
 
 class FollowerCore:
@@ -369,8 +379,10 @@ class FollowerCore:
             out = local_law(r, v, ref[None, :], self.slot, self.gains)
             est = ref
         cmd = track_command(own.track[None, :], out.u, self.fleet, self.guard, gain=self.gain)
-        slot_err = float(np.linalg.norm(r[0] - ref[R_] - out.offsets.delta[0]))
-        return FollowerOutput(cmd.vc[0], out.u[0], est, slot_err, self.plan_id)
+        slot = ref[R_] + out.offsets.delta[0]
+        slot_err = float(np.linalg.norm(r[0] - slot))
+        return FollowerOutput(cmd.vc[0], out.u[0], est, slot_err, self.plan_id, float(slot[2]),
+                              float(ref[V_][2] + out.offsets.delta_dot[0][2]))
 
     def _estimate(self, t: float, leader: Heard | None,
                   neighbours: dict[int, Heard]) -> FloatArray:

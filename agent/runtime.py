@@ -136,6 +136,8 @@ class Runtime:
         self.cmd: FloatArray | None = None
         self.accel: FloatArray | None = None
         self.rho_out: FloatArray | None = None
+        self.alt_target: tuple[float, float] | None = None
+        """(altitude, rate) the role wants, ENU m and m/s (the plane outputs' altitude)."""
         self.plan_id = 0
         self.last_heartbeat_sent = -math.inf
         self.last_setpoint = -math.inf
@@ -207,6 +209,7 @@ class Runtime:
                 out = self.leader.step(own)
                 self.cmd, self.rho_out, self.plan_id = out.cmd, out.rho, out.plan_id
                 self.accel = None if out.rho is None else out.rho[6:9].copy()
+                self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
             return fresh, reason
         assert self.follower is not None
         keys = self.bus.keys
@@ -225,6 +228,7 @@ class Runtime:
             self.cmd, self.accel, self.plan_id = out.cmd, out.u, out.plan_id
             self.rho_out = out.estimate
             self.slot_error_m = out.slot_error_m
+            self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
         return fresh, reason
 
     # ------------------------------------------------------------------ one step
@@ -285,6 +289,7 @@ class Runtime:
             self.cmd = self.policy.hold_command(own, self.af_cfg.cruise_m_s, self.af,
                                                 self.af_cfg.climb_rate_max_m_s)
             self.accel = None
+            self.alt_target = (self.policy.hold_altitude_m, 0.0)
         getattr(self, f"_{self.phase}")(now, own)
         if now - self.last_state >= 1.0 / self.cfg.rates.state_hz - 1e-6:
             self._publish(now, own)
@@ -433,7 +438,9 @@ class Runtime:
         cmd = TrackCmd(float(self.cmd[0]), float(self.cmd[1]), float(self.cmd[2]))
         self.sink.emit(self.link, cmd, SinkInput(
             now_s=now, position_enu_m=own.position_m, relative_alt_m=te.relative_alt_m,
-            accel_enu_m_s2=self.accel, airspeed_minus_groundspeed_m_s=wind))
+            accel_enu_m_s2=self.accel, airspeed_minus_groundspeed_m_s=wind,
+            altitude_target_m=None if self.alt_target is None else self.alt_target[0],
+            altitude_target_rate_m_s=0.0 if self.alt_target is None else self.alt_target[1]))
         self.last_setpoint = now
         self.setpoints_sent += 1
         self.setpoints_in_phase += 1

@@ -228,3 +228,19 @@ def test_degraded_policy_hold_then_loiter_then_recover() -> None:
 def test_track_state_inverts_eq2() -> None:
     V = track_state(outputs.velocity_enu(TrackCmd(30.0, 0.1, -2.0)))
     np.testing.assert_allclose(V, [30.0, 0.1, -2.0], atol=1e-12)
+
+
+def test_altitude_targets_come_from_the_role_when_given() -> None:
+    # slot 10 m above, climbing at 1 m/s, lead 3 s: ask for 13 m more
+    assert outputs.altitude_change(110.0, 1.0, 100.0, 3.0) == pytest.approx(13.0)
+    p = outputs.ArduPlaneParams()
+    climbing = TrackCmd(24.0, 0.2, 0.0)  # gamma^c alone would ask for 3 * 24 sin 0.2 m more
+    tg = outputs.ardupilot_plane_targets(climbing, altitude_rel_m=100.0, v_min_m_s=20,
+                                         v_max_m_s=30, turn_rate_max_rad_s=0.2, params=p,
+                                         altitude_change_m=0.0)
+    assert tg.altitude_rel_m == 100.0  # on the slot's altitude: hold it, whatever gamma is
+    sp = outputs.px4_plane_setpoint(climbing, np.array([0.0, 0.0, 50.0]),
+                                    outputs.Px4PlaneParams(), altitude_change_m=-5.0)
+    assert sp.position_enu_m[2] == pytest.approx(45.0)
+    with pytest.raises(ValueError):
+        outputs.altitude_change(math.nan, 0.0, 100.0, 3.0)

@@ -54,6 +54,11 @@ class SinkInput:
     """Acceleration feed-forward (the law's u, or the leader's a), ENU m/s^2."""
     airspeed_minus_groundspeed_m_s: float
     """Measured (VFR_HUD) airspeed - ground speed, m/s (0 when unknown)."""
+    altitude_target_m: float | None = None
+    """The altitude the role wants (ENU up: the follower's slot, the leader's track), m;
+    None: the plane outputs derive the altitude from gamma^c."""
+    altitude_target_rate_m_s: float = 0.0
+    """Its rate, m/s."""
 
 
 class SetpointSink(Protocol):
@@ -162,7 +167,11 @@ class Px4PlaneSink:
         return (lo, hi) if lo <= hi else (self.v_min, self.v_max)
 
     def emit(self, link: Link, cmd: TrackCmd, inp: SinkInput) -> None:
-        sp = outputs.px4_plane_setpoint(cmd, inp.position_enu_m, self.params)
+        dz = None if inp.altitude_target_m is None else outputs.altitude_change(
+            inp.altitude_target_m, inp.altitude_target_rate_m_s, float(inp.position_enu_m[2]),
+            self.params.altitude_lead_s)
+        sp = outputs.px4_plane_setpoint(cmd, inp.position_enu_m, self.params,
+                                        altitude_change_m=dz)
         h = self.home
         lat, lon, alt = pymap3d.enu2geodetic(*sp.position_enu_m, h.lat_deg, h.lon_deg, h.alt_m)
         v = sp.velocity_ned_m_s
@@ -235,10 +244,14 @@ class ArduPlaneSink:
         self.last.clear()  # a new GUIDED session: send everything at once
 
     def emit(self, link: Link, cmd: TrackCmd, inp: SinkInput) -> None:
+        dz = None if inp.altitude_target_m is None else outputs.altitude_change(
+            inp.altitude_target_m, inp.altitude_target_rate_m_s, float(inp.position_enu_m[2]),
+            self.params.altitude_lead_s)
         tg = outputs.ardupilot_plane_targets(
             cmd, altitude_rel_m=inp.relative_alt_m, v_min_m_s=self.v_min,
             v_max_m_s=self.v_max, turn_rate_max_rad_s=self.turn_rate, params=self.params,
-            airspeed_minus_groundspeed_m_s=inp.airspeed_minus_groundspeed_m_s)
+            airspeed_minus_groundspeed_m_s=inp.airspeed_minus_groundspeed_m_s,
+            altitude_change_m=dz)
         now = inp.now_s
         values = {"speed": tg.airspeed_m_s, "heading": tg.heading_deg,
                   "altitude": tg.altitude_rel_m}

@@ -1,0 +1,327 @@
+"""``swarm-agent run`` as a real process against ``swarm-sim`` (real TCP MAVLink, real Zenoh):
+the leader on a plan with each plane output, a follower behind a scripted leader, the
+degraded policy, SIGINT / SIGKILL, bad arguments.
+
+The simulator serves MAVLink over ``tcpin`` (like ArduPilot SITL), so the agent and a test
+observer are both connected to the vehicle; the test's own Zenoh peer listens on a free
+port and the agent connects to it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from agent import wire
+from agent.bus import BusConfig, SwarmBus
+from agent.formation import make_reference
+from tests.sim_fixtures import REPO, free_port_block, sim_process, write_init
+
+HOME = (47.397742, 8.545594, 488.0)  # the simulator's default home
+
+
+def mission(tmp_path: Path, *, swarm: str, output: str, airframe: str,
+            leader_sysid: int = 1, follower_sysid: int = 2, **extra: Any) -> Path:
+    cfg: dict[str, Any] = {
+        "schema": "swarmlink.mission/1", "swarm": swarm, "law_mode": "paper",
+        "home": {"lat_deg": HOME[0], "lon_deg": HOME[1], "alt_m": HOME[2]},
+        "vehicles": [
+            {"id": 0, "role": "leader", "sysid": leader_sysid, "output": output,
+             "airframe": airframe},
+            {"id": 1, "role": "follower", "sysid": follower_sysid, "output": output,
+             "airframe": airframe}],
+        "topology": {"A": [[0]], "K": [1]},
+        "formation": {"shape": "wedge", "spacing": {"d_min_m": 25.0, "d_max_m": 60.0,
+                                                    "rate_max_m_s": 3.0,
+                                                    "accel_max_m_s2": 1.0}},
+        "gains": {"lambda_x": 0.3, "lambda_v": 0.6},
+        "rates": {"control_hz": 20.0, "setpoint_hz": 10.0, "state_hz": 20.0},
+    }
+    cfg.update(extra)
+    path = tmp_path / "mission.json"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+def tcp_port() -> int:
+    return free_port_block(1, socket.SOCK_STREAM)
+
+
+@contextmanager
+def agent_process(args: list[str], log: Path) -> Iterator[subprocess.Popen[bytes]]:
+    with log.open("wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "agent", "run", *args], cwd=REPO,
+                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
+class Observer:
+    """A second MAVLink client on the simulator's TCP port: watches the vehicle's mode."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250,
+                                               source_component=190)
+        self.custom_mode: int | None = None
+        self.mode_t = 0.0
+
+    def poll(self, seconds: float = 0.0) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
+            if msg is not None and msg.get_srcSystem() == 1 and msg.type != 18:
+                self.custom_mode = int(msg.custom_mode)
+                self.mode_t = time.monotonic()
+            if time.monotonic() >= end:
+                return
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def wait_events(bus: SwarmBus, kinds: set[str], timeout_s: float,
+                seen: list[wire.Event]) -> wire.Event | None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for e in bus.inbox.take_events():
+            seen.append(e)
+            if e.kind in kinds:
+                return e
+        time.sleep(0.05)
+    return None
+
+
+def straight_plan(plan_id: int, x_m: float, alt_m: float) -> wire.Plan:
+    """A plan northwards along x = x_m at alt_m (the vehicle starts near the origin)."""
+    return wire.make_plan(plan_id=plan_id, time_s=time.time(),
+                          path=[[x_m, -1500.0, alt_m], [x_m, 8000.0, alt_m]],
+                          safety_radii=[120.0], reason="test")
+
+
+def _leader_flight(tmp_path: Path, *, personality: str, output: str, airframe: str,
+                   cruise: float, finish: str) -> None:
+    """Leader agent on a straight northward plan 300 m east of the start, 30 m higher
+    (the vehicle starts circling in its loiter mode): it must turn onto the course and
+    reach the altitude, then ``finish`` (``sigint`` / ``sigkill``)."""
+    swarm = f"lead{os.getpid()}{personality.replace('-', '')}"
+    cfg = mission(tmp_path, swarm=swarm, output=output, airframe=airframe)
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [0.0, 0.0, 100.0], "speed_m_s": cruise, "gamma_rad": 0.0,
+         "chi_rad": 0.0, "airborne": True}])
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", personality, "--airframe", airframe,
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "0", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log") as proc:
+        obs = Observer(port)
+        try:
+            bus.listen_events()
+            bus.listen_all_vehicles()
+            bus.publish_plan(straight_plan(1, 300.0, 130.0))
+            seen: list[wire.Event] = []
+            assert wait_events(bus, {"engaged"}, 20.0, seen) is not None, \
+                (tmp_path / "agent.log").read_text()[-3000:]
+            # On the track: course north within 5 deg (the heading deadband is 1 deg),
+            # within 10 m of the line, altitude within 3 m (deadband 1.5 m), for 5 s.
+            # Budget: a turn of up to 360 deg at the airframe's rate plus the convergence of
+            # the guidance's cross-track loop from 300 m (several of its time constants).
+            budget = 90.0
+            end = time.monotonic() + budget
+            good_since: float | None = None
+            st = None
+            while time.monotonic() < end:
+                obs.poll(0.2)
+                st = bus.inbox.latest(bus.keys.state(0))
+                if st is None:
+                    continue
+                ok = (abs(math.degrees(st.chi_rad) - 90.0) < 5.0
+                      and abs(st.position_enu_m[0] - 300.0) < 10.0
+                      and abs(st.position_enu_m[2] - 130.0) < 3.0 and st.health == "ok")
+                if ok and good_since is None:
+                    good_since = time.monotonic()
+                elif not ok:
+                    good_since = None
+                if good_since is not None and time.monotonic() - good_since >= 5.0:
+                    break
+            else:
+                pytest.fail(f"not on the commanded track within {budget} s: last state {st}; "
+                            f"{(tmp_path / 'agent.log').read_text()[-2000:]}")
+            assert st is not None and st.mode in ("GUIDED", "OFFBOARD")
+            if finish == "sigint":
+                proc.send_signal(signal.SIGINT)
+                assert proc.wait(timeout=15) == 0, (tmp_path / "agent.log").read_text()[-2000:]
+                obs.poll(2.5)
+                safe = {"ardupilot-plane": 12, "px4": (4 << 16) | (3 << 24)}[personality]
+                assert obs.custom_mode == safe, f"vehicle left in mode {obs.custom_mode}"
+                assert "left in" in (tmp_path / "agent.log").read_text()
+            else:
+                obs.poll(1.2)
+                assert obs.custom_mode == 6 << 16  # OFFBOARD
+                killed = time.monotonic()
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5)
+                # PX4 leaves OFFBOARD COM_OF_LOSS_T (1 s) after the last setpoint; the
+                # HEARTBEAT that shows it comes at most 1 s later (1 Hz), plus 0.5 s slack
+                while time.monotonic() - killed < 2.5:
+                    obs.poll(0.1)
+                    if obs.custom_mode != 6 << 16:
+                        break
+                left = time.monotonic() - killed
+                assert obs.custom_mode != 6 << 16, "still OFFBOARD 2.5 s after SIGKILL"
+                assert left <= 2.5
+        finally:
+            obs.close()
+
+
+@pytest.mark.slow
+def test_ardupilot_plane_leader_turns_onto_course_and_altitude_then_sigint_loiters(
+        tmp_path: Path) -> None:
+    _leader_flight(tmp_path, personality="ardupilot-plane", output="ardupilot-plane",
+                   airframe="arduplane-sitl", cruise=24.0, finish="sigint")
+
+
+@pytest.mark.slow
+def test_px4_plane_leader_turns_onto_course_and_altitude_then_sigkill_leaves_offboard(
+        tmp_path: Path) -> None:
+    _leader_flight(tmp_path, personality="px4", output="px4-plane", airframe="px4-sih-plane",
+                   cruise=13.0, finish="sigkill")
+
+
+def _virtual_leader_rho(t: float, t0: float, r0: np.ndarray, v: np.ndarray, d: float,
+                        seq: int) -> wire.LeaderReference:
+    rho = make_reference(r0 + v * (t - t0), v, np.zeros(3), np.zeros(3), (d, 0.0, 0.0))
+    return wire.LeaderReference.from_array(rho, vehicle_id=0, source="leader", time_s=t,
+                                           seq=seq, plan_id=1)
+
+
+@pytest.mark.slow
+def test_follower_holds_its_slot_behind_a_scripted_leader_and_degrades_on_stale_data(
+        tmp_path: Path) -> None:
+    """ArduPlane follower (mission id 1, MAVLink system 1) behind a leader that only exists
+    as the rho this test publishes over Zenoh (east at 24 m/s, 120 m, d_FR = 50 m; the
+    wedge slot is 35 m behind and 35 m to the right)."""
+    swarm = f"follow{os.getpid()}"
+    cfg = mission(tmp_path, swarm=swarm, output="ardupilot-plane", airframe="arduplane-sitl",
+                  leader_sysid=2, follower_sysid=1,
+                  timeouts={"leader_s": 1.0, "degraded_hold_s": 4.0})
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [-60.0, -60.0, 110.0], "speed_m_s": 24.0, "gamma_rad": 0.0,
+         "chi_rad": 0.0, "airborne": True}])
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    d = 50.0
+    slot = d * np.array([-math.sqrt(0.5), -math.sqrt(0.5), 0.0])  # behind, right (south)
+    v = np.array([24.0, 0.0, 0.0])
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "ardupilot-plane", "--airframe", "arduplane-sitl",
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
+        bus.listen_events()
+        bus.listen_all_vehicles()
+        # the virtual leader starts where the follower's first state puts it on its slot
+        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        assert first is not None, (tmp_path / "agent.log").read_text()[-2000:]
+        t0 = first.time_s
+        r0 = np.array(first.position_enu_m) - slot
+        seq = 0
+        seen: list[wire.Event] = []
+
+        def publish_for(seconds: float, *, quiet: bool = False) -> list[float]:
+            """Publish rho at 20 Hz (or stay quiet); slot errors measured meanwhile."""
+            nonlocal seq
+            errs = []
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                now = time.time()
+                if not quiet:
+                    bus.publish_rho(_virtual_leader_rho(now, t0, r0, v, d, seq))
+                    seq += 1
+                st = bus.inbox.latest(bus.keys.state(1))
+                if st is not None and now - st.time_s < 0.5:
+                    lead = r0 + v * (st.time_s - t0)  # the leader when the state was valid
+                    errs.append(float(np.linalg.norm(np.array(st.position_enu_m) - lead
+                                                     - slot)))
+                seen.extend(bus.inbox.take_events())
+                time.sleep(0.05)
+            return errs
+
+        log = tmp_path / "agent.log"
+        # Join-up and hold: within 60 s the follower keeps within d/4 of its slot for 10 s
+        # in a row (closer to its own slot than to anything else of the formation).
+        held = False
+        end = time.monotonic() + 60.0
+        window: list[float] = []
+        while time.monotonic() < end and not held:
+            errs = publish_for(1.0)
+            window = (window + [max(errs) if errs else math.inf])[-10:]
+            held = len(window) == 10 and max(window) < d / 4
+        assert held, f"slot not held: last errors {window}; {log.read_text()[-2000:]}"
+        kinds = [e.kind for e in seen]
+        assert "engaged" in kinds
+        # Stale leader (2.5 s > leader_s 1 s, < degraded_hold_s 4 s): hold, then recovery.
+        seen.clear()
+        publish_for(2.5, quiet=True)
+        degraded = [e for e in seen if e.kind == "degraded"]
+        assert degraded and "leader rho stale" in degraded[0].text, [e.kind for e in seen]
+        st = bus.inbox.latest(bus.keys.state(1))
+        assert st.health == "degraded" and st.mode == "GUIDED"
+        publish_for(2.0)
+        assert "recovered" in [e.kind for e in seen]
+        assert bus.inbox.latest(bus.keys.state(1)).health == "ok"
+        # Longer (7 s > 1 + 4 s): the second stage hands the plane to LOITER; data back:
+        # GUIDED again.
+        seen.clear()
+        publish_for(7.0, quiet=True)
+        kinds = [e.kind for e in seen]
+        assert "degraded" in kinds and "degraded_loiter" in kinds, kinds
+        st = bus.inbox.latest(bus.keys.state(1))
+        assert st.mode == "LOITER", st
+        publish_for(5.0)
+        kinds = [e.kind for e in seen]
+        assert "recovered" in kinds and kinds.count("engaged") >= 1, kinds
+        st = bus.inbox.latest(bus.keys.state(1))
+        assert st.mode == "GUIDED" and st.health == "ok", st
+
+
+def test_bad_config_and_arguments_exit_2(tmp_path: Path) -> None:
+    good = mission(tmp_path, swarm="bad", output="ardupilot-plane", airframe="arduplane-sitl")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**json.loads(good.read_text()), "rates": {"setpoint_hz": 5}}))
+    cases = [
+        (["--id", "0", "--mavlink", "tcp:127.0.0.1:5760", "--config", str(bad)],
+         "rates.setpoint_hz"),
+        (["--id", "7", "--mavlink", "tcp:127.0.0.1:5760", "--config", str(good)],
+         "no such vehicle"),
+        (["--id", "0", "--mavlink", "serial-port", "--config", str(good)], "--mavlink"),
+        (["--id", "0", "--mavlink", "tcp:127.0.0.1:5760", "--config", str(good),
+          "--zenoh-connect", "127.0.0.1:7447"], "not a Zenoh endpoint"),
+        (["--id", "0", "--mavlink", "tcp:127.0.0.1:5760"], "--config"),
+    ]
+    for args, text in cases:
+        r = subprocess.run([sys.executable, "-m", "agent", "run", *args], cwd=REPO,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert text in r.stderr, (args, r.stderr)
