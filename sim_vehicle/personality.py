@@ -545,6 +545,11 @@ class Personality:
         """A valid SET_POSITION_TARGET_* (finite, in range) arrived."""
         raise NotImplementedError
 
+    def attitude_target(self, ap: Autopilot, roll_rad: float, pitch_rad: float,
+                        type_mask: int, now_s: float) -> None:
+        """A valid SET_ATTITUDE_TARGET arrived (Euler angles of its quaternion). Ignored
+        unless overridden (PX4 fixed-wing attitude offboard is not simulated)."""
+
     def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
                          autopilot: int) -> bool:
         """Whether a HEARTBEAT from this sender keeps the GCS-link failsafe quiet."""
@@ -971,6 +976,9 @@ ROLL_LIMIT_DEG; the turn rate is g tan(bank) / v. With p3 = 10 m/s^2 this gives 
 turn in about 8 s with slow settling that 4.7 SITL shows (AUTOPILOT_FACTS)."""
 ARDUPLANE_ROLL_LIMIT_DEG = 45.0
 """ROLL_LIMIT_DEG default."""
+ARDUPLANE_FORCED_RPY_S = 3.0
+"""A SET_ATTITUDE_TARGET roll / pitch holds this long after the last one
+(``ModeGuided::update``: ``millis() - last_forced_rpy_ms < 3000``)."""
 ARDUPLANE_FS_ACTION_GLIDE = {2, 3}
 """FS_LONG_ACTN 2 Glide and 3 Deploy Parachute: the motor stops (modelled as a glide)."""
 
@@ -1342,6 +1350,23 @@ class ArduPlane(Personality):
         if apply:
             ap.hold_alt = z
 
+    def attitude_target(self, ap: Autopilot, roll_rad: float, pitch_rad: float,
+                        type_mask: int, now_s: float) -> None:
+        """``handle_set_attitude_target``: only in GUIDED. With the mask inverted (bit set =
+        field used), roll is forced when bit 7 (attitude) or bit 0 (roll rate) is set,
+        pitch when bit 7 or bit 1; ``ModeGuided::update`` flies a forced roll (before any
+        heading override) and pitch for 3 s after the last message, within ROLL_LIMIT_DEG
+        and the pitch limits (here gamma_max; throttle is not modelled)."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return
+        used = (type_mask ^ 0xFF) & 0b10000111
+        g = ap.guided
+        if used & 0b10000001:
+            lim = math.radians(ARDUPLANE_ROLL_LIMIT_DEG)
+            g.forced_roll = (max(-lim, min(lim, roll_rad)), now_s)
+        if used & 0b10000010:
+            g.forced_pitch = (pitch_rad, now_s)
+
     def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
                          autopilot: int) -> bool:
         """``GCS_Common.cpp`` handle_heartbeat: only the GCS system id (SYSID_MYGCS /
@@ -1398,7 +1423,13 @@ class ArduPlane(Personality):
             else:  # 0: maximum rate (limited by gamma_max only)
                 g.alt_now = g.alt_target
             gamma = ap.gamma_to(s, g.alt_now)
-        if g.chi_target is not None:
+        if g.forced_pitch is not None and now_s - g.forced_pitch[1] < ARDUPLANE_FORCED_RPY_S:
+            gamma = max(-af.gamma_max_rad, min(af.gamma_max_rad, g.forced_pitch[0]))
+        if g.forced_roll is not None and now_s - g.forced_roll[1] < ARDUPLANE_FORCED_RPY_S:
+            # roll right (> 0) turns clockwise: chi_dot = -g tan(roll) / v
+            rate = -STANDARD_GRAVITY_M_S2 * math.tan(g.forced_roll[0]) / max(s.v_m_s, 1.0)
+            chi = s.chi_rad + rate / af.c3_per_s
+        elif g.chi_target is not None:
             bank_limit = min(math.atan(g.chi_accel_m_s2 / STANDARD_GRAVITY_M_S2),
                              math.radians(ARDUPLANE_ROLL_LIMIT_DEG))
             err = wrap_pi(g.chi_target - s.chi_rad)
@@ -1528,6 +1559,10 @@ class _Guided:
     alt_target: float | None = None
     alt_rate: float = 0.0
     alt_now: float | None = None
+    forced_roll: tuple[float, float] | None = None
+    """SET_ATTITUDE_TARGET roll (rad, right wing down > 0) and when it came."""
+    forced_pitch: tuple[float, float] | None = None
+    """SET_ATTITUDE_TARGET pitch (rad, flown as the flight-path angle) and when it came."""
 
 
 class Autopilot:
@@ -1771,6 +1806,20 @@ class Autopilot:
     def companion_heartbeat(self, now_s: float) -> None:
         """A heartbeat from the ground station (system 255, MAV_TYPE_GCS)."""
         self.heartbeat_from(now_s, sysid=255, compid=190, mav_type=MAV_TYPE_GCS, autopilot=8)
+
+    def attitude_target(self, q_wxyz: tuple[float, float, float, float], type_mask: int,
+                        now_s: float) -> bool:
+        """SET_ATTITUDE_TARGET: False (ignored) for a non-finite or zero quaternion;
+        otherwise its roll and pitch (ZYX Euler angles) go to the personality."""
+        w, x, y, z = q_wxyz
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if not (math.isfinite(norm) and norm > 1e-6):
+            return False
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        self.personality.attitude_target(self, roll, pitch, int(type_mask), now_s)
+        return True
 
     def setpoint(self, sp: Setpoint, now_s: float) -> bool:
         """SET_POSITION_TARGET_*: returns False (ignored) for non-finite or out-of-range

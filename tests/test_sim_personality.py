@@ -872,3 +872,39 @@ def test_init_file_and_cli_select_preset_and_firmware(tmp_path: object) -> None:
         resolve_init("paper", None, preset="arduplane-sitl")
     with pytest.raises(SimError, match="unknown firmware"):
         Harness("px4", firmware="4.6")
+
+
+def _q_roll_pitch(roll: float, pitch: float) -> tuple[float, float, float, float]:
+    cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), \
+        math.sin(pitch / 2)
+    return cr * cp, sr * cp, cr * sp, -sr * sp  # ZYX with yaw 0
+
+
+def test_arduplane_set_attitude_target_forces_roll_and_pitch_for_3_s() -> None:
+    # GCS_MAVLink_Plane.cpp handle_set_attitude_target (GUIDED only) and
+    # ModeGuided::update: the forced roll (ahead of a heading override) and pitch hold for
+    # 3 s after the last message
+    h = Harness("ardupilot-plane", preset="arduplane-sitl")
+    q = _q_roll_pitch(math.radians(30.0), math.radians(5.0))
+    mask = 0b01000111  # body rates and throttle ignored: the attitude is used
+    assert h.ap.attitude_target(q, mask, h.t)
+    assert h.ap.guided.forced_roll is None  # LOITER: ignored
+    assert h.command(SET_MODE, *GUIDED) is MavResult.ACCEPTED
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 0, 0, 10) is MavResult.ACCEPTED  # north
+    assert not h.ap.attitude_target((NAN, 0, 0, 0), mask, h.t)
+    rates: list[float] = []
+
+    def each(h: Harness) -> None:
+        if round(h.t / DT) % 10 == 0:
+            assert h.ap.attitude_target(q, mask, h.t)
+        rates.append(h.x[0, 5])
+    h.fly(6.0, each)
+    chi_dot = np.diff(np.unwrap(rates[-200:])) / DT
+    v = h.x[0, 3]
+    # roll 30 deg right: chi_dot = -g tan(30 deg) / v (a clockwise turn, not north)
+    assert np.mean(chi_dot) == pytest.approx(-9.80665 * math.tan(math.radians(30)) / v,
+                                             rel=0.05)
+    assert h.x[0, 4] == pytest.approx(math.radians(5.0), abs=0.01)  # pitch flown as gamma
+    h.fly(3.5)  # no more messages: after 3 s the heading override (north) takes over
+    h.fly(20.0)
+    assert h.course_deg() == pytest.approx(90.0, abs=3.0)
