@@ -541,8 +541,9 @@ class Personality:
     def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
         raise NotImplementedError
 
-    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
-        """A valid SET_POSITION_TARGET_* (finite, in range) arrived."""
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> bool:
+        """A valid SET_POSITION_TARGET_* (finite, in range) arrived; False if this
+        autopilot finds nothing in it to take."""
         raise NotImplementedError
 
     def attitude_target(self, ap: Autopilot, roll_rad: float, pitch_rad: float,
@@ -885,7 +886,9 @@ class Px4(Personality):
             ap.reposition_speed_m_s = p1 if math.isfinite(p1) and p1 > 0 else None
         return result
 
-    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> bool:
+        if sp.position_enu_m is None and sp.velocity_enu_m_s is None:
+            return False  # nothing PX4 FW offboard uses: no offboard signal either
         ap.setpoint_time = now_s
         b = ap.mode.behaviour
         if b is Behaviour.OFFBOARD:
@@ -896,6 +899,7 @@ class Px4(Personality):
             ap.offboard_fallback = False
             ap.enter(self.mode_by_name("OFFBOARD"), ap.state)
             ap.setpoint_flown = sp
+        return True
 
     def heartbeat_counts(self, ap: Autopilot, *, sysid: int, compid: int, mav_type: int,
                          autopilot: int) -> bool:
@@ -1326,22 +1330,20 @@ class ArduPlane(Personality):
 
     # -- inputs ---------------------------------------------------------------
 
-    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> None:
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> bool:
         """``GCS_MAVLink_Plane.cpp``: only in GUIDED; horizontal position, velocity and
         acceleration are ignored. LOCAL_NED message: only frame LOCAL_OFFSET_NED, which
         adds -z to the guided altitude (whatever the mask). GLOBAL_INT: its altitude
         becomes the guided altitude when the mask does not ignore z (4.7); 4.5 / 4.6 apply
         it when the mask has any bit but Z_IGNORE set (often alt = 0: a dive to home)."""
-        if ap.mode.behaviour is not Behaviour.GUIDED:
-            return
         z = sp.z_field_m
-        if z is None:
-            return
+        if ap.mode.behaviour is not Behaviour.GUIDED or z is None:
+            return True  # taken and ignored, as ArduPlane does
         if not sp.is_global:
-            if sp.frame == Frame.LOCAL_OFFSET_NED:
-                ap.hold_alt += z
+            if sp.frame == Frame.LOCAL_OFFSET_NED and sp.z_up_m is not None:
+                ap.hold_alt += sp.z_up_m  # the offset itself, never the offset position
                 ap.say(f"Change alt to {ap.hold_alt:.1f}")
-            return
+            return True
         mask = sp.type_mask if sp.type_mask is not None else 0
         if self.firmware == "4.6":
             apply = (mask & ~POSITION_TARGET_TYPEMASK_Z_IGNORE & 0xFFFF) != 0
@@ -1349,6 +1351,7 @@ class ArduPlane(Personality):
             apply = not mask & POSITION_TARGET_TYPEMASK_Z_IGNORE
         if apply:
             ap.hold_alt = z
+        return True
 
     def attitude_target(self, ap: Autopilot, roll_rad: float, pitch_rad: float,
                         type_mask: int, now_s: float) -> None:
@@ -1690,6 +1693,12 @@ class Autopilot:
         return self.personality.base_mode(self.mode, self.armed)
 
     @property
+    def failsafe_active(self) -> bool:
+        """A failsafe runs (HEARTBEAT system_status CRITICAL, as ArduPlane's
+        ``any_failsafe_triggered`` and PX4's failsafe state report)."""
+        return self.link_failsafe or self.offboard_fallback
+
+    @property
     def landed_state(self) -> LandedState:
         if not self.airborne:
             return LandedState.ON_GROUND
@@ -1823,20 +1832,20 @@ class Autopilot:
 
     def setpoint(self, sp: Setpoint, now_s: float) -> bool:
         """SET_POSITION_TARGET_*: returns False (ignored) for non-finite or out-of-range
-        values (see MAX_POSITION_M, MAX_SPEED_M_S, MAX_ACCEL_M_S2) or nothing to use;
-        otherwise the personality takes it (which may still ignore it, as ArduPlane
-        ignores horizontal targets) and True is returned."""
+        values (see MAX_POSITION_M, MAX_SPEED_M_S, MAX_ACCEL_M_S2) or when the personality
+        finds nothing to take; True when the personality took it (it may still fly none
+        of it, as ArduPlane ignores horizontal targets). A non-finite or absurd raw z
+        field (``z_up_m``; NaN in an ignored field is common) is dropped, not refused."""
         for vec, limit in ((sp.position_enu_m, MAX_POSITION_M),
                            (sp.velocity_enu_m_s, MAX_SPEED_M_S),
                            (sp.acceleration_enu_m_s2, MAX_ACCEL_M_S2)):
             if vec is not None and not all(abs(c) <= limit for c in vec):  # NaN fails too
                 return False
         if sp.z_up_m is not None and not abs(sp.z_up_m) <= MAX_POSITION_M:
+            sp = replace(sp, z_up_m=None)
+        if sp.position_enu_m is None and sp.velocity_enu_m_s is None and sp.z_up_m is None:
             return False
-        if sp.position_enu_m is None and sp.velocity_enu_m_s is None:
-            return False
-        self.personality.setpoint(self, sp, now_s)
-        return True
+        return self.personality.setpoint(self, sp, now_s)
 
     def command(self, cmd: Command, now_s: float) -> MavResult | None:
         """COMMAND_LONG / COMMAND_INT addressed to this vehicle: the COMMAND_ACK result,

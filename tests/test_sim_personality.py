@@ -353,12 +353,12 @@ def test_px4_offboard_loss_runs_position_mode_and_clears_when_setpoints_return()
     h.fly(0.95)
     assert h.ap.mode.name == "OFFBOARD"
     h.fly(0.1)
-    assert h.ap.mode.name == "POSCTL" and h.t - t_last <= 1.06
+    assert h.ap.mode.name == "POSCTL" and h.t - t_last <= 1.06 and h.ap.failsafe_active
     chi, u = h.x[0, 5], h.x[0, 2]
     h.fly(20.0)
     assert h.x[0, 5] == pytest.approx(chi, abs=0.02) and h.x[0, 2] == pytest.approx(u, abs=1)
     assert h.setpoint(pos=(0.0, 0.0, 150.0))
-    assert h.ap.mode.name == "OFFBOARD"
+    assert h.ap.mode.name == "OFFBOARD" and not h.ap.failsafe_active
 
 
 @pytest.mark.parametrize(("act", "mode"), [(3, "AUTO.RTL"), (5, "AUTO.LOITER")])
@@ -467,8 +467,14 @@ def test_arduplane_local_offset_ned_adds_minus_z_to_the_guided_altitude() -> Non
     assert h.command(SET_MODE, *GUIDED) is MavResult.ACCEPTED
     for _ in range(2):  # z = -30 (NED) twice: +60 m
         assert h.setpoint(pos=(9.0, 9.0, 30.0), frame=Frame.LOCAL_OFFSET_NED, z_up=30.0)
+    # a z-only mask (x, y ignored: no position for the adapter) adds -z all the same, and a
+    # NaN z adds nothing
+    assert h.setpoint(frame=Frame.LOCAL_OFFSET_NED, mask=0b110111111011, z_up=10.0)
+    assert not h.setpoint(frame=Frame.LOCAL_OFFSET_NED, mask=0b110111111011, z_up=NAN)
+    assert h.setpoint(pos=(9.0, 9.0, 30.0), frame=Frame.LOCAL_OFFSET_NED, z_up=NAN)
+    assert h.ap.hold_alt == 220.0
     h.fly(40.0)
-    assert h.x[0, 2] == pytest.approx(210.0, abs=1.0)
+    assert h.x[0, 2] == pytest.approx(220.0, abs=1.0)
 
 
 @pytest.mark.parametrize(("firmware", "mask", "applied"), [
@@ -835,6 +841,10 @@ def test_setpoints_with_non_finite_or_absurd_values_are_ignored() -> None:
     assert not h.ap.setpoint(Setpoint(position_enu_m=None, velocity_enu_m_s=None,
                                       acceleration_enu_m_s2=(1, 0, 0)), 0.0)
     assert h.ap.setpoint_time == -math.inf
+    # PX4: a setpoint with neither position nor velocity is nothing (no offboard signal)
+    assert not h.setpoint(z_up=100.0)
+    assert h.setpoint(vel=(10.0, 0.0, 0.0), z_up=NAN) and h.ap.setpoint_time == 0.0
+    assert h.ap.failsafe_active is False
 
 
 def test_airframe_presets_are_valid_and_selectable() -> None:
