@@ -5,19 +5,28 @@ Follower i keeps an estimate rho_i-hat of the leader reference rho
 of the followers it hears (a_ij > 0) and, when k_i > 0, the leader's own rho. Each control
 period of length dt::
 
-    correct:  rho_i-hat -= kappa dt [ sum_j a_ij (rho_i-hat - rho_j-hat) + k_i (rho_i-hat - rho) ]
-                                 / (sum_j a_ij + k_i)
-              (everything at the same time t; the law then uses rho_i-hat at t)
+    correct:  k_i > 0 and the leader heard this step (pinned):
+                  rho_i-hat -= beta (rho_i-hat - rho)
+              otherwise:
+                  rho_i-hat -= beta [ sum_j a_ij (rho_i-hat - rho_j-hat) ] / sum_j a_ij
+              beta = min(kappa dt, 1); everything at the same time t; the law then uses
+              rho_i-hat at t
     predict:  r += v dt + a dt^2/2 + j dt^3/6;  v += a dt + j dt^2/2;  a += j dt
               d += d' dt + d'' dt^2/2;  d' += d'' dt                (constant jerk / d'')
               (to t + dt; a neighbour's estimate heard with an age is predicted the same way)
 
-The correction is normalised by the number of links, so ``kappa dt = 1`` makes each
-follower take the mean of what it hears. Stacked, the estimation error obeys
-e+ = Phi (I - kappa dt D~^-1 (L + K)) e + (model error), D~ = diag(sum_j a_ij + k_i): when the
-leader reaches every follower every eigenvalue of D~^-1 (L + K) lies in the disc |z - 1| <= 1
-with a positive real part, so the error decays for 0 < kappa dt <= 1 and stays bounded by
-the leader's snap (and the third derivative of d) over kappa.
+A follower that hears the leader takes the leader's own reference: what its neighbours
+relay is an older copy of the same thing (averaging it in, as a plain consensus would, makes
+the relayed copies circulate: in fig. 7's topology the error of a ramp then lags ~9 control
+periods instead of one or two). Without the leader this step (a lost sample) it falls back on
+its neighbours like the others. The neighbour correction is normalised by the number of
+links, so ``kappa dt = 1`` makes a follower take the mean of what it hears. Stacked over
+the followers not pinned this step, the estimation error obeys
+e+ = Phi ((1 - beta) I + beta D^-1 A_uu) e_u + (pinned and model terms), D = diag(sum_j a_ij):
+D^-1 A_uu is substochastic, and strictly so along the path from every follower to a pinned
+one (the leader reaches every follower), so its spectral radius is < 1 and the error decays
+for 0 < kappa dt <= 1, bounded by the leader's snap (and the third derivative of d) over
+the hop count (fig. 7: 0.71 per step, 1 for UAV1).
 """
 
 from __future__ import annotations
@@ -75,7 +84,8 @@ def correct(
       with ``a_rows[i, j] > 0`` are used by follower i (others may hold anything finite);
     - ``a_rows`` (M, N), ``k`` (M,): the followers' rows of A and K;
     - ``leader`` (REF_DIM,): the leader's reference, or None when none was heard this
-      step (then the k_i term is left out).
+      step; followers with k_i > 0 take it (pinned), and without it they use their
+      neighbours like the others.
     """
     if own.shape[1] != REF_DIM or heard.shape[1] != REF_DIM:
         raise ValueError("estimates must have REF_DIM columns")
@@ -90,9 +100,10 @@ def correct(
     deg = a_rows.sum(axis=1)
     pull = deg[:, None] * own - a_rows @ heard  # sum_j a_ij (own_i - heard_j)
     weight = deg.copy()
-    if leader is not None:
-        pull += k[:, None] * (own - leader[None, :])
-        weight += k
+    if leader is not None:  # pinned: the leader's own reference replaces the relayed copies
+        pinned = k > 0
+        pull[pinned] = own[pinned] - leader[None, :]
+        weight[pinned] = 1.0
     weight = np.where(weight > 0, weight, 1.0)
     beta = min(gains.kappa_per_s * dt, 1.0)
     out: FloatArray = own - beta * pull / weight[:, None]

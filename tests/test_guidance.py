@@ -10,10 +10,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent import guidance
-from agent.guidance import GuidanceParams, PathError, Polyline
+from agent.guidance import (
+    THETA_MAX_RAD,
+    GuidanceParams,
+    PathError,
+    Polyline,
+    Track,
+    track_bound_m,
+    track_bound_terms,
+)
 from gcs.offline import scripted_path
 from sim_vehicle import dynamics
-from sim_vehicle.dynamics import Fleet
+from sim_vehicle.dynamics import AirframeParams, Fleet
 
 
 def fly_leader(
@@ -23,8 +31,12 @@ def fly_leader(
     params: GuidanceParams,
     switch_at: tuple[float, Polyline] | None = None,
     dt: float = 0.02,
+    substeps: int = 1,
+    airframe: AirframeParams | None = None,
+    stop_at_end: bool = False,
 ):
-    fleet = Fleet.uniform(1)
+    """Fly one leader with the guidance at 1/dt, ``substeps`` RK4 steps per period."""
+    fleet = Fleet.uniform(1, airframe)
     x = x0[None].copy()
     state = guidance.start(path, x[0, :3], x[0, 3:], 0.0)
     cmds, xs, rates = [], [], []
@@ -36,7 +48,10 @@ def fly_leader(
         cmds.append(cmd)
         rates.append(rate)
         xs.append(x[0].copy())
-        x = dynamics.step(x, cmd[None], fleet, dt)
+        if stop_at_end and guidance.finished(state):
+            break
+        for _ in range(substeps):
+            x = dynamics.step(x, cmd[None], fleet, dt / substeps)
         t = round(t + dt, 9)
     return np.array(cmds), np.array(rates), np.array(xs), state
 
@@ -74,9 +89,10 @@ def test_leader_follows_the_path_and_reaches_its_end(scripted_flight) -> None:
     end = int(np.argmax(np.linalg.norm(xs[:, :3] - path.points[-1], axis=1) < 100.0))
     assert end > 0, "never came near the end of the path"
     errs = np.array([cross_track(path, r) for r in xs[:end, :3]])
-    assert errs.max() < 25.0  # corner cutting at 25 deg turns with a 667 m turn radius
+    # the scripted legs obey the leg rule (>= 2 R_t tan(12.5 deg) = 177 m), turns <= 25 deg
+    assert errs.max() <= track_bound_m(params)
     # on the straight parts, away from corners, it sits on the path
-    assert np.median(errs) < 1.0
+    assert np.median(errs) < 0.1
     assert guidance.finished(state)
     assert np.linalg.norm(xs[-1, :3] - path.points[-1]) < 600.0
 
@@ -167,3 +183,144 @@ def test_commands_within_limits_for_random_paths_and_states(
     assert np.abs(rates[:, 0]).max() <= params.speed_accel_max_m_s2 + 1e-12
     dchi = np.abs(dynamics.wrap_angle(np.diff(cmds[:, 2])))
     assert dchi.max() <= params.turn_rate_max_rad_s * 0.02 + 1e-12
+
+
+def test_turning_back_on_itself_is_rejected() -> None:
+    with pytest.raises(PathError, match="turns back"):
+        Polyline.of([[0, 0, 0], [100, 0, 0], [50, 0, 0]])
+
+
+def _direction(chi: float, gamma: float) -> np.ndarray:
+    return np.array(
+        [math.cos(gamma) * math.cos(chi), math.cos(gamma) * math.sin(chi), math.sin(gamma)]
+    )
+
+
+def test_track_is_the_filleted_polyline() -> None:
+    """Legs and arcs join with continuous position and tangent; each arc has radius R_t and
+    cuts the corner by R_t (1 - cos(theta/2)) (its midpoint's distance to the legs)."""
+    params = GuidanceParams()
+    r_t = params.turn_radius_m
+    th = THETA_MAX_RAD
+    tan_len = r_t * math.tan(th / 2)
+    d = [_direction(0.0, 0.0), _direction(th, 0.0), _direction(th, math.radians(8.0))]
+    lengths = [tan_len, 2 * tan_len + 1.0, tan_len + 1.0]  # the leg rule, just
+    pts = [np.zeros(3)]
+    for length, di in zip(lengths, d, strict=True):
+        pts.append(pts[-1] + length * di)
+    pl = Polyline.of(pts)
+    track = Track.of(pl, r_t)
+    assert_allclose = np.testing.assert_allclose
+    assert_allclose(track.arc_r, r_t)
+    assert_allclose(track.tangent[1:-1], r_t * np.tan(pl.turn_angles() / 2))
+    boundaries = np.concatenate((track.arc_s0, track.leg_s0[1:]))
+    for b in boundaries:
+        p0, t0, _ = track.jet(b - 1e-6)
+        p1, t1, _ = track.jet(b + 1e-6)
+        assert np.linalg.norm(p1 - p0) < 1e-5 and np.linalg.norm(t1 - t0) < 1e-6
+    mid = track.arc_s0[0] + 0.5 * track.arc_r[0] * track.arc_theta[0]
+    cut = float(pl.distance(track.jet(mid)[0][None])[0])
+    assert cut == pytest.approx(track_bound_terms(params)["corner_cut_m"], rel=1e-9)
+    # the track's progress maps onto the polyline's, monotonically, ends to ends
+    ss = np.linspace(-50, track.length + 50, 400)
+    mapped = np.array([track.polyline_progress(x) for x in ss])
+    assert (np.diff(mapped) > 0).all()
+    assert track.polyline_progress(track.length) == pytest.approx(pl.length)
+    # a leg too short for both fillets scales them down (smaller radius, outside the rule)
+    short = Track.of(Polyline.of([pts[0], pts[1], pts[1] + 100.0 * d[1], pts[3]]), r_t)
+    assert (short.arc_r < r_t).all()
+    assert short.tangent[1] + short.tangent[2] == pytest.approx(100.0)
+
+
+def flyable_path(rng: np.random.Generator, params: GuidanceParams, legs: int) -> np.ndarray:
+    """A random path that obeys the leg rule: turns (3D) <= theta_max, interior legs
+    >= 2 R_t tan(theta_max/2), the last >= R_t tan(theta_max/2), the first (a lead-in)
+    >= R_t tan(theta_max/2) + the smoothing half-width (l1 + l2)/2, climbs and descents
+    within gamma_max - gamma_inf; lengths often exactly the minimum, S-turns included."""
+    tan_len = params.turn_radius_m * math.tan(THETA_MAX_RAD / 2)
+    g_lim = params.gamma_max_rad - params.vertical_approach_angle_rad
+    chi, gam = rng.uniform(-math.pi, math.pi), rng.uniform(-g_lim, g_lim)
+    dirs = [_direction(chi, gam)]
+    while len(dirs) < legs:
+        c2 = chi + rng.choice([-1.0, 1.0]) * rng.uniform(0.7, 1.0) * THETA_MAX_RAD
+        if rng.random() < 0.3:
+            c2 = chi + rng.uniform(-THETA_MAX_RAD, THETA_MAX_RAD)
+        g2 = float(np.clip(gam + rng.uniform(-THETA_MAX_RAD, THETA_MAX_RAD), -g_lim, g_lim))
+        d2 = _direction(c2, g2)
+        if float(d2 @ dirs[-1]) >= math.cos(THETA_MAX_RAD):
+            chi, gam = c2, g2
+            dirs.append(d2)
+    pts = [rng.uniform(-1000, 1000, 3)]
+    for i, d in enumerate(dirs):
+        minimum = tan_len if i == legs - 1 else 2 * tan_len
+        if i == 0:
+            minimum = tan_len + params.smoothing_half_width_m
+        length = minimum if rng.random() < 0.4 else rng.uniform(minimum, 4 * minimum)
+        pts.append(pts[-1] + length * d)
+    return np.array(pts)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.integers(min_value=2, max_value=6),
+    st.floats(1 / 0.12, 1 / 0.08),
+)
+def test_flown_track_stays_within_the_documented_bound(seed: int, legs: int, c3: float) -> None:
+    """The real dynamics (eq. 1-3, c3 with 1/c3 within 20 ms of the guidance's lag
+    assumption, commands held at 50 Hz, 2 RK4 substeps as gcs/offline.py) fly random flyable
+    paths from their start with their direction: the flown trajectory never leaves the
+    documented bound around the polyline (derived a priori, see track_bound_m), and the
+    leader reaches the end."""
+    rng = np.random.default_rng(seed)
+    params = GuidanceParams()
+    pts = flyable_path(rng, params, legs)
+    path = Polyline.of(pts)
+    d0 = path.dirs[0]
+    x0 = np.array([*pts[0], params.cruise_speed_m_s, math.asin(d0[2]), math.atan2(d0[1], d0[0])])
+    airframe = AirframeParams(c3_per_s=c3, c2_per_s=c3)
+    T = path.length / params.cruise_speed_m_s + 30.0
+    cmds, rates, xs, state = fly_leader(
+        path, x0, T, params, substeps=2, airframe=airframe, stop_at_end=True
+    )
+    assert guidance.finished(state)
+    dist = path.distance(xs[:, :3])
+    assert dist.max() <= track_bound_m(params)
+    assert np.abs(rates[:, 2]).max() <= params.turn_rate_max_rad_s + 1e-12
+
+
+def test_climbs_and_descents_follow_the_path_vertically() -> None:
+    """Level, a 10 deg climb, a 10 deg descent (a 20 deg vertical bend), level. A vertical
+    bend is a fillet in the vertical plane: the vertical error e_v (from the smoothed track)
+    stays within the bound's tracking terms (lag + second order), and it has settled
+    (< 0.1 m) before the feed-forward turns for the next vertex (the loop's bandwidth is
+    0.4 1/s: e^-(0.4 * 8 s) < 5 %)."""
+    params = GuidanceParams()
+    legs = [(0.0, 800.0), (math.radians(10), 1200.0), (math.radians(-10), 1200.0), (0.0, 1200.0)]
+    pts = [np.array([0.0, 0.0, 300.0])]
+    for g, length in legs:
+        pts.append(pts[-1] + length * _direction(0.3, g))
+    path = Polyline.of(pts)
+    fleet = Fleet.uniform(1)
+    x = np.array([[*pts[0], params.cruise_speed_m_s, 0.0, 0.3]])
+    state = guidance.start(path, x[0, :3], x[0, 3:], 0.0)
+    t, rows = 0.0, []
+    while not guidance.finished(state):
+        cmd, _, state = guidance.command(state, x[0, :3], t, params)
+        rows.append((state.progress_m, *state.errors, cmd[1], *x[0, :3]))
+        for _ in range(2):
+            x = dynamics.step(x, cmd[None], fleet, 0.01)
+        t = round(t + 0.02, 9)
+    out = np.array(rows)
+    terms = track_bound_terms(params)
+    assert path.distance(out[:, 4:7]).max() <= track_bound_m(params)
+    assert np.abs(out[:, 1]).max() < 1e-6  # no horizontal error in a vertical plane
+    assert np.abs(out[:, 2]).max() <= terms["lag_m"] + terms["margin_m"]
+    track = Track.of(path, params.turn_radius_m)
+    for k, end in enumerate(path.cum[1:], start=1):
+        # before the feed-forward starts turning for the next vertex
+        last = end - track.tangent[k] - params.smoothing_half_width_m
+        settled = (out[:, 0] > last - 250.0) & (out[:, 0] < last)
+        assert settled.sum() > 50
+        assert np.abs(out[settled, 2]).max() < 0.1
+    assert np.abs(out[:, 3]).max() <= math.radians(10) + params.vertical_approach_angle_rad
