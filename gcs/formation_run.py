@@ -170,18 +170,19 @@ def warm_up_planner() -> None:
 def fly_missions(env: str, seed: int, modes: list[str], cfg: MissionConfig,
                  ) -> tuple[Scene, list[MissionLog]]:
     """Plan and fly one seeded scene in each mode; a static mission plans once for both."""
-    from gcs.mission_flight import default_plan_fn, fly_mission, mission_planner_params
+    from gcs.mission_flight import fly_mission, mission_planner_params, plan_with_retries
 
     warm_up_planner()
     scene = make_scene(env, seed)
     initial = None
     if not cfg.dynamic:  # both modes fly the same first plan
         sc = cfg.vehicles
-        initial = default_plan_fn(scene, sc.initial[0, :3], dynamics.velocity(sc.initial[:1])[0],
-                                  cfg.planner or mission_planner_params(sc),
-                                  np.random.default_rng([seed, 2]), time.perf_counter,
-                                  cfg.algorithm)
-    logs = [fly_mission(scene, cfg, mode, seed=seed, clock=time.perf_counter, initial=initial)
+        initial, _ = plan_with_retries(scene, sc.initial[0, :3],
+                                       dynamics.velocity(sc.initial[:1])[0], cfg,
+                                       cfg.planner or mission_planner_params(sc),
+                                       np.random.default_rng([seed, 2]), time.perf_counter)
+    logs = [fly_mission(scene, cfg, mode, seed=seed, clock=time.perf_counter, initial=initial,
+                        plan_first=cfg.dynamic)
             for mode in modes]
     return scene, logs
 

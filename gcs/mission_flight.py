@@ -19,14 +19,17 @@ scene changes while the swarm flies:
 - **Latency**: a plan asked for at t is flown from t + its planning time (measured by the
   injected clock, or ``replan_latency_s``); the leader keeps flying the old plan
   meanwhile, which the plan's lead-in along the velocity covers.
-- **Fallback** when a replan fails: (1) a wider search: up to ``replan_attempts`` rounds,
-  each with twice the sample and time budget of the previous; (2) if all fail, loiter:
-  a level circle of radius ``loiter_radius_m`` tangent to the leader's velocity, on the
-  side whose circle keeps r_safe + the track margin from every obstacle (the larger
-  clearance first), retrying the plan every ``retry_period_s``; (3) if neither circle is
-  clear, hold the current plan up to the segment before the blocked one and retry (the
-  blocked segment is never entered knowingly: the flight then ends as a failure when it
-  would be, and the report says why).
+- **Fallback** when a plan cannot be had (the first one included): (1) a wider search:
+  up to ``replan_attempts`` rounds, each with twice the sample and time budget of the
+  previous; (2) if all fail, the first of these that stays in the box and keeps
+  r_safe + the track margin from every obstacle and the ground (the clearer side first):
+  a level loiter circle of radius ``loiter_radius_m`` tangent to the velocity; a climbing
+  half-turn (a helix of 15 degree chords at the turn radius, climbing at 0.9 of the
+  guidance's climb limit); holding course level for :data:`HOLD_S` seconds; a steeper
+  climbing half-turn (0.9 of the airframe's gamma_max, beyond the guidance's bound). When
+  none keeps the clearance, the clearest of them is flown and the report says so (the
+  blocked path itself is never flown knowingly). The plan is retried every
+  ``retry_period_s`` from the leader's state then; a fallback about to run out is renewed.
 
 The flight ends when the leader is inside the target sphere or at ``time_limit_s``.
 Clearance is measured at every control step against the obstacles in force at that
@@ -81,6 +84,7 @@ __all__ = [
     "loiter_path",
     "mission_planner_params",
     "mission_report",
+    "plan_with_retries",
     "segment_radii",
     "spacing_target",
 ]
@@ -169,6 +173,9 @@ def guidance_bound_m(g: guidance.GuidanceParams) -> float:
     return float(bound(g)) if callable(bound) else 0.0
 
 
+INITIAL_BUDGET = 4
+"""The first plan (before take-off) gets this many times the planner's sample and time
+budgets."""
 HOLD_S = 10.0
 """Length of the hold-course fallback, in seconds of flight at cruise speed."""
 
@@ -180,9 +187,13 @@ def guidance_climb_max_rad(g: guidance.GuidanceParams) -> float:
     return g.gamma_max_rad - float(reserve)
 
 
-def _steepest_leg_rad(path: FloatArray) -> float:
-    """Largest |flight-path angle| of a path's legs, rad."""
+def _steepest_leg_rad(path: FloatArray, velocity: FloatArray) -> float:
+    """Largest |flight-path angle| of a path's legs, rad; a first leg straight along the
+    velocity (the lead-in, which the leader is already flying) is left out."""
     seg = np.diff(path, axis=0)
+    u = seg[0] / max(float(np.linalg.norm(seg[0])), 1e-9)
+    if seg.shape[0] > 1 and float(u @ velocity) >= (1 - 1e-9) * float(np.linalg.norm(velocity)):
+        seg = seg[1:]
     return float(np.max(np.abs(np.arctan2(seg[:, 2], np.hypot(seg[:, 0], seg[:, 1])))))
 
 
@@ -254,17 +265,18 @@ def spacing_target(cum: FloatArray, radii: FloatArray, s: float, speed_m_s: floa
 
 
 def loiter_path(position: FloatArray, velocity: FloatArray, side: float, radius_m: float,
-                *, per_loop: int = 24, loops: int = 3) -> FloatArray:
-    """A level circle of ``radius_m`` tangent to the velocity at ``position``, flown
-    ``loops`` times to the left (side +1) or right (-1), as a polyline of ``per_loop``
-    chords per turn (15 degrees each by default)."""
+                *, per_loop: int = 24, loops: float = 3.0, climb_rad: float = 0.0) -> FloatArray:
+    """A circle of ``radius_m`` tangent to the velocity at ``position``, flown ``loops``
+    times to the left (side +1) or right (-1), as a polyline of ``per_loop`` chords per
+    turn (15 degrees each by default), level or climbing at ``climb_rad`` (a helix)."""
     chi = math.atan2(float(velocity[1]), float(velocity[0]))
     normal = side * np.array([-math.sin(chi), math.cos(chi), 0.0])
     centre = position + radius_m * normal
-    k = np.arange(per_loop * loops + 1)
+    k = np.arange(int(round(per_loop * loops)) + 1)
     phase = math.atan2(-normal[1], -normal[0]) + side * 2 * math.pi * k / per_loop
+    chord = 2.0 * radius_m * math.sin(math.pi / per_loop)
     pts = np.stack([centre[0] + radius_m * np.cos(phase), centre[1] + radius_m * np.sin(phase),
-                    np.full(k.size, float(position[2]))], axis=1)
+                    float(position[2]) + k * chord * math.tan(climb_rad)], axis=1)
     return pts
 
 
@@ -341,16 +353,64 @@ def _poly(path: FloatArray) -> guidance.Polyline:
     return guidance.Polyline.of(path)
 
 
+def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
+                      config: MissionConfig, params: PlannerParams, rng: np.random.Generator,
+                      clock: Clock | None, plan_fn: PlanFn | None = None, *, t: float = 0.0,
+                      reason: str = "initial",
+                      notes: list[str] | None = None) -> tuple[PlanResult | None, float]:
+    """Plan from (position, velocity) with the wider-search retries of the fallback.
+
+    Up to ``config.replan_attempts`` rounds, each with twice the sample and time budgets of
+    the previous; the ``initial`` plan (made before take-off) starts from
+    :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. A plan with a leg
+    steeper than the guidance flies (:func:`guidance_climb_max_rad`) is refused. Returns
+    the plan (None if every round failed) and the total planning time; reasons go to
+    ``notes``.
+    """
+    fn = plan_fn or default_plan_fn
+    log = notes if notes is not None else []
+    climb_max = guidance_climb_max_rad(config.vehicles.guidance)
+    total = 0.0
+    p = params
+    if reason == "initial":
+        p = replace(p, max_samples_first=INITIAL_BUDGET * p.max_samples_first,
+                    time_budget_s=INITIAL_BUDGET * p.time_budget_s)
+        if hasattr(p, "lead_in_latency_s"):
+            p = replace(p, lead_in_latency_s=0.0)
+    for k in range(config.replan_attempts):
+        if k:
+            p = replace(p, max_samples_first=2 * p.max_samples_first,
+                        time_budget_s=2 * p.time_budget_s)
+        try:
+            res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
+        except PlanningInputError as exc:
+            log.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
+            return None, total
+        total += res.time_s
+        steep = _steepest_leg_rad(res.path, velocity) if res.ok else 0.0
+        if res.ok and steep > climb_max + 1e-6:
+            log.append(f"t={t:.2f} s: planning round {k + 1}: a leg climbs "
+                       f"{math.degrees(steep):.1f} deg > {math.degrees(climb_max):.1f} deg "
+                       "(not flyable): refused")
+            continue
+        if res.ok:
+            return res, total
+        log.append(f"t={t:.2f} s: planning round {k + 1} failed ({res.status.value})")
+    return None, total
+
+
 def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                 clock: Clock | None = None, plan_fn: PlanFn | None = None,
-                initial: PlanResult | None = None) -> MissionLog:
+                initial: PlanResult | None = None, plan_first: bool = True) -> MissionLog:
     """Plan and fly one mission in one law mode.
 
     ``seed`` seeds the planner's and the scene changes' generators (independent streams);
     ``clock`` times the planning rounds (and bounds them by their time budget);
-    ``initial`` is a first plan already made from the leader's table-1 state (so both
-    modes of a static mission fly the same plan). Deterministic when ``clock`` is None or
-    ``replan_latency_s`` is set and no time budget binds.
+    ``initial`` is a first plan already made from the leader's table-1 state by
+    :func:`plan_with_retries` (so both modes of a static mission fly the same plan);
+    ``plan_first=False`` with no ``initial``: that planning failed, start with the
+    fallback. Deterministic when ``clock`` is None or ``replan_latency_s`` is set and no
+    time budget binds.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
@@ -373,6 +433,9 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     margin = _track_margin(params)
     loiter_r = cfg.loiter_radius_m or 1.25 * guidance_turn_radius_m(sc.guidance)
     climb_max = guidance_climb_max_rad(sc.guidance)
+    # The tightest fallback turn: 15 degree chords that obey the leg rule at R_t
+    # (chord 2 R sin 7.5 deg >= 2 R_t tan 7.5 deg, i.e. R >= R_t / cos 7.5 deg).
+    turn_r = 1.02 * guidance_turn_radius_m(sc.guidance) / math.cos(math.radians(7.5))
 
     scene0 = scene
     x = sc.initial.astype(np.float64).copy()
@@ -387,36 +450,17 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
 
     def ask(t: float, reason: str) -> PlanRecord | None:
         """Plan from the leader's state now, with the wider-search retries."""
-        pos, vel = x[0, :3].copy(), velocity0()
-        total = 0.0
-        # The first plan is made before the flight starts: no latency to cover.
-        p = replace(params, lead_in_latency_s=0.0) if reason == "initial" and hasattr(
-            params, "lead_in_latency_s") else params
-        for k in range(cfg.replan_attempts):
-            if k:
-                p = replace(p, max_samples_first=2 * p.max_samples_first,
-                            time_budget_s=2 * p.time_budget_s)
-            try:
-                res = plan_fn(scene, pos, vel, p, plan_rng, clock, cfg.algorithm)
-            except PlanningInputError as exc:
-                notes.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
-                return None
-            total += res.time_s
-            steep = _steepest_leg_rad(res.path) if res.ok else 0.0
-            if res.ok and steep > climb_max + 1e-6:
-                notes.append(f"t={t:.2f} s: planning round {k + 1}: a leg climbs "
-                             f"{math.degrees(steep):.1f} deg > {math.degrees(climb_max):.1f} "
-                             "deg (not flyable): refused")
-                continue
-            if res.ok:
-                lat = total if cfg.replan_latency_s is None else cfg.replan_latency_s
-                rec = PlanRecord(next_id[0], t, _after(t, lat, dt), reason, res.path,
-                                 segment_radii(res.path, scene, params), total,
-                                 cfg.algorithm, res.status.value)
-                next_id[0] += 1
-                return rec
-            notes.append(f"t={t:.2f} s: planning round {k + 1} failed ({res.status.value})")
-        return None
+        res, total = plan_with_retries(scene, x[0, :3].copy(), velocity0(), cfg, params,
+                                       plan_rng, clock, plan_fn, t=t, reason=reason,
+                                       notes=notes)
+        if res is None:
+            return None
+        lat = total if cfg.replan_latency_s is None else cfg.replan_latency_s
+        rec = PlanRecord(next_id[0], t, _after(t, lat, dt), reason, res.path,
+                         segment_radii(res.path, scene, params), total, cfg.algorithm,
+                         res.status.value)
+        next_id[0] += 1
+        return rec
 
     def fallback(t: float, reason: str) -> PlanRecord | None:
         """Loiter on the clearer side, else hold course level; None: nothing is clear."""
@@ -425,21 +469,42 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         horiz = np.array([vel[0], vel[1], 0.0])
         horiz /= max(float(np.linalg.norm(horiz)), 1e-9)
         hold = np.vstack([pos, pos + HOLD_S * speed * horiz])
-        candidates = [("loiter", loiter_path(pos, vel, 1.0, loiter_r)),
-                      ("loiter", loiter_path(pos, vel, -1.0, loiter_r)), ("hold", hold)]
+        climb = 0.9 * climb_max
+        steep = 0.9 * sc.airframe.gamma_max_rad
+        candidates = [
+            ("loiter", loiter_path(pos, vel, 1.0, loiter_r)),
+            ("loiter", loiter_path(pos, vel, -1.0, loiter_r)),
+            ("climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5, climb_rad=climb)),
+            ("climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5, climb_rad=climb)),
+            ("hold", hold),
+            # Beyond the guidance's bound: only when nothing above is clear.
+            ("steep climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5,
+                                                climb_rad=steep)),
+            ("steep climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5,
+                                                climb_rad=steep)),
+        ]
+        rank = {"loiter": 0, "climbing turn": 1, "hold": 2, "steep climbing turn": 3}
         best: tuple[float, str, FloatArray] | None = None
+        least_bad: tuple[float, str, FloatArray] | None = None
         for kind, pts in candidates:
             if np.any(pts < scene.bounds_min) or np.any(pts > scene.bounds_max):
                 continue
             d = float(segment_clearance(pts[:-1], pts[1:], scene.obstacles,
                                         cap_m=1e4, tol_m=params.clearance_tol_m).min())
             d = min(d, float(pos[2]))
-            if d >= need and (best is None or (best[1] == "hold" and kind == "loiter")
+            if least_bad is None or d > least_bad[0]:
+                least_bad = (d, kind, pts)
+            if d >= need and (best is None or rank[kind] < rank[best[1]]
                               or (kind == best[1] and d > best[0])):
                 best = (d, kind, pts)
+        if best is None and least_bad is not None:
+            notes.append(f"t={t:.2f} s: {reason}: replan failed and no fallback keeps "
+                         f"{need:.1f} m; the clearest one, a {least_bad[1]}, keeps "
+                         f"{least_bad[0]:.1f} m")
+            best = least_bad
         if best is None:
-            notes.append(f"t={t:.2f} s: {reason}: replan failed and no loiter circle or hold "
-                         "course is clear; flying on")
+            notes.append(f"t={t:.2f} s: {reason}: replan failed and no fallback stays in the "
+                         "box; flying on")
             return None
         _, kind, pts = best
         rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), kind, pts,
@@ -454,7 +519,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                            segment_radii(initial.path, scene, params), initial.time_s,
                            cfg.algorithm, initial.status.value)
         next_id[0] = 2
-    else:
+    elif plan_first:
         first = ask(0.0, "initial")
         if first is not None:
             first = replace(first, active_t=0.0)
