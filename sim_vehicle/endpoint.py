@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import selectors
 import socket
+import struct
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -114,6 +115,7 @@ class Endpoint:
         self.inbox: Frames = []
         self.sent = 0
         self.send_errors = 0
+        self.pack_errors = 0
         self._peer: tuple[str, int] | None = None
         self._clients: dict[socket.socket, tuple[mav.MAVLink, bytearray]] = {}
         self._selector: selectors.BaseSelector | None = None
@@ -220,7 +222,12 @@ class Endpoint:
         """Pack messages with the vehicle's sequence and send them, several per datagram."""
         chunk = bytearray()
         for msg in messages:
-            buf = msg.pack(self.packer)
+            try:
+                buf = msg.pack(self.packer)
+            except (struct.error, TypeError, ValueError) as exc:  # a field out of range:
+                self.pack_errors += 1  # drop that message, never the vehicle
+                log.error("%s: cannot pack %s: %s", self.url, msg.get_type(), exc)
+                continue
             self.packer.seq = (self.packer.seq + 1) % 256
             self.sent += 1
             if chunk and len(chunk) + len(buf) > MAX_DATAGRAM_BYTES:

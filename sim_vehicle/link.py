@@ -271,7 +271,7 @@ class VehicleLink:
         if self.pers.takes_command(int(msg.command), ts, tc, self.sysid):
             return True
         result = self.pers.not_taken_result(int(msg.command), ts)
-        self.once(f"cmd-not-taken:{ts}:{tc}", f"command {msg.command} to {ts}/{tc} not "
+        self.once("cmd-not-taken", f"command {msg.command} to {ts}/{tc} not "
                   f"taken -> {'no ACK' if result is None else result.name}", logging.INFO)
         if result is not None:
             self._ack(msg, msg.command, result)
@@ -367,8 +367,8 @@ class VehicleLink:
         return 1.0 / hz if hz > 0 else 0.0
 
     def _cmd_get_interval(self, cmd: Command, now_s: float) -> MavResult:
-        msg_id = cmd.params[0]
-        if not math.isfinite(msg_id) or not 0 <= msg_id < 2**24:
+        msg_id = cmd.params[0]  # MESSAGE_INTERVAL.message_id is a uint16
+        if not math.isfinite(msg_id) or not 0 <= round(msg_id) < 2**16:
             return MavResult.DENIED
         # MESSAGE_INTERVAL.interval_us: > 0 the interval in force, -1 not streamed,
         # 0 not available (a message this simulator cannot send)
@@ -507,7 +507,7 @@ class VehicleLink:
             return
         frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
         if frame not in self.pers.setpoint_local_frames:
-            self.once(f"sp-frame:{frame}", f"SET_POSITION_TARGET_LOCAL_NED frame {frame} "
+            self.once("sp-frame", f"SET_POSITION_TARGET_LOCAL_NED frame {frame} "
                       f"dropped (as {self.pers.key} does)")
             return
         s = self._view.x[self.index] if self._view is not None else None
@@ -539,7 +539,7 @@ class VehicleLink:
             return
         frame, mask = int(msg.coordinate_frame), int(msg.type_mask)
         if frame not in self.pers.setpoint_global_frames:
-            self.once(f"spg-frame:{frame}", f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} "
+            self.once("spg-frame", f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} "
                       f"dropped (as {self.pers.key} does)")
             return
         pos = None

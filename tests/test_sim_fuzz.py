@@ -26,7 +26,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.personality import PERSONALITIES, personality
+from sim_vehicle.personality import PERSONALITIES, TIGHT_CIRCLE_FACTOR, personality
 from tests.sim_fixtures import Client, client_block, sim_process, write_init
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
@@ -81,19 +81,28 @@ def _bad_values(packer: mav.MAVLink, rng: random.Random, plane: bool = False) ->
         mav.MAVLink_command_long_message(1, 1, 400, 0, bad, 0, 0, 0, 0, 0, 0),
         mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0),  # disarm in air
         mav.MAVLink_command_long_message(1, 1, 400, 0, 2, 0, 0, 0, 0, 0, 0),
-        mav.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 100),  # airborne
-        mav.MAVLink_command_long_message(1, 1, 178, 0, 0, bad, 0, 0, 0, 0, 0),
+        # ArduPlane: NAV_TAKEOFF is for quadplanes (FAILED); PX4 would switch modes
+        mav.MAVLink_command_long_message(1, 1, 22 if plane else 176, 0, 0, 0, 0, 0, 0, 0, 100),
+        # DO_CHANGE_SPEED: ArduPlane refuses it; PX4's navigator ACCEPTS any value (and
+        # flies a huge one at FW_AIRSPD_MAX): a valid request there, so not sent to PX4
+        mav.MAVLink_command_long_message(1, 1, 178 if plane else 176, 0, 0, bad, 0, 0, 0, 0,
+                                         0),
         mav.MAVLink_command_long_message(1, 1, 192, 0, -1, 0, 0, 0, bad, bad, 100),
         # PX4: unsupported; ArduPlane: above AIRSPEED_MAX (FAILED)
         mav.MAVLink_command_long_message(1, 1, 43000, 0, 0, 5000 if plane else 120, 0, 0, 0, 0,
                                          0),
         mav.MAVLink_command_long_message(1, 1, 511, 0, bad, 1000, 0, 0, 0, 0, 0),
+        # a valid interval whose reserved params are refused: ArduPlane 4.6+ DENIES a NaN
+        # param3 (real 4.7 SITL aborts on it), PX4 1.16 FAILS a non-zero finite one
+        mav.MAVLink_command_long_message(1, 1, 511, 0, 30, 1000, NAN if plane else 1.0,
+                                         NAN, NAN, NAN, NAN if plane else 3.0),
         mav.MAVLink_command_long_message(1, 1, rng.randrange(60000, 65535), 0, *[bad] * 7),
         mav.MAVLink_command_int_message(1, 1, 99, 192, 0, 0, 0, 0, 0, 0, 2**31 - 1, -2**31,
                                         bad),
         mav.MAVLink_set_mode_message(1, 1, 0xDEADBEEF),
-        mav.MAVLink_param_set_message(1, 1, b"SIM_C1", bad, 9),
-        mav.MAVLink_param_set_message(1, 1, b"FW_AIRSPD_MIN", 500.0, 9),  # > v_max
+        # PARAM_SET: no range checks (real autopilots store any finite value), but NaN and
+        # infinities are dropped
+        mav.MAVLink_param_set_message(1, 1, b"SIM_C1", rng.choice([NAN, INF, -INF]), 9),
         mav.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9),
         mav.MAVLink_param_set_message(1, 1, bytes(rng.randbytes(16)), 1.0, 9),
         mav.MAVLink_set_position_target_local_ned_message(
@@ -128,13 +137,20 @@ BASE_STATEFUL = [
 ]
 """Stateful requests addressed to vehicle 1, to be re-packed with mutated values."""
 
-def _repacked(packer: mav.MAVLink, rng: random.Random, params: list[bytes]) -> bytes:
+def _repacked(packer: mav.MAVLink, rng: random.Random, params: list[bytes],
+              plane: bool = False) -> bytes:
     """A decoded stateful message, its values replaced by NaN / infinite / huge ones,
     addressed to vehicle 1 (or broadcast), packed with a valid CRC.
 
     Every field a request needs is out of range (NaN only where a value may be unused),
     so none of them may change the vehicle's state."""
     base = rng.choice(BASE_STATEFUL)
+    while not plane and base.get_type() in ("COMMAND_LONG", "COMMAND_INT") and \
+            base.command in (22, 178):
+        # PX4 commander takes NAV_TAKEOFF with a non-finite altitude as "the default" and
+        # switches to AUTO.TAKEOFF; navigator accepts any DO_CHANGE_SPEED: valid requests
+        # there, not bad ones
+        base = rng.choice(BASE_STATEFUL)
     msg = copy.copy(base)
     kind = msg.get_type()
     if hasattr(msg, "target_system"):
@@ -159,9 +175,11 @@ def _repacked(packer: mav.MAVLink, rng: random.Random, params: list[bytes]) -> b
             msg.alt = rng.choice(HUGE)
         msg.type_mask = rng.choice([0, 3527, 3576, 0xFFFF, rng.randrange(65536)])
         msg.coordinate_frame = rng.choice([1, 6, 7, 8, 12, rng.randrange(256)])
-    elif kind == "PARAM_SET":
+    elif kind == "PARAM_SET":  # non-finite values are dropped; any finite one is stored
+        # (no range checks), and for PX4 an INT32 (type 6) carries any int bytewise
+        ptype = rng.choice([t for t in range(256) if t != 6])
         msg = mav.MAVLink_param_set_message(rng.choice([0, 1]), 1, rng.choice(params),
-                                            rng.choice(HUGE + (NAN,)), rng.randrange(256))
+                                            rng.choice((INF, -INF, NAN)), ptype)
     elif kind == "SET_MODE":
         while any(personality(n).mode_from_custom(msg.custom_mode) for n in PERSONALITIES):
             msg.custom_mode = rng.randrange(2**32)
@@ -232,7 +250,7 @@ def _storm(fuzzed: Client, rng: random.Random, frames: int, params: list[bytes],
             elif kind < 0.38:
                 f = _bad_values(packer, rng, plane)
             elif kind < 0.50:  # stateful messages re-packed with bad values, valid CRC
-                f = _repacked(packer, rng, params)
+                f = _repacked(packer, rng, params, plane)
                 if rng.random() < 0.5:
                     pool.append(f)
             elif kind < 0.87:
@@ -331,11 +349,15 @@ def test_fuzzed_arduplane_in_guided_keeps_its_guided_state(tmp_path) -> None:  #
                                           "--mavlink", f"udpout:127.0.0.1:{fuzzed.port}"]
                                          ) as sim:
         fuzzed.wait_for("HEARTBEAT")
-        assert fuzzed.command_long(511, 33, 50_000) == mav.MAV_RESULT_ACCEPTED
+        # param3 0: ArduPlane 4.6+ DENIES any other response target (NaN too)
+        assert fuzzed.command_long(511, 33, 50_000, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
         assert fuzzed.command_long(176, 1, 15) == mav.MAV_RESULT_ACCEPTED  # GUIDED
         fuzzed.wait_for("HEARTBEAT", lambda m: m.custom_mode == 15)
         before = _params(fuzzed, 1)
-        radius = before["WP_LOITER_RAD"]
+        # the circle flown: WP_LOITER_RAD, but never tighter than the airframe can turn
+        # (TIGHT_CIRCLE_FACTOR v / chi_rate_max, 100 m/s here)
+        radius = max(before["WP_LOITER_RAD"], TIGHT_CIRCLE_FACTOR * 100.0
+                     / math.radians(before["SIM_TURN_RATE"]))
         fuzzed.clear()
         start = fuzzed.wait_for("GLOBAL_POSITION_INT")
         t0 = time.monotonic()
