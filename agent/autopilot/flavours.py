@@ -149,10 +149,16 @@ class ArduPlane(_ArduPilot):
     safe_mode = "LOITER"
     guided_times_out = False
 
+    _takeoff_alt_set = False
+
     def takeoff_step(self, link: Link, te: Telemetry, *, altitude_m: float,
                      home_alt_amsl_m: float, timeout_s: float) -> PendingCommand | None:
-        """DO_SET_MODE TAKEOFF (TKOFF_ALT decides the height), then arm; the mode is
-        re-set if start-up undoes it (AUTOPILOT_FACTS)."""
+        """TKOFF_ALT (an INT16 parameter, sent C-cast as ArduPilot wants) = the height asked,
+        then DO_SET_MODE TAKEOFF, then arm; the mode is re-set if start-up undoes it
+        (AUTOPILOT_FACTS)."""
+        if not self._takeoff_alt_set:
+            link.param_set("TKOFF_ALT", round(altitude_m), mav.MAV_PARAM_TYPE_INT16)
+            self._takeoff_alt_set = True
         if not self.in_mode(te, "TAKEOFF"):
             return self.set_mode(link, "TAKEOFF", armed=te.armed, timeout_s=timeout_s)
         if not te.armed:
