@@ -294,3 +294,57 @@ def test_command_answers_as_px4(px4_target: Target) -> None:
                          int(lon * 1e7), HOME[2] + ALT_M) == ACCEPTED
     t.heartbeat_msg(lambda m: m.custom_mode == t.custom_mode("AUTO.LOITER"), t.wall(2.0))
     assert t.command_long(178, 1, 0.0, -1) == ACCEPTED  # <= 0 resets: still ACCEPTED
+
+
+# ---------------------------------------------------------------------------
+# acceptance of issue 7: MAVSDK's canonical offboard example
+
+
+def test_mavsdk_canonical_offboard_example_enters_offboard(tmp_path: Any) -> None:
+    # MAVSDK-Python examples/offboard_*.py: one set_velocity_ned (or set_position_ned), then
+    # offboard.start(); AUTOPILOT_FACTS: this works on PX4 1.16.2 (one setpoint is enough),
+    # MAVSDK then re-sends the setpoint at 20 Hz; stop() switches to Hold. A position
+    # setpoint is flown, at trim airspeed.
+    import asyncio
+    import json
+
+    from mavsdk.asyncio.mavsdk import Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+    from mavsdk.component_type import ComponentType
+
+    from tests.sim_fixtures import free_port_block, sim_process
+
+    port = free_port_block(1)
+    init = tmp_path / "init.json"
+    init.write_text(json.dumps({"vehicles": [{"position_m": [0, 0, 100], **SIH}]}))
+
+    async def until(gen: Any, pred: Callable[[Any], bool], timeout_s: float) -> Any:
+        async def inner() -> Any:
+            async for item in gen:
+                if pred(item):
+                    return item
+        return await asyncio.wait_for(inner(), timeout_s)
+
+    async def fly() -> None:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=30.0)
+            assert system is not None
+            tel, offboard = TelemetryAsync(system), OffboardAsync(system)
+            await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10.0)
+            await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+            await offboard.start()  # no wait between: one setpoint is enough
+            await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5.0)
+            await offboard.set_position_ned(PositionNedYaw(0.0, -400.0, -100.0, 0.0))
+            await asyncio.sleep(4.0)  # 8 s simulated: turning, then straight at it (west)
+            v = await until(tel.subscribe_velocity_ned(),
+                            lambda v: v.east_m_s < -10.0 and abs(v.north_m_s) < 3.0, 10.0)
+            assert math.hypot(v.north_m_s, v.east_m_s) <= 15.0  # trim (13 m/s), not more
+            await offboard.stop()  # MAVSDK sends DO_SET_MODE AUTO.LOITER
+            await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+
+    with sim_process(["--mavlink", f"udpout:127.0.0.1:{port}", "--init", str(init),
+                      "--speedup", "2", "--link", "gcs"]):
+        asyncio.run(fly())
