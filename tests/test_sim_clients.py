@@ -48,11 +48,11 @@ def _course_deg(m: mav.MAVLink_message) -> float:
 # ---------------------------------------------------------------------------- MAVSDK
 
 
-def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
+def test_mavsdk_arms_takes_off_and_offboard_position_is_flown() -> None:
     from mavsdk.asyncio.mavsdk import Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
-    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
-    from mavsdk.asyncio.plugins.telemetry import FlightMode, RawGps, TelemetryAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
     from mavsdk.component_type import ComponentType
 
     port = free_port_block(1)
@@ -93,38 +93,17 @@ def test_mavsdk_arms_takes_off_and_offboard_velocity_follows() -> None:
             vel = await first(tel.subscribe_velocity_ned())
             assert math.hypot(vel.north_m_s, vel.east_m_s) == pytest.approx(100.0, abs=2.0)
 
-            # offboard: setpoints must stream first; MAVSDK re-sends them at 20 Hz
-            await offboard.set_velocity_ned(VelocityNedYaw(100.0, 0.0, 0.0, 0.0))
-            await asyncio.sleep(1.5)
+            # offboard: PX4 1.15+ fixed-wing flies position setpoints (straight at the point,
+            # at trim airspeed), not velocity-only ones; one setpoint is enough to start
+            await offboard.set_position_ned(PositionNedYaw(20_000.0, 0.0, -60.0, 0.0))
             await offboard.start()
             await wait_until(tel.subscribe_flight_mode(),
                              lambda m: m == FlightMode.OFFBOARD, 5.0)
-            # turning onto north takes at most pi / chi_rate_max = 5.2 s
+            # turning onto north takes at most pi / chi_rate_max = 5.2 s; FW_AIRSPD_TRIM
             await wait_until(tel.subscribe_velocity_ned(),
                              lambda v: abs(v.north_m_s - 100) < 1 and abs(v.east_m_s) < 1, 10.0)
-            # a step in speed and climb is followed with the time constants 1/c = 0.1 s,
-            # timed in simulated time: RawGps.timestamp_us is GPS_RAW_INT.time_usec
-            gps: list[RawGps] = []
-
-            async def record() -> None:
-                async for g in tel.subscribe_raw_gps():
-                    gps.append(g)
-
-            recorder = asyncio.ensure_future(record())
-            await asyncio.sleep(1.0)  # a few samples at the old speed (GPS_RAW_INT 5 Hz)
-            await offboard.set_velocity_ned(VelocityNedYaw(120.0, 0.0, -10.0, 0.0))
-            v = await wait_until(
-                tel.subscribe_velocity_ned(),
-                lambda v: abs(v.north_m_s - 120) < 1.0 and abs(v.down_m_s + 10) < 0.5, 10.0)
-            assert abs(v.east_m_s) < 1.0
-            await asyncio.sleep(0.5)
-            recorder.cancel()
-            t_left = max(g.timestamp_us for g in gps if abs(g.velocity_m_s - 100.0) < 0.2)
-            t_reached = min(g.timestamp_us for g in gps if abs(g.velocity_m_s - 120.0) < 1.0)
-            # 5 time constants (0.5 s) plus two GPS_RAW_INT periods (0.2 s), simulated
-            assert 0 < t_reached - t_left <= 900_000, "slower than 5 time constants"
             pos = await first(tel.subscribe_position())
-            assert pos.relative_altitude_m > 60.0
+            assert pos.relative_altitude_m == pytest.approx(60.0, abs=3.0)
             await offboard.stop()  # MAVSDK sends DO_SET_MODE AUTO.LOITER
             await wait_until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
 
@@ -219,8 +198,8 @@ def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
         for frame, z in ((10, 320.0), (11, 340.0)):
             assert gcs.command_int(43001, frame, p3=0, z=z) == mav.MAV_RESULT_ACCEPTED
         gcs.wait_for("GLOBAL_POSITION_INT", lambda m: abs(m.relative_alt / 1000 - 340) < 1, 30)
-        # HEADING_TYPE_DEFAULT (4) ends the override: GUIDED loiters again, turning away
-        assert gcs.command_int(43002, 0, p1=4, p2=0) == mav.MAV_RESULT_ACCEPTED
+        # HEADING_TYPE_DEFAULT (2) ends the override: GUIDED loiters again, turning away
+        assert gcs.command_int(43002, 0, p1=2, p2=0) == mav.MAV_RESULT_ACCEPTED
         gcs.clear()
         gcs.wait_for("GLOBAL_POSITION_INT",
                      lambda m: not 170 <= _course_deg(m) <= 190, 10)
@@ -237,8 +216,12 @@ def test_arduplane_companion_heartbeat_loss_triggers_rtl() -> None:
                                        "ardupilot-plane", "--speedup", "1",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
+        # FS_GCS_ENABL defaults to 0 (off) and FS_LONG_ACTN to 0 (GUIDED: continue), as
+        # on real ArduPlane: switch the failsafe on with RTL as its action
+        assert gcs.param_set("FS_GCS_ENABL", 1.0) == 1.0
+        assert gcs.param_set("FS_LONG_ACTN", 1.0) == 1.0
+        assert gcs.param_set("FS_LONG_TIMEOUT", 9999.0) == 9999.0  # no range checks
         assert gcs.param_set("FS_LONG_TIMEOUT", 2.0) == 2.0
-        assert gcs.param_set("FS_LONG_TIMEOUT", 9999.0) == 2.0  # out of range: refused
         assert gcs.command_long(176, 1, GUIDED) == mav.MAV_RESULT_ACCEPTED
         gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
         gcs.clear()
@@ -252,7 +235,7 @@ def test_arduplane_companion_heartbeat_loss_triggers_rtl() -> None:
         gcs.heartbeat()  # the last one
         last = gcs.wait_for("SYSTEM_TIME").time_boot_ms  # within 0.05 s simulated of it
         hb = gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == RTL, 10)
-        t_rtl = _time_of_text(gcs.received, "heartbeat lost", "SYSTEM_TIME")
+        t_rtl = _time_of_text(gcs.received, "GCS Failsafe On", "SYSTEM_TIME")
         assert 1_800 <= t_rtl - last <= 2_300  # FS_LONG_TIMEOUT = 2 s
         assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -336,23 +319,25 @@ def test_five_vehicles_on_five_endpoints_each_client_sees_only_its_vehicle() -> 
 # -------------------------------------------------------------- PX4 offboard rules
 
 
-def _setpoint(c: Client, vn: float, ve: float, vd: float) -> None:
+def _setpoint_at(c: Client, north: float, east: float, down: float) -> None:
+    """A LOCAL_NED position setpoint (type_mask 3576: position only)."""
     c.send(mav.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0))
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 3576, north, east, down, 0, 0, 0, 0, 0, 0, 0, 0))
 
 
 OFFBOARD_SPEEDUP = 0.5
-"""Slow motion, so that the 0.5 s (simulated) gap that restarts a setpoint stream is a
-full second of wall clock: a test process that stalls briefly does not break it."""
+"""Slow motion, so that the 1 s (simulated) COM_OF_LOSS_T is two seconds of wall clock: a
+test process that stalls briefly does not trigger the loss by mistake."""
+PX4_POSCTL = 3 << 16
 
 
-def _stream_east(c: Client, sim_s: float,
-                 until: Callable[[mav.MAVLink_message], bool] | None = None) -> None:
-    """Stream east-velocity setpoints at 40 Hz wall for ``sim_s`` simulated seconds, or
+def _stream_to(c: Client, point: tuple[float, float, float], sim_s: float,
+               until: Callable[[mav.MAVLink_message], bool] | None = None) -> None:
+    """Stream the position setpoint at 40 Hz wall for ``sim_s`` simulated seconds, or
     until a received message satisfies ``until`` (then ``sim_s`` is a timeout)."""
     end = time.monotonic() + sim_s / OFFBOARD_SPEEDUP
     while time.monotonic() < end:
-        _setpoint(c, 0.0, 100.0, 0.0)
+        _setpoint_at(c, *point)
         if until is not None and any(until(m) for m in c.poll(0.025)):
             return
         if until is None:
@@ -360,35 +345,39 @@ def _stream_east(c: Client, sim_s: float,
     assert until is None, "condition not reached while streaming"
 
 
-def test_px4_offboard_needs_a_stream_and_falls_back_to_hold_after_the_loss_timeout() -> None:
+def test_px4_offboard_one_setpoint_enters_and_the_loss_falls_back_to_position() -> None:
+    """PX4 1.16 (offboardCheck.cpp, AUTOPILOT_FACTS): armed in the air with no setpoint,
+    OFFBOARD is TEMPORARILY_REJECTED; one setpoint younger than COM_OF_LOSS_T makes it
+    available; a position setpoint is flown straight at the point; COM_OF_LOSS_T (1 s)
+    after the stream stops, "Failsafe activated" and COM_OBL_RC_ACT 0 = Position
+    (POSCTL); the fallback clears itself when setpoints return (OFFBOARD again)."""
     with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup",
                                        str(OFFBOARD_SPEEDUP),
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         hb = gcs.wait_for("HEARTBEAT")
         assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_HOLD
-        # no stream: refused
+        here = gcs.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > 1_500)
+        point = (here.x, here.y + 20_000.0, here.z)  # 20 km east, same altitude
+        # no setpoint: refused
         assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-        # 0.5 s (simulated) of stream is not enough, > 1 s is
-        _stream_east(gcs, 0.5)
-        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-        _stream_east(gcs, 1.0)
+        # one is enough
+        _setpoint_at(gcs, *point)
         assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_ACCEPTED
-        # turned east (course 90 deg): at most pi / chi_rate_max = 5.2 s simulated
-        _stream_east(gcs, 10.0, lambda m: m.get_type() == "GLOBAL_POSITION_INT"
-                     and abs(_course_deg(m) - 90.0) < 0.5)
-        _stream_east(gcs, 0.5)
+        # flown straight at the point: course 90 deg within pi / chi_rate_max = 5.2 s
+        _stream_to(gcs, point, 10.0, lambda m: m.get_type() == "GLOBAL_POSITION_INT"
+                   and abs(_course_deg(m) - 90.0) < 0.5)
+        _stream_to(gcs, point, 0.5)
         assert [h.custom_mode for h in gcs.received if h.get_type() == "HEARTBEAT"][-1] \
             == PX4_OFFBOARD
+        # stop streaming: after COM_OF_LOSS_T = 1 s (simulated) the fallback, Position
         gcs.clear()
-        m = gcs.wait_for("GLOBAL_POSITION_INT")
-        assert _course_deg(m) == pytest.approx(90.0, abs=1.0)
-        # stop streaming: after COM_OF_LOSS_T = 1 s (simulated) it holds
-        gcs.clear()
-        t_last = m.time_boot_ms
-        gcs.wait_for("HEARTBEAT", lambda h: h.custom_mode == PX4_HOLD, 10)
-        # the failsafe fired COM_OF_LOSS_T = 1 s (simulated) after the last setpoint
-        t_hold = _time_of_text(gcs.received, "offboard lost", "GLOBAL_POSITION_INT")
-        assert 900 <= t_hold - t_last <= 1_300
+        t_last = gcs.wait_for("GLOBAL_POSITION_INT").time_boot_ms
+        gcs.wait_for("HEARTBEAT", lambda h: h.custom_mode == PX4_POSCTL, 10)
+        t_lost = _time_of_text(gcs.received, "offboard signal lost", "GLOBAL_POSITION_INT")
+        assert 900 <= t_lost - t_last <= 1_300
+        # setpoints return: OFFBOARD again by itself
+        _stream_to(gcs, point, 5.0, lambda m: m.get_type() == "HEARTBEAT"
+                   and m.custom_mode == PX4_OFFBOARD)
 
 
 # ----------------------------------------------------------------- other endpoints
@@ -617,40 +606,61 @@ def _check_velocity(c: Client, v_ned: tuple[float, float, float], mode: int) -> 
     assert modes == {mode}
 
 
-@pytest.mark.parametrize("pers", ["px4", "ardupilot-plane"])
-def test_set_mode_message_and_global_int_velocity_setpoints(pers: str) -> None:
-    """The SET_MODE message (not the command) changes the mode and is acknowledged (as
-    DO_SET_MODE, as ArduPilot does); SET_POSITION_TARGET_GLOBAL_INT velocity is followed
-    in PX4 OFFBOARD and ArduPlane GUIDED."""
+def test_px4_set_mode_message_is_acked_and_global_int_velocity_followed_by_1_14() -> None:
+    """PX4: the SET_MODE message becomes DO_SET_MODE and is acknowledged (176); an unknown
+    mode is refused. PX4 1.14 (``--firmware 1.14``) flies SET_POSITION_TARGET_GLOBAL_INT
+    velocity as course and climb (1.15+ fixed-wing does not fly velocity-only at all)."""
     speedup = 2.0
-    plane = pers == "ardupilot-plane"
-    target_mode = GUIDED if plane else PX4_OFFBOARD
-    v_ned = (60.0, -80.0, -4.0)  # 100 m/s north-west-ish, climbing
-    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
-                                       pers, "--speedup", str(speedup),
+    v_ned = (60.0, -80.0, -4.0)  # 100 m/s (the trim speed) north-west-ish, climbing
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--speedup",
+                                       str(speedup), "--firmware", "1.14",
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
         assert gcs.command_long(511, 32, 20_000) == mav.MAV_RESULT_ACCEPTED
-        # an unknown custom mode is refused, nothing changes
-        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777))
+        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777))  # no such main mode
         ack = gcs.wait_for("COMMAND_ACK", lambda m: m.command == 176)
-        assert ack.result == mav.MAV_RESULT_DENIED
-        if not plane:  # PX4: OFFBOARD only once setpoints stream
-            _stream_global_velocity(gcs, v_ned, 1.5, speedup)
+        assert ack.result != mav.MAV_RESULT_ACCEPTED
+        _stream_global_velocity(gcs, v_ned, 0.2, speedup)  # one is enough
         gcs.clear()
         gcs.send(mav.MAVLink_set_mode_message(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                              target_mode))
+                                              PX4_OFFBOARD))
         ack = gcs.wait_for("COMMAND_ACK", lambda m: m.command == 176)
         assert ack.result == mav.MAV_RESULT_ACCEPTED
         assert (ack.target_system, ack.target_component) == (255, 190)
-        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == target_mode)
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == PX4_OFFBOARD)
         gcs.clear()
         _stream_global_velocity(gcs, v_ned, 12.0, speedup)
-        _check_velocity(gcs, v_ned, target_mode)
-        # a new velocity is followed too: east, level
-        gcs.clear()
+        _check_velocity(gcs, v_ned, PX4_OFFBOARD)
+        gcs.clear()  # a new velocity is followed too: east, level
         _stream_global_velocity(gcs, (0.0, 100.0, 0.0), 12.0, speedup)
-        _check_velocity(gcs, (0.0, 100.0, 0.0), target_mode)
+        _check_velocity(gcs, (0.0, 100.0, 0.0), PX4_OFFBOARD)
+
+
+def test_arduplane_set_mode_message_has_no_ack_and_guided_ignores_horizontal_velocity(
+        ) -> None:
+    """ArduPlane 4.6+: the SET_MODE message changes the mode with no COMMAND_ACK (an
+    unknown mode: nothing at all); in GUIDED, SET_POSITION_TARGET_GLOBAL_INT velocity is
+    ignored (only the altitude is used, and mask 3527 ignores z): it keeps circling at
+    its altitude (GCS_MAVLink_Plane.cpp, AUTOPILOT_FACTS)."""
+    speedup = 4.0
+    with Client() as gcs, sim_process(["--init", "paper", "--vehicles", "1", "--personality",
+                                       "ardupilot-plane", "--speedup", str(speedup),
+                                       "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
+        gcs.wait_for("HEARTBEAT")
+        assert gcs.command_long(511, 32, 20_000, 0, 0, 0, 0, 0) == mav.MAV_RESULT_ACCEPTED
+        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777))
+        gcs.send(mav.MAVLink_set_mode_message(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                              GUIDED))
+        gcs.wait_for("HEARTBEAT", lambda m: m.custom_mode == GUIDED)
+        alt = gcs.wait_for("LOCAL_POSITION_NED").z
+        gcs.clear()
+        _stream_global_velocity(gcs, (60.0, -80.0, -4.0), 12.0, speedup)
+        assert not [m for m in gcs.received if m.get_type() == "COMMAND_ACK"]
+        lpn = [m for m in gcs.received if m.get_type() == "LOCAL_POSITION_NED"]
+        courses = {round(math.degrees(math.atan2(m.vy, m.vx))) % 360 for m in lpn}
+        assert len(courses) > 60  # still turning on its circle
+        assert all(abs(m.z - alt) < 2.0 for m in lpn)
+        assert {m.custom_mode for m in gcs.received if m.get_type() == "HEARTBEAT"} == {GUIDED}
 
 
 def test_attitude_and_vfr_hud_agree_with_velocity_and_gps_on_the_wire() -> None:
