@@ -923,7 +923,7 @@ class Px4(Personality):
         if ap.mode.behaviour in (Behaviour.RTL, Behaviour.LAND):
             return
         ap.link_failsafe = True
-        ap.say("Failsafe activated: no connection to ground station", Severity.CRITICAL)
+        ap.say("Connection to ground station lost", Severity.CRITICAL)  # commander.cpp
         self._act(ap, s, self.DATALINK_LOSS_ACTIONS.get(act), cut=act in (5, 6))
 
     def _act(self, ap: Autopilot, s: TrackState, mode_name: str | None, *, cut: bool) -> None:
