@@ -1748,8 +1748,8 @@ class Autopilot:
         result = self.personality.mode_change_result(self, mode, now_s)
         if result is not MavResult.ACCEPTED:
             return result
+        self.offboard_fallback = False  # the operator's choice replaces the failsafe's
         if mode is not self.mode:
-            self.offboard_fallback = False
             self.enter(mode, self.state)
         if not self.airborne and mode.behaviour is Behaviour.TAKEOFF and self.armed:
             self.start_takeoff()

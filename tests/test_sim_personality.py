@@ -918,3 +918,17 @@ def test_arduplane_set_attitude_target_forces_roll_and_pitch_for_3_s() -> None:
     h.fly(3.5)  # no more messages: after 3 s the heading override (north) takes over
     h.fly(20.0)
     assert h.course_deg() == pytest.approx(90.0, abs=3.0)
+
+
+def test_px4_operator_mode_change_ends_the_offboard_fallback() -> None:
+    # commander: the failsafe's mode is not the user's intention; once the operator picks
+    # a mode (even the one the failsafe chose), returning setpoints do not switch back
+    h = Harness("px4", preset="px4-sih-plane")
+    assert h.setpoint(pos=(0.0, 1000.0, 150.0))
+    assert h.command(SET_MODE, *OFFBOARD) is MavResult.ACCEPTED
+    h.fly(1.1)
+    assert h.ap.mode.name == "POSCTL" and h.ap.failsafe_active
+    assert h.command(SET_MODE, 1, 3, 0) is MavResult.ACCEPTED  # POSCTL, by the operator
+    assert not h.ap.failsafe_active
+    assert h.setpoint(pos=(0.0, 1000.0, 150.0))
+    assert h.ap.mode.name == "POSCTL"
