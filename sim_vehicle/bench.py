@@ -1,9 +1,11 @@
 """``swarm-sim bench``: how many vehicles one process simulates in real time.
 
-Setting: PX4 personality (it streams unasked), 100 Hz dynamics, GLOBAL_POSITION_INT and
-LOCAL_POSITION_NED at 50 Hz each plus ATTITUDE 20 Hz, GPS_RAW_INT 5 Hz, VFR_HUD 4 Hz and
-the 1 Hz set, every vehicle on its own udpout endpoint to a loopback socket that is
-never read (the kernel drops what overflows, as for a slow client).
+Setting: PX4 personality (it streams unasked), 100 Hz dynamics, the default streams of
+the link (``--link onboard``, default: PX4's onboard link of SITL port 14540 + i, ATTITUDE
+100 Hz, GLOBAL_POSITION_INT 50 Hz, ATTITUDE_QUATERNION 50 Hz, LOCAL_POSITION_NED and
+ODOMETRY 30 Hz, ...; ``--link gcs``: the normal-link rates, ATTITUDE 15 Hz,
+GLOBAL_POSITION_INT 5 Hz, ...), every vehicle on its own udpout endpoint to a loopback
+socket that is never read (the kernel drops what overflows, as for a slow client).
 
 1. Free run (``speedup = inf``) for each fleet size: CPU seconds per simulated second
    give the real-time factor and the CPU share per vehicle at real time; the real-time
@@ -96,11 +98,11 @@ def _fleet(n: int) -> list[VehicleInit]:
                         speed_m_s=100.0, chi_rad=0.1 * i) for i in range(n)]
 
 
-def run_once(n: int, sim_s: float, speedup: float) -> BenchResult:
+def run_once(n: int, sim_s: float, speedup: float, link: str = "onboard") -> BenchResult:
     base, sinks = _free_port_block(n)
     try:
         config = ServerConfig(url=EndpointUrl("udpout", "127.0.0.1", base), personality="px4",
-                              speedup=speedup, rate_hz=100.0)
+                              speedup=speedup, rate_hz=100.0, link=link)
         server = Server(config, _fleet(n))
         try:
             gc.collect()
@@ -125,16 +127,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per run")
     p.add_argument("--realtime", type=int, default=100,
                    help="fleet size of the real-time check (0: skip)")
+    p.add_argument("--link", choices=("onboard", "gcs"), default="onboard",
+                   help="default stream rates: PX4's onboard link (default) or a GCS link")
     p.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     args = p.parse_args(argv)
     sizes = [int(v) for v in args.vehicles.split(",") if v]
-    print("free run, 100 Hz dynamics, 50 Hz GLOBAL_POSITION_INT + LOCAL_POSITION_NED")
+    print(f"free run, 100 Hz dynamics, the default streams of a PX4 {args.link} link")
     print(f"{'N':>5} {'sim s':>6} {'wall s':>7} {'RTF':>7} {'CPU s/sim s':>11} "
           f"{'% core/veh':>10} {'msg/s':>8} {'RSS MB':>7}")
     capacity = 0.0
     free_runs: list[dict[str, float | int]] = []
     for n in sizes:
-        r = run_once(n, args.seconds, math.inf)
+        r = run_once(n, args.seconds, math.inf, args.link)
         free_runs.append(r.as_dict())
         capacity = n / r.cpu_per_sim_s
         print(f"{n:>5} {r.sim_s:>6.1f} {r.wall_s:>7.2f} {r.realtime_factor:>7.2f} "
@@ -142,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{r.messages / r.sim_s:>8.0f} {r.rss_mb:>7.1f}", flush=True)
     print(f"real-time capacity of one core (from N={sizes[-1]}): {capacity:.0f} vehicles")
     if args.realtime > 0:
-        r = run_once(args.realtime, args.seconds, 1.0)
+        r = run_once(args.realtime, args.seconds, 1.0, args.link)
         print(f"real-time run: N={r.vehicles} for {r.sim_s:.1f} s simulated in "
               f"{r.wall_s:.2f} s wall, CPU {100 * r.cpu_s / r.wall_s:.1f} % of one core "
               f"({100 * r.cpu_s / r.wall_s / r.vehicles:.3f} % per vehicle), "
@@ -151,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             **r.as_dict(), "cpu_share_of_core": r.cpu_s / r.wall_s}
     else:
         realtime = None
-    report = {"free_runs": free_runs, "realtime_capacity_one_core": capacity,
+    report = {"link": args.link, "free_runs": free_runs, "realtime_capacity_one_core": capacity,
               "realtime_run": realtime}
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))
