@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -219,3 +219,187 @@ class SpacingProfile:
         c4 = (-30 * delta + 16 * v0 * T + 3 * a0 * T**2) / (2 * T**4)
         c5 = (12 * delta - 6 * v0 * T - a0 * T**2) / (2 * T**5)
         return SpacingProfile(t, T, d1, (d0, v0, a0 / 2, c3, c4, c5))
+
+
+def change_duration_s(delta_m: float, limits: SpacingLimits) -> float:
+    """Duration of a spacing change of |delta_m| from rest, s (what :meth:`SpacingProfile.
+    retarget` gives: max(min_duration, 1.875 |D| / rate_max, sqrt(5.774 |D| / accel_max)));
+    0 for no change."""
+    d = abs(delta_m)
+    if d < 1e-9:
+        return 0.0
+    return max(
+        limits.min_duration_s,
+        1.875 * d / limits.rate_max_m_s,
+        math.sqrt(5.774 * d / limits.accel_max_m_s2),
+    )
+
+
+@dataclass(frozen=True)
+class SpacingSchedule:
+    """Look-ahead spacing along a plan (SPEC §4): narrow early, widen late.
+
+    Built from the plan's vertex arc lengths ``cum`` (polyline, m), its safety radii R_i and
+    the leader guidance's fillet tangent lengths t_k (:attr:`agent.guidance.Track.tangent`).
+    :meth:`target` gives, at the leader's progress s (polyline arc length, as
+    :attr:`agent.guidance.GuidanceState.progress_m`) and speed v, the d_FR to retarget the
+    :class:`SpacingProfile` to, such that the spacing in force never exceeds R_i / 2 of a
+    segment any vehicle is in. With E = ``slot_extent`` (the farthest slot, in spacing
+    units) a formation at spacing d around the leader at s covers [s - E d, s + E d]; the
+    fillet at vertex k bends the track within t_k of it. So segment i (h_i = R_i / 2 clipped
+    to the limits) needs d <= h_i while the leader is in
+
+        [S_i, B_i),  B_i = cum_i+1 + t_i+1 + E h_i            (the last vehicle has left)
+                     S_i = cum_i - t_i - E P_i - v (T(P_i - h_i) + reaction)
+
+    T(D) the duration of a change of D from rest (:func:`change_duration_s`) and P_i the
+    widest spacing the formation may have while it approaches: the largest h_j of the
+    segments j < i the leader can be in within the worst-case reach cum_i - t_i - E d_max -
+    v (T(d_max - h_i) + reaction). The target is min{h_i : S_i <= s < B_i}. Then changes are
+    kept apart so that each one starts from rest and completes before the next begins (at
+    speed v): a rise too short to complete before the next change is dropped (a peak is
+    lowered to the higher of its neighbours, a step up waits: never widen for a stretch too
+    short to widen and narrow again); a step down that would still be running when a
+    further step down starts is merged into one change to the lower level that completes
+    where the first one would have (so it starts earlier). Merges only lower the spacing or
+    narrow earlier, so every constraint still holds. A pure function of (s, v): a new plan
+    or a refreshed R sequence builds a new schedule.
+    """
+
+    cum: FloatArray
+    """(P,) polyline arc length at each vertex, m."""
+    half: FloatArray
+    """(P-1,) h_i = clip(R_i / 2, d_min, d_max) per segment, m."""
+    tangents: FloatArray
+    """(P,) fillet tangent length at each vertex (0 at both ends), m."""
+    limits: SpacingLimits
+    slot_extent: float
+    """E: the farthest slot from the leader, in spacing units (1 for the diamond)."""
+    reaction_s: float
+    """Time between the target changing and the profile being retargeted (up to one control
+    period) plus margin, s."""
+    _memo: dict[float, tuple[FloatArray, FloatArray]] = field(
+        default_factory=dict, compare=False, repr=False
+    )
+    """Plateaus by speed (a cache of :meth:`plateaus`, which is a pure function)."""
+
+    @classmethod
+    def of(
+        cls,
+        cum: Any,
+        radii: Any,
+        limits: SpacingLimits,
+        *,
+        slot_extent: float = 1.0,
+        tangents_m: Any = None,
+        reaction_s: float = 0.04,
+    ) -> SpacingSchedule:
+        """Validate and build; ``cum`` (P,) increasing from 0, ``radii`` (P-1,) > 0."""
+        try:
+            c = np.array(cum, dtype=np.float64)
+            r = np.array(radii, dtype=np.float64)
+            t = np.zeros(c.shape) if tangents_m is None else np.array(tangents_m, np.float64)
+        except (TypeError, ValueError) as exc:
+            raise FormationError(f"spacing schedule needs numeric inputs: {exc}") from None
+        if c.ndim != 1 or c.size < 2 or r.shape != (c.size - 1,) or t.shape != c.shape:
+            raise FormationError(
+                f"spacing schedule needs cum (P,), radii (P-1,), tangents (P,): got "
+                f"{c.shape}, {r.shape}, {t.shape}"
+            )
+        if not (np.isfinite(c).all() and np.isfinite(r).all() and np.isfinite(t).all()):
+            raise FormationError("spacing schedule inputs must be finite")
+        if (np.diff(c) <= 0).any() or (r <= 0).any() or (t < 0).any():
+            raise FormationError("cum must increase, radii be > 0 and tangents >= 0")
+        if not (math.isfinite(slot_extent) and slot_extent > 0):
+            raise FormationError(f"slot_extent must be finite and > 0, got {slot_extent}")
+        if not (math.isfinite(reaction_s) and reaction_s >= 0):
+            raise FormationError(f"reaction_s must be finite and >= 0, got {reaction_s}")
+        half = np.clip(r / 2.0, limits.d_min_m, limits.d_max_m)
+        return cls(c, half, t, limits, float(slot_extent), float(reaction_s))
+
+    def windows(self, speed_m_s: float) -> tuple[FloatArray, FloatArray]:
+        """(S, B): per segment, the leader progress from which d <= h_i must be asked for,
+        and up to which it must hold (the first S is -inf and the last B +inf), m."""
+        v = self._speed(speed_m_s)
+        n, h, c, t, e = self.half.size, self.half, self.cum, self.tangents, self.slot_extent
+        lim = self.limits
+        lag = v * self.reaction_s
+        S = np.full(n, -math.inf)
+        B = np.full(n, math.inf)
+        B[:-1] = c[1:-1] + t[1:-1] + e * h[:-1]
+        for i in range(1, n):
+            x = c[i] - t[i] - e * lim.d_max_m - v * change_duration_s(lim.d_max_m - h[i], lim)
+            reach = [j for j in range(i) if c[j + 1] >= x - lag]
+            p = max(float(h[j]) for j in reach)
+            S[i] = c[i] - t[i] - e * max(p, h[i]) - lag
+            if p > h[i]:
+                S[i] -= v * change_duration_s(p - h[i], lim)
+        return S, B
+
+    def plateaus(self, speed_m_s: float) -> tuple[FloatArray, FloatArray]:
+        """The target as a step function of progress: (starts (K,), levels (K,)); level k
+        holds on [starts_k, starts_k+1) (starts_0 = -inf)."""
+        v = self._speed(speed_m_s)
+        S, B = self.windows(v)
+        cuts = np.unique(np.concatenate((S[np.isfinite(S)], B[np.isfinite(B)])))
+        starts = [-math.inf, *cuts.tolist()]
+        levels = []
+        for k, a in enumerate(starts):
+            probe = a + 1e-6 if k > 0 else (cuts[0] - 1.0 if cuts.size else 0.0)
+            on = (S <= probe) & (probe < B)
+            levels.append(float(self.half[on].min()) if on.any() else self.limits.d_max_m)
+        st, lv = _squash(starts, levels)
+        changed = True
+        while changed:
+            changed = False
+            for k in range(1, len(st)):
+                done = st[k] + v * change_duration_s(lv[k] - lv[k - 1], self.limits)
+                if k + 1 >= len(st) or done <= st[k + 1] + 1e-9:
+                    continue
+                up, next_up = lv[k] > lv[k - 1], lv[k + 1] > lv[k]
+                if up and not next_up:  # a peak: lower it to the higher neighbour
+                    lv[k] = max(lv[k - 1], lv[k + 1])
+                elif up:  # a rise interrupted by a further rise: wait
+                    lv[k] = lv[k - 1]
+                elif not next_up:  # a step down still running at the next: merge, earlier
+                    lv[k] = lv[k + 1]
+                    st[k] = min(st[k], done - v * change_duration_s(lv[k - 1] - lv[k], self.limits))
+                else:  # a valley left before its narrowing ends: widen later
+                    lv[k + 1] = lv[k]
+                st, lv = _squash(st, lv)
+                changed = True
+                break
+        return np.array(st), np.array(lv)
+
+    def target(self, s: float, speed_m_s: float) -> float:
+        """d_FR to ask for at leader progress s (m) and speed v (m/s)."""
+        if not math.isfinite(s):
+            raise FormationError(f"spacing schedule evaluated at a non-finite progress {s}")
+        v = self._speed(speed_m_s)
+        if v not in self._memo:
+            if len(self._memo) > 64:
+                self._memo.clear()
+            self._memo[v] = self.plateaus(v)
+        starts, levels = self._memo[v]
+        return float(levels[int(np.searchsorted(starts, s, side="right")) - 1])
+
+    @staticmethod
+    def _speed(speed_m_s: float) -> float:
+        if not (math.isfinite(speed_m_s) and speed_m_s > 0):
+            raise FormationError(f"spacing schedule needs a finite speed > 0, got {speed_m_s}")
+        return float(speed_m_s)
+
+
+def _squash(starts: Sequence[float], levels: Sequence[float]) -> tuple[list[float], list[float]]:
+    """Merge consecutive equal levels (and out-of-order starts) of a step function."""
+    st: list[float] = []
+    lv: list[float] = []
+    for a, level in zip(starts, levels, strict=True):
+        while st and a <= st[-1]:  # a start moved earlier: it covers the steps before it
+            st.pop()
+            lv.pop()
+        if lv and abs(level - lv[-1]) < 1e-9:
+            continue
+        st.append(a)
+        lv.append(level)
+    return st, lv

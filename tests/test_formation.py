@@ -14,12 +14,15 @@ from agent.formation import (
     FormationError,
     SpacingLimits,
     SpacingProfile,
+    SpacingSchedule,
+    change_duration_s,
     custom_offsets,
     make_reference,
     offsets_jet,
     shape_offsets,
 )
 from agent.frames import AngleJet, angles_from_kinematics, frame_jet
+from agent.guidance import GuidanceParams, Polyline, Track
 
 
 def helix(t: float, radius: float = 800.0, w: float = 0.12, climb: float = 6.0):
@@ -160,3 +163,149 @@ def test_retarget_mid_change_keeps_state_continuous_and_clips_to_limits() -> Non
         prof.retarget(float("inf"), 50.0, limits)
     with pytest.raises(FormationError):
         SpacingLimits(d_min_m=80.0, d_max_m=50.0)
+
+
+def random_plan(rng: np.random.Generator, legs: int) -> tuple[np.ndarray, np.ndarray]:
+    """A path with turns <= 25 deg and legs of 40-3000 m (short ones often, so fillets are
+    squeezed and the formation spans several segments), and a safety radius per segment
+    (r_safe .. R'_safe and beyond, so that R/2 is clipped at both ends sometimes)."""
+    pts = [np.zeros(3)]
+    chi = 0.0
+    for _ in range(legs):
+        chi += math.radians(rng.uniform(-25, 25))
+        length = rng.uniform(40, 400) if rng.random() < 0.5 else rng.uniform(400, 3000)
+        pts.append(pts[-1] + length * np.array([math.cos(chi), math.sin(chi), 0.0]))
+    radii = rng.choice([50.0, 60.0, 80.0, 100.0, 150.0, 200.0, 300.0], size=legs)
+    return np.array(pts), radii
+
+
+def fly_schedule(
+    pts: np.ndarray, radii: np.ndarray, speed: float, slots: np.ndarray, dt: float = 0.02
+) -> dict[str, list]:
+    """The leader at constant speed along the filleted track; the spacing profile
+    retargeted whenever the schedule's target changes (as the leader agent does); the
+    followers on their slots d R s_i around it. Records, per step, the spacing in force and
+    the R/2 of the segment (nearest to) each vehicle, and every retarget."""
+    limits = SpacingLimits()
+    poly = Polyline.of(pts)
+    track = Track.of(poly, GuidanceParams().turn_radius_m)
+    extent = float(np.linalg.norm(slots, axis=1).max())
+    sched = SpacingSchedule.of(
+        poly.cum, radii, limits, slot_extent=extent, tangents_m=track.tangent
+    )
+    half = np.clip(radii / 2, limits.d_min_m, limits.d_max_m)
+    s_track, t = 0.0, 0.0
+    goal = sched.target(track.polyline_progress(0.0), speed)
+    prof = SpacingProfile.constant(goal, 0.0)
+    out: dict[str, list] = {"d": [], "limit": [], "retargets": []}
+    a = poly.points[:-1]
+    seg_len = np.diff(poly.cum)
+    while s_track < track.length + 300.0:
+        s = track.polyline_progress(s_track)
+        new = sched.target(s, speed)
+        if new != goal:
+            out["retargets"].append((s, goal, new, prof.evaluate(t)))
+            prof = prof.retarget(t, new, limits)
+            goal = new
+        d = prof.evaluate(t)[0]
+        p, tan, _ = track.jet(s_track)
+        right = np.array([tan[1], -tan[0], 0.0]) / math.hypot(tan[0], tan[1])
+        R = np.column_stack((tan, right, np.cross(tan, right)))
+        pos = np.vstack((p, p + d * slots @ R.T))
+        tt = np.clip(np.einsum("mij,ij->mi", pos[:, None] - a[None], poly.dirs), 0, seg_len)
+        dist = np.linalg.norm(a[None] + tt[..., None] * poly.dirs[None] - pos[:, None], axis=-1)
+        out["d"].append(d)
+        out["limit"].append(float(half[dist.argmin(axis=1)].min()))
+        s_track += speed * dt
+        t = round(t + dt, 9)
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.integers(min_value=1, max_value=8),
+    st.floats(60.0, 150.0),
+    st.sampled_from(["diamond", "square", "wedge4", "line6"]),
+)
+def test_spacing_in_force_never_exceeds_half_the_radius_of_any_occupied_segment(
+    seed: int, legs: int, speed: float, shape: str
+) -> None:
+    """Random R sequences (short segments, consecutive changes) and paths: flown at
+    constant speed with the schedule, the smoothed spacing in force stays <= R/2 of the
+    segment every vehicle is in, at every step; every change starts from rest."""
+    rng = np.random.default_rng(seed)
+    pts, radii = random_plan(rng, legs)
+    n = int(shape[-1]) if shape[-1].isdigit() else 4
+    slots = shape_offsets(shape.rstrip("0123456789"), n)
+    out = fly_schedule(pts, radii, speed, slots)
+    d, limit = np.array(out["d"]), np.array(out["limit"])
+    assert (d <= limit + 1e-9).all(), float((d - limit).max())
+    for _, _, _, state in out["retargets"]:
+        assert abs(state[1]) < 1e-9 and abs(state[2]) < 1e-9  # from rest: no overlap
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1), st.integers(min_value=1, max_value=8))
+def test_spacing_does_not_narrow_needlessly_early(seed: int, legs: int) -> None:
+    """Each narrowing starts no earlier than the worst-case need of the narrower segment i
+    it is for (front slot at d_max, a change from d_max): cum_i - t_i - E d_max -
+    v (T(d_max - L) + reaction), minus one control step; and it does start after the
+    previous change is complete."""
+    rng = np.random.default_rng(seed)
+    pts, radii = random_plan(rng, legs)
+    speed, limits, dt = 100.0, SpacingLimits(), 0.02
+    slots = shape_offsets("diamond", 4)
+    out = fly_schedule(pts, radii, speed, slots, dt)
+    poly = Polyline.of(pts)
+    tan = Track.of(poly, GuidanceParams().turn_radius_m).tangent
+    half = np.clip(radii / 2, limits.d_min_m, limits.d_max_m)
+    for s0, before, after, _ in out["retargets"]:
+        if after >= before:
+            continue
+        ahead = [i for i in range(len(half)) if half[i] < before and poly.cum[i + 1] > s0]
+        assert ahead, "narrowed with no narrower segment ahead"
+        i = ahead[0]
+        worst = (
+            limits.d_max_m
+            + speed * (change_duration_s(limits.d_max_m - after, limits) + 0.04)
+            + tan[i]
+        )
+        assert s0 >= poly.cum[i] - worst - speed * dt - 1e-6, (s0, i, poly.cum[i], worst)
+
+
+def test_narrowing_ahead_of_a_long_segment_is_exactly_the_distance_needed() -> None:
+    """Long segments: the change 100 -> 25 m starts where the front vehicle (at 100 m)
+    would enter the fillet of the narrow segment minus the 7.36 s the change takes at
+    100 m/s and the reaction time; the widening waits until the last vehicle (at 25 m)
+    has left it."""
+    limits = SpacingLimits()
+    cum = np.array([0.0, 3000.0, 5000.0, 9000.0])
+    tangents = np.array([0.0, 80.0, 60.0, 0.0])
+    sched = SpacingSchedule.of(cum, [200.0, 50.0, 200.0], limits, tangents_m=tangents)
+    starts, levels = sched.plateaus(100.0)
+    T = change_duration_s(75.0, limits)
+    assert T == pytest.approx(math.sqrt(5.774 * 75 / 8))
+    assert_allclose(levels, [100.0, 25.0, 100.0])
+    assert starts[1] == pytest.approx(3000.0 - 80.0 - 100.0 - 100.0 * (T + 0.04))
+    assert starts[2] == pytest.approx(5000.0 + 60.0 + 25.0)
+    # a short wide stretch between two narrow ones is never widened
+    sched = SpacingSchedule.of([0, 3000, 3400, 3700, 9000], [200, 50, 200, 50], limits)
+    assert_allclose(sched.plateaus(100.0)[1], [100.0, 25.0])
+    assert sched.target(3500.0, 100.0) == 25.0
+
+
+def test_schedule_rejects_bad_input() -> None:
+    limits = SpacingLimits()
+    with pytest.raises(FormationError, match="cum"):
+        SpacingSchedule.of([0, 100, 50], [100, 100], limits)
+    with pytest.raises(FormationError, match="radii"):
+        SpacingSchedule.of([0, 100], [100, 100], limits)
+    with pytest.raises(FormationError, match="finite"):
+        SpacingSchedule.of([0, 100], [np.nan], limits)
+    sched = SpacingSchedule.of([0, 100], [100], limits)
+    with pytest.raises(FormationError, match="speed"):
+        sched.target(10.0, 0.0)
+    with pytest.raises(FormationError, match="progress"):
+        sched.target(float("nan"), 100.0)
+    assert sched.target(1e9, 100.0) == 50.0  # past the end: the last segment runs on
