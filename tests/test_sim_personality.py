@@ -756,6 +756,8 @@ _PARAM_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
        values=st.lists(st.tuples(st.integers(0, 100), _PARAM_VALUES), max_size=10))
 def test_absurd_parameter_values_never_break_the_dynamics(
         pers: str, values: list[tuple[int, float]]) -> None:
+    # issue 7 item 12: no range checks (real autopilots store what PARAM_SET sends), yet
+    # no stored value may break the simulation
     h = Harness(pers)
     names = h.ap.param_names
     for i, v in values:
@@ -809,6 +811,8 @@ _any_float = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.intege
 def test_no_command_sequence_crashes_or_yields_a_non_finite_track_command(
         pers: str, commands: list[tuple[int, list[float], int | None, bool]],
         airborne: bool) -> None:
+    # MAVLink allows NaN in unused params (MAVSDK sends it, AUTOPILOT_FACTS): no command
+    # sequence, valid or not, may make the state or the track command non-finite
     h = Harness(pers, airborne=airborne)
     for command, params, frame, via_int in commands:
         p = [float(v) for v in params]
@@ -824,6 +828,8 @@ def test_no_command_sequence_crashes_or_yields_a_non_finite_track_command(
 
 @pytest.mark.parametrize("pers", ["px4", "ardupilot-plane"])
 def test_refused_commands_change_nothing(pers: str) -> None:
+    # a refused or unsupported command leaves mode and arming as they were (both sources
+    # return before touching state)
     h = Harness(pers)
     mode, armed = h.ap.mode, h.ap.armed
     assert h.command(31337) is MavResult.UNSUPPORTED
@@ -834,6 +840,8 @@ def test_refused_commands_change_nothing(pers: str) -> None:
 
 
 def test_setpoints_with_non_finite_or_absurd_values_are_ignored() -> None:
+    # PX4 mavlink_receiver takes a setpoint only with a position or velocity to use;
+    # non-finite values are never flown
     h = Harness("px4")
     for bad in (NAN, math.inf, 1e30):
         assert not h.setpoint(vel=(bad, 0, 0))
@@ -848,6 +856,8 @@ def test_setpoints_with_non_finite_or_absurd_values_are_ignored() -> None:
 
 
 def test_airframe_presets_are_valid_and_selectable() -> None:
+    # issue 7 item 15: the ArduPlane SITL plane cruises at 22-27 m/s and takes 27 m/s
+    # (AUTOPILOT_FACTS); the PX4 SIH plane flies 12-14 m/s
     af = AirframeParams(v_min_m_s=15.0, v_max_m_s=35.0, c1_per_s=2.0)
     h = Harness("ardupilot-plane", (0, 0, 100, 25, 0, 0), airframe=af, cruise_m_s=25.0)
     assert h.ap.values["AIRSPEED_MIN"] == 15.0 and h.ap.values["AIRSPEED_MAX"] == 35.0
