@@ -325,3 +325,98 @@ def test_bad_config_and_arguments_exit_2(tmp_path: Path) -> None:
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (args, r.stderr)
         assert text in r.stderr, (args, r.stderr)
+
+
+@pytest.mark.slow
+def test_distributed_followers_relay_the_estimate_and_staleness_cascades(
+        tmp_path: Path) -> None:
+    """Distributed mode, two ArduPlane followers in a chain: follower 1 hears the (scripted)
+    leader, follower 2 hears only follower 1's estimate. Both hold their wedge slots; when
+    the leader goes quiet, follower 1 degrades and stops relaying, so follower 2 degrades
+    too instead of flying on a fresh-looking relay; both recover when the leader is back."""
+    swarm = f"chain{os.getpid()}"
+    cfg = tmp_path / "mission.json"
+    base = json.loads(mission(tmp_path, swarm=swarm, output="ardupilot-plane",
+                              airframe="arduplane-sitl").read_text())
+    base.update({
+        "law_mode": "distributed",
+        "vehicles": [
+            {"id": 0, "role": "leader", "sysid": 3, "output": "ardupilot-plane",
+             "airframe": "arduplane-sitl"},
+            {"id": 1, "role": "follower", "sysid": 1, "output": "ardupilot-plane",
+             "airframe": "arduplane-sitl"},
+            {"id": 2, "role": "follower", "sysid": 2, "output": "ardupilot-plane",
+             "airframe": "arduplane-sitl"}],
+        "topology": {"A": [[0, 0], [1, 0]], "K": [1, 0]},
+        "timeouts": {"leader_s": 1.0, "neighbour_s": 1.0, "degraded_hold_s": 6.0},
+    })
+    cfg.write_text(json.dumps(base))
+    d = 50.0
+    h = math.sqrt(0.5)
+    slots = {1: d * np.array([-h, -h, 0.0]), 2: d * np.array([-h, h, 0.0])}  # wedge, east
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [0.0, 0.0, 120.0], "speed_m_s": 24.0, "chi_rad": 0.0, "airborne": True},
+        {"position_m": [0.0, 2 * d * h, 120.0], "speed_m_s": 24.0, "chi_rad": 0.0,
+         "airborne": True}])
+    port, zport = free_port_block(2, socket.SOCK_STREAM), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    v = np.array([24.0, 0.0, 0.0])
+    logs = {i: tmp_path / f"agent{i}.log" for i in (1, 2)}
+    with sim_process(["--vehicles", "2", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "ardupilot-plane", "--airframe", "arduplane-sitl",
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], logs[1]), \
+            agent_process(["--id", "2", "--mavlink", f"tcp:127.0.0.1:{port + 1}", "--config",
+                           str(cfg), "--zenoh-connect", ep], logs[2]):
+        bus.listen_events()
+        bus.listen_all_vehicles()
+        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        assert first is not None, logs[1].read_text()[-2000:]
+        t0, r0 = first.time_s, np.array(first.position_enu_m) - slots[1]
+        seq = 0
+        seen: list[wire.Event] = []
+
+        def publish_for(seconds: float, *, quiet: bool = False) -> dict[int, list[float]]:
+            nonlocal seq
+            errs: dict[int, list[float]] = {1: [], 2: []}
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                now = time.time()
+                if not quiet:
+                    bus.publish_rho(_virtual_leader_rho(now, t0, r0, v, d, seq))
+                    seq += 1
+                for i in (1, 2):
+                    st = bus.inbox.latest(bus.keys.state(i))
+                    if st is not None and now - st.time_s < 0.5:
+                        lead = r0 + v * (st.time_s - t0)
+                        errs[i].append(float(np.linalg.norm(
+                            np.array(st.position_enu_m) - lead - slots[i])))
+                seen.extend(bus.inbox.take_events())
+                time.sleep(0.05)
+            return errs
+
+        # The planes start circling in LOITER and must first turn towards their slots (up
+        # to 180 deg at the course-step limit of conversion (21)), then catch up with the
+        # 6 m/s between the leader's 24 m/s and their 30 m/s: 90 s.
+        window: list[float] = []
+        end = time.monotonic() + 90.0
+        held = False
+        while time.monotonic() < end and not held:
+            errs = publish_for(1.0)
+            worst = max(max(e) if e else math.inf for e in errs.values())
+            window = (window + [worst])[-10:]
+            held = len(window) == 10 and max(window) < d / 4
+        assert held, (f"slots not held: {window}; {logs[1].read_text()[-1500:]} "
+                      f"{logs[2].read_text()[-1500:]}")
+        # follower 2 flies on follower 1's relayed estimate (it does not hear the leader)
+        assert bus.inbox.latest(bus.keys.rho(1)).source == "estimate"
+        seen.clear()
+        publish_for(3.0, quiet=True)
+        degraded = {e.vehicle_id: e.text for e in seen if e.kind == "degraded"}
+        assert set(degraded) == {1, 2}, [(e.vehicle_id, e.kind) for e in seen]
+        assert "neighbour estimates stale" in degraded[2]
+        publish_for(4.0)
+        recovered = {e.vehicle_id for e in seen if e.kind == "recovered"}
+        assert recovered == {1, 2}, [(e.vehicle_id, e.kind) for e in seen]
