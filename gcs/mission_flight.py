@@ -25,7 +25,8 @@ scene changes while the swarm flies:
   r_safe + the track margin from every obstacle and the ground (the clearer side first):
   a level loiter circle of radius ``loiter_radius_m`` tangent to the velocity; a climbing
   half-turn (a helix of 15 degree chords at the turn radius, climbing at 0.9 of the
-  guidance's climb limit); holding course level for :data:`HOLD_S` seconds; a steeper
+  guidance's climb limit); holding course for :data:`HOLD_S` seconds, climbing at that
+  angle, then level; a steeper
   climbing half-turn (0.9 of the airframe's gamma_max, beyond the guidance's bound). When
   none keeps the clearance, the clearest of them is flown and the report says so (the
   blocked path itself is never flown knowingly). The plan is retried every
@@ -46,7 +47,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from agent import estimator, guidance
+from agent import estimator, formation, guidance
 from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, shape_offsets
 from agent.law import MODES, local_law, paper_law
 from agent.track import hold_gain, track_command
@@ -80,12 +81,15 @@ __all__ = [
     "default_plan_fn",
     "fly_mission",
     "guidance_bound_m",
+    "guidance_climb_max_rad",
+    "guidance_lead_in_s",
     "guidance_turn_radius_m",
     "loiter_path",
     "mission_planner_params",
     "mission_report",
     "plan_with_retries",
     "segment_radii",
+    "spacing_schedule",
     "spacing_target",
 ]
 
@@ -180,6 +184,14 @@ HOLD_S = 10.0
 """Length of the hold-course fallback, in seconds of flight at cruise speed."""
 
 
+def guidance_lead_in_s(g: guidance.GuidanceParams) -> float:
+    """Extra straight lead-in the guidance's bound needs before the first fillet, in
+    seconds of cruise: its feed-forward starts turning ``smoothing_half_width_m`` before a
+    tangent point (0 if the guidance states none)."""
+    half = getattr(g, "smoothing_half_width_m", 0.0)
+    return float(half) / g.cruise_speed_m_s
+
+
 def guidance_climb_max_rad(g: guidance.GuidanceParams) -> float:
     """Steepest leg the guidance flies within its bound: gamma_max less its vertical
     approach angle gamma_inf (the correction it keeps in reserve), rad."""
@@ -202,7 +214,10 @@ def mission_planner_params(vehicles: OfflineScenario,
     """The one place a mission's PlannerParams are built from the airframe and guidance.
 
     Turn radius R_t = :func:`guidance_turn_radius_m`; track margin = the guidance's bound
-    :func:`guidance_bound_m`; lead-in latency :data:`LEAD_IN_LATENCY_S`; r_safe and
+    :func:`guidance_bound_m`; climb limit :func:`guidance_climb_max_rad`; lead-in latency
+    :data:`LEAD_IN_LATENCY_S` + :func:`guidance_lead_in_s` (the lead-in then covers the
+    planning latency and the bound's precondition: R_t tan(theta_max / 2) + the
+    feed-forward's half width before the first fillet); r_safe and
     R'_safe are the scenario's (see the geometry contract in the README). Fields the
     planner does not have are left out.
     """
@@ -214,7 +229,7 @@ def mission_planner_params(vehicles: OfflineScenario,
         "r_safe_max_m": vehicles.r_safe_max_m,
         "turn_radius_m": guidance_turn_radius_m(g),
         "track_margin_m": guidance_bound_m(g),
-        "lead_in_latency_s": LEAD_IN_LATENCY_S,
+        "lead_in_latency_s": LEAD_IN_LATENCY_S + guidance_lead_in_s(g),
     }
     have = {f.name for f in fields(p)}
     return replace(p, **{k: v for k, v in wanted.items() if k in have})
@@ -339,6 +354,29 @@ class MissionLog:
     """Fallbacks used and planning failures, in order."""
 
 
+SpacingFn = Callable[[float, float], float]
+"""(leader progress s m, speed m/s) -> d_FR target, m."""
+
+
+def spacing_schedule(path: FloatArray, radii: FloatArray, vehicles: OfflineScenario,
+                     slots: FloatArray) -> SpacingFn:
+    """The look-ahead spacing schedule of a plan: :class:`agent.formation.SpacingSchedule`
+    (fillet tangents of the guidance's track, the slots' extent), or :func:`spacing_target`
+    when the agent has none."""
+    poly = guidance.Polyline.of(path)
+    sched_cls = getattr(formation, "SpacingSchedule", None)
+    track_cls = getattr(guidance, "Track", None)
+    if sched_cls is None:
+        return lambda s, v: spacing_target(poly.cum, radii, s, v, vehicles.spacing)
+    tangents = None
+    if track_cls is not None:
+        tangents = track_cls.of(poly, guidance_turn_radius_m(vehicles.guidance)).tangent
+    sched = sched_cls.of(poly.cum, radii, vehicles.spacing,
+                         slot_extent=float(np.linalg.norm(slots, axis=1).max()),
+                         tangents_m=tangents)
+    return lambda s, v: float(sched.target(s, v))
+
+
 @dataclass
 class _Flying:
     """Mutable state of the plan being flown (local to :func:`fly_mission`)."""
@@ -347,6 +385,7 @@ class _Flying:
     radii: FloatArray
     cum: FloatArray
     plan_id: int
+    spacing: SpacingFn
 
 
 def _poly(path: FloatArray) -> guidance.Polyline:
@@ -362,7 +401,9 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
 
     Up to ``config.replan_attempts`` rounds, each with twice the sample and time budgets of
     the previous; the ``initial`` plan (made before take-off) starts from
-    :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. A plan with a leg
+    :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. The first round's
+    lead-in covers :data:`LEAD_IN_LATENCY_S` (not for the initial plan) and
+    :func:`guidance_lead_in_s`, later rounds only the latency. A plan with a leg
     steeper than the guidance flies (:func:`guidance_climb_max_rad`) is refused. Returns
     the plan (None if every round failed) and the total planning time; reasons go to
     ``notes``.
@@ -372,15 +413,20 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     climb_max = guidance_climb_max_rad(config.vehicles.guidance)
     total = 0.0
     p = params
+    smooth = guidance_lead_in_s(config.vehicles.guidance)
+    latency = 0.0 if reason == "initial" else LEAD_IN_LATENCY_S
     if reason == "initial":
         p = replace(p, max_samples_first=INITIAL_BUDGET * p.max_samples_first,
                     time_budget_s=INITIAL_BUDGET * p.time_budget_s)
-        if hasattr(p, "lead_in_latency_s"):
-            p = replace(p, lead_in_latency_s=0.0)
     for k in range(config.replan_attempts):
         if k:
             p = replace(p, max_samples_first=2 * p.max_samples_first,
                         time_budget_s=2 * p.time_budget_s)
+        if hasattr(p, "lead_in_latency_s"):
+            # The first round's lead-in also covers the bound's precondition (the
+            # feed-forward's half width); later rounds drop it (FLYG: a shorter lead-in
+            # costs a 1-2 m start transient, inside the margin's slack, not a crash).
+            p = replace(p, lead_in_latency_s=latency + (smooth if k == 0 else 0.0))
         try:
             res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
         except PlanningInputError as exc:
@@ -469,6 +515,9 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         horiz = np.array([vel[0], vel[1], 0.0])
         horiz /= max(float(np.linalg.norm(horiz)), 1e-9)
         hold = np.vstack([pos, pos + HOLD_S * speed * horiz])
+        up = math.tan(0.9 * climb_max)
+        climb_hold = np.vstack([pos, pos + HOLD_S * speed * (horiz + np.array([0, 0, up]))
+                                / math.hypot(1.0, up)])
         climb = 0.9 * climb_max
         steep = 0.9 * sc.airframe.gamma_max_rad
         candidates = [
@@ -476,6 +525,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             ("loiter", loiter_path(pos, vel, -1.0, loiter_r)),
             ("climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5, climb_rad=climb)),
             ("climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5, climb_rad=climb)),
+            ("climbing hold", climb_hold),
             ("hold", hold),
             # Beyond the guidance's bound: only when nothing above is clear.
             ("steep climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5,
@@ -483,7 +533,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             ("steep climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5,
                                                 climb_rad=steep)),
         ]
-        rank = {"loiter": 0, "climbing turn": 1, "hold": 2, "steep climbing turn": 3}
+        rank = {"loiter": 0, "climbing turn": 1, "climbing hold": 2, "hold": 3,
+                "steep climbing turn": 4}
         best: tuple[float, str, FloatArray] | None = None
         least_bad: tuple[float, str, FloatArray] | None = None
         for kind, pts in candidates:
@@ -535,11 +586,12 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         next_id[0] += 1
         retry_at = cfg.retry_period_s
     plans.append(first)
-    cur = _Flying(first.path, first.safety_radii, _poly(first.path).cum, first.plan_id)
+    cur = _Flying(first.path, first.safety_radii, _poly(first.path).cum, first.plan_id,
+                  spacing_schedule(first.path, first.safety_radii, sc, slots))
     gstate = guidance.start(_poly(cur.path), x[0, :3], x[0, 3:], 0.0, plan_id=cur.plan_id)
     pending: PlanRecord | None = None
 
-    d_goal = spacing_target(cur.cum, cur.radii, gstate.progress_m, speed, sc.spacing)
+    d_goal = cur.spacing(gstate.progress_m, speed)
     profile = SpacingProfile.constant(d_goal, 0.0)
     changes = [0.0]
     est = np.zeros((n, REF_DIM))
@@ -561,7 +613,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     def start_flying(rec: PlanRecord) -> None:
         nonlocal gstate, cur
         poly = _poly(rec.path)
-        cur = _Flying(rec.path, rec.safety_radii, poly.cum, rec.plan_id)
+        cur = _Flying(rec.path, rec.safety_radii, poly.cum, rec.plan_id,
+                      spacing_schedule(rec.path, rec.safety_radii, sc, slots))
         gstate = guidance.switch(gstate, poly, x[0, :3], rec.plan_id)
 
     def remaining() -> tuple[FloatArray, int]:
@@ -613,6 +666,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                 radii = segment_radii(cur.path, scene, params)
                 if not np.array_equal(radii[i0:], cur.radii[i0:]):
                     cur.radii = np.concatenate([cur.radii[:i0], radii[i0:]])
+                    cur.spacing = spacing_schedule(cur.path, cur.radii, sc, slots)
                     refreshes += 1
         if retry_at is not None and pending is None and t >= retry_at - 1e-9:
             new = ask(t, "retry")
@@ -636,7 +690,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
 
         # Leader: guidance and the look-ahead spacing schedule.
         vc_lead, vc_lead_rate, gstate = guidance.command(gstate, x[0, :3], t, sc.guidance)
-        goal_d = spacing_target(cur.cum, cur.radii, gstate.progress_m, speed, sc.spacing)
+        goal_d = cur.spacing(gstate.progress_m, speed)
         if goal_d != d_goal:
             d_goal = goal_d
             profile = profile.retarget(t, d_goal, sc.spacing)
