@@ -212,6 +212,7 @@ class VehicleLink:
             "PARAM_SET": self._on_param_set,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+            "SET_ATTITUDE_TARGET": self._on_attitude_target,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
@@ -561,6 +562,15 @@ class VehicleLink:
                                          acceleration_enu_m_s2=acc, frame=frame,
                                          type_mask=mask, z_up_m=z_up), now_s):
             self.once("spg-bad", "global setpoint ignored (non-finite or empty)")
+
+    def _on_attitude_target(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        """SET_ATTITUDE_TARGET (component 0 or 1): the quaternion and type_mask go to the
+        autopilot (ArduPlane GUIDED rolls / pitches for a while; PX4 FW ignores it here)."""
+        if int(msg.target_component) not in (0, 1):
+            return
+        q = (float(msg.q[0]), float(msg.q[1]), float(msg.q[2]), float(msg.q[3]))
+        if not self.ap.attitude_target(q, int(msg.type_mask), now_s):
+            self.once("att-bad", f"SET_ATTITUDE_TARGET ignored (non-finite or zero q): {q}")
 
     # -- streams ------------------------------------------------------------
 

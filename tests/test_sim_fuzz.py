@@ -38,7 +38,8 @@ INF, NAN = math.inf, math.nan
 
 # Message types that change the vehicle's state when addressed to it with valid values.
 STATEFUL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "REQUEST_DATA_STREAM",
-            "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+            "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+            "SET_ATTITUDE_TARGET"}
 STATEFUL_IDS = {mid for mid, cls in mav.mavlink_map.items() if cls.msgname in STATEFUL}
 
 
@@ -113,6 +114,10 @@ def _bad_values(packer: mav.MAVLink, rng: random.Random, plane: bool = False) ->
             0, 1, 1, 5, 0, 2**31 - 1, 2**31 - 1, bad, 0, 0, 0, 0, 0, 0, 0, 0),
         mav.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, 77, 3527, 0, 0, 0, 10, 0, 0, 0, 0, 0, 0, 0),  # unsupported frame
+        # a quaternion that is no rotation (non-finite or zero): ignored
+        mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [rng.choice([NAN, INF, -INF]),
+                                                             0.0, 0.0, 0.0], 0, 0, 0, 0.5),
+        mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, [0.0] * 4, 0, 0, 0, 0.5),
     ]
     msg = rng.choice(msgs)
     buf = bytes(msg.pack(packer))
