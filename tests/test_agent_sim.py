@@ -420,3 +420,43 @@ def test_distributed_followers_relay_the_estimate_and_staleness_cascades(
         publish_for(4.0)
         recovered = {e.vehicle_id for e in seen if e.kind == "recovered"}
         assert recovered == {1, 2}, [(e.vehicle_id, e.kind) for e in seen]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("personality", "output", "airframe"), [
+    ("ardupilot-plane", "ardupilot-plane", "arduplane-sitl"),
+    ("px4", "px4-plane", "px4-sih-plane")])
+def test_takeoff_from_the_ground_then_sigterm_leaves_it_loitering(
+        tmp_path: Path, personality: str, output: str, airframe: str) -> None:
+    """A parked, disarmed vehicle: ``--takeoff 40`` arms it (PX4 NAV_TAKEOFF then arm;
+    ArduPlane TKOFF_ALT, TAKEOFF mode, then arm), climbs, engages the guided mode on the
+    plan; SIGTERM ends the agent with exit code 0 and the vehicle in its loiter mode."""
+    swarm = f"tkoff{os.getpid()}{personality.replace('-', '')}"
+    cfg = mission(tmp_path, swarm=swarm, output=output, airframe=airframe)
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    log = tmp_path / "agent.log"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", personality, "--airframe", airframe]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "0", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep, "--takeoff", "40"], log) as proc:
+        obs = Observer(port)
+        try:
+            bus.listen_events()
+            bus.listen_all_vehicles()
+            bus.publish_plan(straight_plan(1, 300.0, 80.0))
+            seen: list[wire.Event] = []
+            assert wait_events(bus, {"takeoff_done"}, 60.0, seen) is not None, \
+                log.read_text()[-2000:]
+            assert wait_events(bus, {"engaged"}, 15.0, seen) is not None, log.read_text()[-2000:]
+            st = bus.inbox.wait(bus.keys.state(0), lambda s: s.mode in ("GUIDED", "OFFBOARD"),
+                                timeout=5.0)
+            assert st is not None and st.armed and st.position_enu_m[2] >= 0.8 * 40.0, st
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=15) == 0, log.read_text()[-2000:]
+            obs.poll(2.5)
+            safe = {"ardupilot-plane": 12, "px4": (4 << 16) | (3 << 24)}[personality]
+            assert obs.custom_mode == safe, f"vehicle left in mode {obs.custom_mode}"
+        finally:
+            obs.close()
