@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -148,7 +149,8 @@ class Runtime:
         self.setpoints_in_phase = 0
         self.seq = {"state": 0, "rho": 0, "event": 0}
         self.flags: set[str] = set()
-        self.events_sent: list[tuple[str, str]] = []
+        self.events_sent: deque[tuple[str, str]] = deque(maxlen=200)
+        """The latest events (kind, text), for logs and tests."""
         self.slot_error_m = math.nan
         self.we_changed_mode = False
 

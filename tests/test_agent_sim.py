@@ -460,3 +460,53 @@ def test_takeoff_from_the_ground_then_sigterm_leaves_it_loitering(
             assert obs.custom_mode == safe, f"vehicle left in mode {obs.custom_mode}"
         finally:
             obs.close()
+
+
+@pytest.mark.slow
+def test_px4_plane_follower_holds_its_slot(tmp_path: Path) -> None:
+    """PX4 personality, ``px4-plane`` follower (course by the point ahead, speed by
+    FW_AIRSPD_TRIM at run time) behind a scripted leader at the SIH plane's 13 m/s."""
+    swarm = f"pxf{os.getpid()}"
+    cfg = mission(tmp_path, swarm=swarm, output="px4-plane", airframe="px4-sih-plane",
+                  leader_sysid=2, follower_sysid=1)
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [0.0, 0.0, 120.0], "speed_m_s": 13.0, "chi_rad": 0.0,
+         "airborne": True}])
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    d = 50.0
+    slot = d * np.array([-math.sqrt(0.5), -math.sqrt(0.5), 0.0])
+    v = np.array([13.0, 0.0, 0.0])
+    log = tmp_path / "agent.log"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "px4", "--airframe", "px4-sih-plane",
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], log):
+        bus.listen_events()
+        bus.listen_all_vehicles()
+        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        assert first is not None, log.read_text()[-2000:]
+        t0, r0 = first.time_s, np.array(first.position_enu_m) - slot
+        seq = 0
+        window: list[float] = []
+        held = False
+        # a turn round from the loiter circle, then the catch-up at 20 - 13 m/s
+        end = time.monotonic() + 75.0
+        while time.monotonic() < end and not held:
+            errs = []
+            t_end = time.monotonic() + 1.0
+            while time.monotonic() < t_end:
+                now = time.time()
+                bus.publish_rho(_virtual_leader_rho(now, t0, r0, v, d, seq))
+                seq += 1
+                st = bus.inbox.latest(bus.keys.state(1))
+                if st is not None and now - st.time_s < 0.5:
+                    lead = r0 + v * (st.time_s - t0)
+                    errs.append(float(np.linalg.norm(np.array(st.position_enu_m) - lead - slot)))
+                time.sleep(0.05)
+            window = (window + [max(errs) if errs else math.inf])[-10:]
+            held = len(window) == 10 and max(window) < d / 4
+        assert held, f"slot not held: {window}; {log.read_text()[-2000:]}"
+        assert bus.inbox.latest(bus.keys.state(1)).mode == "OFFBOARD"
