@@ -776,11 +776,12 @@ class VehicleLink:
             cr * cp * sy - sr * sp * cy, 0.0, pitch_rate, yaw_rate, [0.0] * 4)
 
     def _altitude(self) -> mav.MAVLink_message:
-        """ALTITUDE: AMSL = home alt + u; local = u (NED z = -u); relative = u; no
-        terrain or bottom clearance known (NaN / -1 as the spec allows)."""
+        """ALTITUDE as GLOBAL_POSITION_INT has it: AMSL (and monotonic) = the geodetic
+        altitude, local = relative = u (NED z = -u); no terrain or bottom clearance
+        known (NaN / -1, as the spec allows)."""
         view, i = self._v()
         u = view.x[i][2]
-        amsl = self.home.alt_m + u
+        amsl = view.geodetic[i][2]
         return mav.MAVLink_altitude_message(int(view.time_s * 1e6), amsl, amsl, u, u,
                                             math.nan, -1.0)
 

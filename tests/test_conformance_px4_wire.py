@@ -153,6 +153,48 @@ def test_common_messages_are_sent_before_the_ack(px4_target: Target, msg_id: int
         assert math.fsum(v * v for v in (q.q1, q.q2, q.q3, q.q4)) == pytest.approx(1.0)
 
 
+def test_new_messages_agree_with_position_and_attitude(target_factory) -> None:  # type: ignore[no-untyped-def]
+    """The messages PX4 streams on the onboard link carry one state: ODOMETRY (LOCAL_NED,
+    body-frame velocity) = LOCAL_POSITION_NED position and speed, its quaternion and
+    ATTITUDE_QUATERNION = ATTITUDE's Euler angles (ZYX), ALTITUDE relative / AMSL =
+    GLOBAL_POSITION_INT. Simulator only: it pairs messages of the same dynamics step."""
+    t = target_factory("px4")
+    t.airborne()  # loitering: banked, turning
+    for msg_id in (30, 31, 32, 33, 141, 331):
+        assert t.command_long(511, msg_id, 10_000, 0, 0, 0, 0, 0) == ACCEPTED
+    t.sleep(0.5)
+    start = len(t.received)
+    t.sleep(2.0)
+
+    def by_ms(kind: str) -> dict[int, mav.MAVLink_message]:
+        return {int(m.time_boot_ms if hasattr(m, "time_boot_ms") else m.time_usec // 1000): m
+                for m in t.received[start:] if m.get_type() == kind}
+
+    att, aq, lpn = by_ms("ATTITUDE"), by_ms("ATTITUDE_QUATERNION"), by_ms("LOCAL_POSITION_NED")
+    gpi, alt, odo = by_ms("GLOBAL_POSITION_INT"), by_ms("ALTITUDE"), by_ms("ODOMETRY")
+    common = sorted(set(att) & set(aq) & set(lpn) & set(gpi) & set(alt) & set(odo))
+    assert len(common) > 50
+    for ms in common:
+        a, p, o = att[ms], lpn[ms], odo[ms]
+        assert (o.x, o.y, o.z) == pytest.approx((p.x, p.y, p.z), abs=1e-3)
+        assert math.hypot(o.vx, o.vy, o.vz) == pytest.approx(math.hypot(p.vx, p.vy, p.vz),
+                                                             abs=1e-3)
+        assert o.frame_id == mav.MAV_FRAME_LOCAL_NED and o.child_frame_id == \
+            mav.MAV_FRAME_BODY_FRD
+        for q in ((aq[ms].q1, aq[ms].q2, aq[ms].q3, aq[ms].q4), tuple(o.q)):
+            w, x, y, z = q
+            roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+            pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            assert (roll, pitch) == pytest.approx((a.roll, a.pitch), abs=1e-4)
+            assert math.remainder(yaw - a.yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-4)
+        # forward flight: the body-frame velocity points along the nose (x), no sideslip
+        assert o.vx > 0.9 * math.hypot(o.vx, o.vy, o.vz)
+        assert alt[ms].altitude_relative == pytest.approx(gpi[ms].relative_alt / 1000, abs=2e-3)
+        assert alt[ms].altitude_amsl == pytest.approx(gpi[ms].alt / 1000, abs=2e-3)
+    assert any(abs(att[ms].roll) > 0.1 for ms in common)  # it was banked: a real check
+
+
 def test_request_data_stream_is_ignored(px4_target: Target) -> None:
     """PX4 has no REQUEST_DATA_STREAM handler: stopping all streams that way changes
     nothing (only SET_MESSAGE_INTERVAL sets rates)."""
