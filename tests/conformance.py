@@ -192,6 +192,8 @@ class Target:
         self.started_airborne = False
         self.log_path: Path | None = None
         """The real SITL's console log (kind ``real``)."""
+        self.process: subprocess.Popen[bytes] | None = None
+        """The real SITL process (kind ``real``; its process group is killed on close)."""
 
     # -- life cycle ---------------------------------------------------------
 
@@ -299,6 +301,7 @@ class Target:
         proc = subprocess.Popen(cmd, cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True)
         self._stack.callback(self._stop_process, proc)
+        self.process = proc
         if self.autopilot == "ardupilot":
             client = MavClient(tcp=("127.0.0.1", 5760 + 10 * k), connect_timeout_s=60.0)
             self._stack.callback(client.close)
