@@ -48,7 +48,7 @@ from agent import wire
 from agent.autopilot.flavours import Flavour, FlavourError, flavour_for
 from agent.autopilot.link import Link, PendingCommand
 from agent.autopilot.sinks import SetpointSink, SinkInput, make_sink
-from agent.bus import SwarmBus, hearing_of
+from agent.bus import BusError, SwarmBus, hearing_of
 from agent.config import MissionConfig
 from agent.formation import REF_DIM
 from agent.outputs import TrackCmd
@@ -202,6 +202,7 @@ class Runtime:
                     if self.leader.offer_plan(plan.plan_id, plan.path_array(),
                                               np.array(plan.safety_radii_m), own):
                         self.event("plan_switched", f"flying plan {plan.plan_id}")
+                        self._publish_formation(plan)
                 except ValueError as exc:
                     if f"plan{plan.plan_id}" not in self.flags:
                         self.flags.add(f"plan{plan.plan_id}")
@@ -232,6 +233,27 @@ class Runtime:
             self.slot_error_m = out.slot_error_m
             self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
         return fresh, reason
+
+    def _publish_formation(self, plan: wire.Plan) -> None:
+        """The formation with the spacing schedule of the plan taken (d_FR = R / 2 per
+        segment, clipped to the spacing limits), version = plan id, so a newer plan's
+        schedule always wins; a holder of a higher version (a ground station) keeps its."""
+        held = self.bus.inbox.latest(self.bus.keys.formation)
+        if held is not None and held.version >= plan.plan_id:
+            return
+        sp = self.cfg.formation.spacing
+        topo = self.cfg.topology
+        try:
+            self.bus.publish_formation(wire.build(
+                wire.Formation, version=plan.plan_id, time_s=self.clock(),
+                law_mode=self.cfg.law_mode, shape=self.cfg.formation.shape,
+                follower_ids=self.follower_ids, slots=[list(s) for s in self.cfg.slots],
+                topology_version=0, A=topo.A.tolist(), K=topo.K.tolist(),
+                spacing_plan_id=plan.plan_id,
+                spacing_schedule_m=list(wire.spacing_schedule(plan.safety_radii_m,
+                                                              sp.d_min_m, sp.d_max_m))))
+        except (wire.WireError, BusError) as exc:
+            self.log.warning("vehicle %d: formation not published: %s", self.vehicle.id, exc)
 
     # ------------------------------------------------------------------ one step
 
@@ -547,8 +569,6 @@ def run_agent(config: MissionConfig, options: RunOptions, *, mavlink_url: str,
               log: logging.Logger = LOG) -> int:
     """Open the bus and the link, run the loop, leave the vehicle safe. Exit code 0 when
     stopped on request, 1 on a runtime failure."""
-    from agent.bus import BusError
-
     try:
         bus = SwarmBus.open(bus_config, config.swarm, log=log)
     except BusError as exc:

@@ -138,10 +138,15 @@ def _leader_flight(tmp_path: Path, *, personality: str, output: str, airframe: s
         try:
             bus.listen_events()
             bus.listen_all_vehicles()
+            bus.listen_mission(query_timeout_s=1.0)
             bus.publish_plan(straight_plan(1, 300.0, 130.0))
             seen: list[wire.Event] = []
             assert wait_events(bus, {"engaged"}, 20.0, seen) is not None, \
                 (tmp_path / "agent.log").read_text()[-3000:]
+            # the leader publishes the spacing schedule of the plan it took: R / 2 = 60 m
+            form = bus.inbox.wait(bus.keys.formation, timeout=5.0)
+            assert form is not None and form.spacing_plan_id == 1 and form.version == 1
+            assert form.spacing_schedule_m == (60.0,) and form.follower_ids == (1,)
             # On the track: course north within 5 deg (the heading deadband is 1 deg),
             # within 10 m of the line, altitude within 3 m (deadband 1.5 m), for 5 s.
             # Budget: a turn of up to 360 deg at the airframe's rate plus the convergence of
