@@ -324,3 +324,33 @@ def test_climbs_and_descents_follow_the_path_vertically() -> None:
         assert settled.sum() > 50
         assert np.abs(out[settled, 2]).max() < 0.1
     assert np.abs(out[:, 3]).max() <= math.radians(10) + params.vertical_approach_angle_rad
+
+
+@pytest.mark.parametrize("radius", [200.0, 50.0])
+def test_followers_fly_minimum_leg_s_turns_without_saturating(radius: float) -> None:
+    """The worst flyable geometry for the followers, S-turns of 25 deg with the shortest legs
+    the rule allows (177 m: the curvature reverses within the smoothing length), flown by the
+    diamond at d_FR = 100 m and 25 m in both law modes (gcs/offline.py, 50 Hz, 2 RK4
+    substeps): after the join-up no follower command saturates (speed band, gamma, turn
+    rate), and the vehicles keep the 10 m separation."""
+    from gcs.offline import OfflineScenario, fly  # the offline flight wires the cores
+
+    params = GuidanceParams()
+    leg = 2 * params.turn_radius_m * math.tan(THETA_MAX_RAD / 2)
+    pts, chi = [np.array([50.0, 50.0, 150.0])], 0.0
+    for turn, length in zip([0, 25, -25, 25, -25], [2500, leg, leg, leg, 1500], strict=True):
+        chi += math.radians(turn)
+        pts.append(pts[-1] + length * _direction(chi, 0.0))
+    sc = OfflineScenario(path=np.array(pts), safety_radii=np.full(5, radius))
+    air = AirframeParams()
+    step_max = air.chi_rate_max_rad_s / air.c3_per_s
+    for mode in ("paper", "distributed"):
+        log = fly(sc, mode)
+        after = log.t > 10.0  # table 1's join-up saturates, by design, in the first seconds
+        vc, x = log.vc[after, 1:], log.x[after, 1:]
+        assert vc[..., 0].min() > air.v_min_m_s and vc[..., 0].max() < air.v_max_m_s
+        assert np.abs(vc[..., 1]).max() < air.gamma_max_rad
+        assert np.abs(dynamics.wrap_angle(vc[..., 2] - x[..., 5])).max() < step_max - 1e-9
+        pos = log.x[:, :, :3]
+        dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
+        assert dist[:, *np.triu_indices(5, 1)].min() >= 10.0
