@@ -240,16 +240,33 @@ class ArduPlaneSink:
         self.watch = {k: _AckWatch() for k in self.rules}
         self.sent_count = dict.fromkeys(self.rules, 0)
 
+    LIMITS = (("AIRSPEED_MIN", "AIRSPEED_MAX"), ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX"))
+    """The airspeed band's parameters: 4.6+ names, then the older ones."""
+
     def prepare(self, link: Link, now_s: float) -> None:
         self.last.clear()  # a new GUIDED session: send everything at once
+        for pair in self.LIMITS:
+            for name in pair:
+                link.param_request(name)
+
+    def _band(self, link: Link) -> tuple[float, float]:
+        """The config's band within the autopilot's (GUIDED_CHANGE_SPEED outside it FAILS)."""
+        for lo_name, hi_name in self.LIMITS:
+            if lo_name in link.params and hi_name in link.params:
+                lo = max(self.v_min, link.params[lo_name][0])
+                hi = min(self.v_max, link.params[hi_name][0])
+                if lo <= hi:
+                    return lo, hi
+        return self.v_min, self.v_max
 
     def emit(self, link: Link, cmd: TrackCmd, inp: SinkInput) -> None:
+        v_min, v_max = self._band(link)
         dz = None if inp.altitude_target_m is None else outputs.altitude_change(
             inp.altitude_target_m, inp.altitude_target_rate_m_s, float(inp.position_enu_m[2]),
             self.params.altitude_lead_s)
         tg = outputs.ardupilot_plane_targets(
-            cmd, altitude_rel_m=inp.relative_alt_m, v_min_m_s=self.v_min,
-            v_max_m_s=self.v_max, turn_rate_max_rad_s=self.turn_rate, params=self.params,
+            cmd, altitude_rel_m=inp.relative_alt_m, v_min_m_s=v_min,
+            v_max_m_s=v_max, turn_rate_max_rad_s=self.turn_rate, params=self.params,
             airspeed_minus_groundspeed_m_s=inp.airspeed_minus_groundspeed_m_s,
             altitude_change_m=dz)
         now = inp.now_s
