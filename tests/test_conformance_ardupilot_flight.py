@@ -246,3 +246,26 @@ def test_command_answers_in_the_air(target_factory: Callable[..., Target], kind:
     assert t.command_long(178, 0, 99.0, -1) == FAILED
     assert t.command_long(17) == ACCEPTED  # NAV_LOITER_UNLIM: LOITER
     t.heartbeat_msg(lambda m: m.custom_mode == t.custom_mode("LOITER"), t.wall(2.0))
+
+
+@pytest.mark.parametrize("kind", ["sim", REAL])
+def test_set_attitude_target_rolls_the_plane_in_guided_for_3_s(
+        target_factory: Callable[..., Target], kind: str) -> None:
+    # GCS_MAVLink_Plane.cpp handle_set_attitude_target (GUIDED only) and
+    # ModeGuided::update: a roll from SET_ATTITUDE_TARGET is flown ahead of a heading
+    # override while messages come (3 s hold); afterwards the override takes over again
+    t = _target(target_factory, kind)
+    _guided(t)
+    assert t.command_long(43002, 0, 0.0, 10.0) == ACCEPTED  # course north
+    _fly(t, 25.0)
+    roll = math.radians(30.0)
+    q = [math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0]  # roll right, level
+
+    def send() -> None:
+        t.send(mav.MAVLink_set_attitude_target_message(0, t.sysid, 1, 0b01000111, q,
+                                                       0.0, 0.0, 0.0, 0.5))
+    gps = _fly(t, 10.0, send, every_wall_s=0.05)
+    turned = (_course_deg(gps[-1]) - _course_deg(gps[len(gps) // 2]) + 180.0) % 360.0 - 180.0
+    assert turned < -30.0  # clockwise (right) while the roll is commanded, not north
+    gps = _fly(t, 30.0)
+    assert abs(_course_deg(gps[-1]) - 90.0) < 10.0  # the heading override again: north
