@@ -177,6 +177,9 @@ def guidance_bound_m(g: guidance.GuidanceParams) -> float:
     return float(bound(g)) if callable(bound) else 0.0
 
 
+MIN_LEAD_EXTRA_M = 50.0
+"""Shortest extra lead-in (beyond R_t tan(theta_max / 2)) left at a plan's activation: FLYG
+measured 13.3 m worst track error with it (bound 15.04 m), 22.9 m without."""
 INITIAL_BUDGET = 4
 """The first plan (before take-off) gets this many times the planner's sample and time
 budgets."""
@@ -403,7 +406,8 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     the previous; the ``initial`` plan (made before take-off) starts from
     :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. The first round's
     lead-in covers :data:`LEAD_IN_LATENCY_S` (not for the initial plan) and
-    :func:`guidance_lead_in_s`, later rounds only the latency. A plan with a leg
+    :func:`guidance_lead_in_s`; later rounds cover the latency, the time spent so far and
+    :data:`MIN_LEAD_EXTRA_M`. A plan with a leg
     steeper than the guidance flies (:func:`guidance_climb_max_rad`) is refused. Returns
     the plan (None if every round failed) and the total planning time; reasons go to
     ``notes``.
@@ -423,10 +427,13 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
             p = replace(p, max_samples_first=2 * p.max_samples_first,
                         time_budget_s=2 * p.time_budget_s)
         if hasattr(p, "lead_in_latency_s"):
-            # The first round's lead-in also covers the bound's precondition (the
-            # feed-forward's half width); later rounds drop it (FLYG: a shorter lead-in
-            # costs a 1-2 m start transient, inside the margin's slack, not a crash).
-            p = replace(p, lead_in_latency_s=latency + (smooth if k == 0 else 0.0))
+            # The lead-in left when the plan becomes active must cover the bound's
+            # precondition: the feed-forward's half width in the first round; later rounds
+            # (a wider search, when that was too long to fit) keep MIN_LEAD_EXTRA_M, which
+            # FLYG measured to stay within the bound, and add the time already spent.
+            v_c = config.vehicles.guidance.cruise_speed_m_s
+            extra = smooth if k == 0 else MIN_LEAD_EXTRA_M / v_c
+            p = replace(p, lead_in_latency_s=latency + (total if latency else 0.0) + extra)
         try:
             res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
         except PlanningInputError as exc:
