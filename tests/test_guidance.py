@@ -354,3 +354,39 @@ def test_followers_fly_minimum_leg_s_turns_without_saturating(radius: float) -> 
         pos = log.x[:, :, :3]
         dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1)
         assert dist[:, *np.triu_indices(5, 1)].min() >= 10.0
+
+
+def test_track_projection_is_forward_only_within_its_window() -> None:
+    """The nearest point of the filleted track, searched in [s_lo, s_hi]: beside the second
+    leg it finds that leg, a window that ends before it stops at the window's end, a point
+    behind the window does not pull progress back, and both extensions run on."""
+    pl = Polyline.of(
+        [[0, 0, 0], [1000, 0, 0], [1000 + 1000 * math.cos(0.4), 1000 * math.sin(0.4), 0]]
+    )
+    track = Track.of(pl, 400.0)
+    beside = pl.points[1] + 600.0 * pl.dirs[1] + 30.0 * np.array([-math.sin(0.4), math.cos(0.4), 0])
+    s = track.project(beside, -math.inf, math.inf)
+    assert track.polyline_progress(s) == pytest.approx(1600.0, abs=1e-6)
+    assert track.project(beside, 0.0, 500.0) == pytest.approx(500.0)
+    assert track.project(np.array([100.0, 5.0, 0.0]), 800.0, 1300.0) == pytest.approx(800.0)
+    assert track.project(np.array([-300.0, 2.0, 0.0]), -math.inf, math.inf) == pytest.approx(-300.0)
+    far = pl.points[-1] + 500.0 * pl.dirs[-1]
+    assert track.project(far, 0.0, math.inf) == pytest.approx(track.length + 500.0)
+
+
+def test_bound_terms_sum_to_the_bound_and_bad_arguments_are_refused() -> None:
+    params = GuidanceParams()
+    terms = track_bound_terms(params)
+    assert sum(terms.values()) == pytest.approx(track_bound_m(params))
+    assert params.turn_radius_m == pytest.approx(400.0)
+    # a tighter turn rate: a smaller radius, a smaller corner cut
+    tight = GuidanceParams(turn_rate_nominal_rad_s=0.3)
+    assert track_bound_terms(tight)["corner_cut_m"] < terms["corner_cut_m"]
+    with pytest.raises(PathError):
+        track_bound_m(params, theta_max_rad=2.0)
+    with pytest.raises(PathError):
+        track_bound_m(params, lag_error_s=-1.0)
+    with pytest.raises(PathError, match="turn_rate_max"):
+        GuidanceParams(turn_rate_max_rad_s=0.2)
+    with pytest.raises(PathError, match="S-turns"):
+        GuidanceParams(turn_accel_max_rad_s2=0.2)
