@@ -24,9 +24,14 @@ Use it through the fixtures of ``tests/conftest.py``::
         t = target_factory("ardupilot", firmware="4.6")
         t.airborne("GUIDED")                                 # in the air, in GUIDED
 
-Times: ``timeout_s`` arguments are wall seconds; :meth:`Target.sleep` and
-:meth:`Target.wall` take simulated seconds and divide by the speed-up. Every message
-received is kept in :attr:`Target.received` (and queued for :meth:`Target.wait_for`).
+Times: ``timeout_s`` arguments are wall seconds; :meth:`Target.sleep`,
+:meth:`Target.wall` and :meth:`Target.rate_hz` take simulated seconds and divide by the
+speed-up (rates are measured on the vehicle's own clock, time_boot_ms). Every message
+received is kept in :attr:`Target.received` and queued for :meth:`Target.wait_for`; the
+queue can hold old messages after a sleep, so pass ``fresh=True`` for a current reading.
+:meth:`Target.command_long` returns the first ACK's result and keeps what came before it
+(a requested message) queued; :meth:`Target.command_acks` returns all ACK results in a
+window (``[]``: none, PX4 may answer twice).
 The client sends a GCS HEARTBEAT (system 255) once a second while it polls, as a ground
 station does; set :attr:`Target.auto_heartbeat` to False to stop it.
 """
