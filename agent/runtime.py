@@ -152,7 +152,6 @@ class Runtime:
         self.events_sent: deque[tuple[str, str]] = deque(maxlen=200)
         """The latest events (kind, text), for logs and tests."""
         self.slot_error_m = math.nan
-        self.we_changed_mode = False
 
     # ------------------------------------------------------------------ helpers
 
@@ -393,7 +392,6 @@ class Runtime:
         if fl.in_guided(te):
             self.event("engaged", f"{fl.guided_mode}, flying {self.role}")
             self.sink.prepare(self.link, now)
-            self.we_changed_mode = False
             self._enter("fly", now)
             self._emit(now, own)
             return
@@ -408,7 +406,6 @@ class Runtime:
                 self.log.info("vehicle %d: %s", self.vehicle.id, self.pending.describe())
             self.pending = fl.set_mode(self.link, fl.guided_mode, armed=te.armed,
                                        timeout_s=self.cfg.timeouts.ack_s)
-            self.we_changed_mode = True
             self.last_try = now
             if now - self.phase_since > 20.0 and "engage_slow" not in self.flags:
                 self.flags.add("engage_slow")

@@ -213,6 +213,16 @@ def test_px4_plane_leader_turns_onto_course_and_altitude_then_sigkill_leaves_off
                    cruise=13.0, finish="sigkill")
 
 
+def first_state_on_course(bus: SwarmBus, vehicle_id: int, chi_rad: float, tol_rad: float,
+                          timeout_s: float) -> wire.VehicleState | None:
+    """The vehicle's first published state whose course is within ``tol_rad`` of ``chi_rad``
+    (the simulated planes start circling in LOITER: one circle takes about 16 s)."""
+    def near(st: wire.VehicleState) -> bool:
+        return abs(math.remainder(st.chi_rad - chi_rad, 2 * math.pi)) < tol_rad
+
+    return bus.inbox.wait(bus.keys.state(vehicle_id), near, timeout=timeout_s)
+
+
 def _virtual_leader_rho(t: float, t0: float, r0: np.ndarray, v: np.ndarray, d: float,
                         seq: int) -> wire.LeaderReference:
     rho = make_reference(r0 + v * (t - t0), v, np.zeros(3), np.zeros(3), (d, 0.0, 0.0))
@@ -246,8 +256,9 @@ def test_follower_holds_its_slot_behind_a_scripted_leader_and_degrades_on_stale_
                            str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
         bus.listen_events()
         bus.listen_all_vehicles()
-        # the virtual leader starts where the follower's first state puts it on its slot
-        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        # the virtual leader (flying east) starts where the follower, circling in LOITER,
+        # is on its slot and within 30 deg of the leader's course
+        first = first_state_on_course(bus, 1, 0.0, math.radians(30.0), 45.0)
         assert first is not None, (tmp_path / "agent.log").read_text()[-2000:]
         t0 = first.time_s
         r0 = np.array(first.position_enu_m) - slot
@@ -377,7 +388,7 @@ def test_distributed_followers_relay_the_estimate_and_staleness_cascades(
                            str(cfg), "--zenoh-connect", ep], logs[2]):
         bus.listen_events()
         bus.listen_all_vehicles()
-        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        first = first_state_on_course(bus, 1, 0.0, math.radians(30.0), 45.0)
         assert first is not None, logs[1].read_text()[-2000:]
         t0, r0 = first.time_s, np.array(first.position_enu_m) - slots[1]
         seq = 0
@@ -402,11 +413,11 @@ def test_distributed_followers_relay_the_estimate_and_staleness_cascades(
                 time.sleep(0.05)
             return errs
 
-        # The planes start circling in LOITER and must first turn towards their slots (up
-        # to 180 deg at the course-step limit of conversion (21)), then catch up with the
-        # 6 m/s between the leader's 24 m/s and their 30 m/s: 90 s.
+        # Both start within 30 deg of the leader's course, follower 1 on its slot, follower
+        # 2 within 2 * 71 m * sin(15 deg) = 37 m of its own (the circles keep their offset):
+        # stop circling, close at most ~40 m at the 6 m/s between 24 and 30 m/s: 60 s.
         window: list[float] = []
-        end = time.monotonic() + 90.0
+        end = time.monotonic() + 60.0
         held = False
         while time.monotonic() < end and not held:
             errs = publish_for(1.0)
@@ -491,14 +502,14 @@ def test_px4_plane_follower_holds_its_slot(tmp_path: Path) -> None:
                            str(cfg), "--zenoh-connect", ep], log):
         bus.listen_events()
         bus.listen_all_vehicles()
-        first = bus.inbox.wait(bus.keys.state(1), timeout=30.0)
+        first = first_state_on_course(bus, 1, 0.0, math.radians(30.0), 60.0)
         assert first is not None, log.read_text()[-2000:]
         t0, r0 = first.time_s, np.array(first.position_enu_m) - slot
         seq = 0
         window: list[float] = []
         held = False
-        # a turn round from the loiter circle, then the catch-up at 20 - 13 m/s
-        end = time.monotonic() + 75.0
+        # on its slot, within 30 deg of the leader's course: stop circling and settle
+        end = time.monotonic() + 60.0
         while time.monotonic() < end and not held:
             errs = []
             t_end = time.monotonic() + 1.0
