@@ -226,11 +226,11 @@ class Runtime:
                     neighbours[j] = h
         fresh, reason = self.follower.fresh(now, leader, neighbours)
         if fresh:
-            out = self.follower.step(own, leader, neighbours)
-            self.cmd, self.accel, self.plan_id = out.cmd, out.u, out.plan_id
-            self.rho_out = out.estimate
-            self.slot_error_m = out.slot_error_m
-            self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
+            fo = self.follower.step(own, leader, neighbours)
+            self.cmd, self.accel, self.plan_id = fo.cmd, fo.u, fo.plan_id
+            self.rho_out = fo.estimate
+            self.slot_error_m = fo.slot_error_m
+            self.alt_target = (fo.altitude_target_m, fo.altitude_rate_m_s)
         return fresh, reason
 
     def _publish_formation(self, plan: wire.Plan) -> None:

@@ -70,7 +70,7 @@ class PendingCommand:
 
     @property
     def accepted(self) -> bool:
-        return self.result == mav.MAV_RESULT_ACCEPTED
+        return self.result is not None and self.result == int(mav.MAV_RESULT_ACCEPTED)
 
     def describe(self) -> str:
         what = "no answer" if self.result is None else RESULT_NAMES.get(self.result,
