@@ -406,8 +406,9 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     the previous; the ``initial`` plan (made before take-off) starts from
     :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. The first round's
     lead-in covers :data:`LEAD_IN_LATENCY_S` (not for the initial plan) and
-    :func:`guidance_lead_in_s`; later rounds cover the latency, the time spent so far and
-    :data:`MIN_LEAD_EXTRA_M`. A plan with a leg
+    :func:`guidance_lead_in_s`; later rounds cover the latency and the time spent so far,
+    plus :data:`MIN_LEAD_EXTRA_M` in the second round and nothing more in the third (then
+    outside the guidance bound's precondition). A plan with a leg
     steeper than the guidance flies (:func:`guidance_climb_max_rad`) is refused. Returns
     the plan (None if every round failed) and the total planning time; reasons go to
     ``notes``.
@@ -427,12 +428,14 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
             p = replace(p, max_samples_first=2 * p.max_samples_first,
                         time_budget_s=2 * p.time_budget_s)
         if hasattr(p, "lead_in_latency_s"):
-            # The lead-in left when the plan becomes active must cover the bound's
-            # precondition: the feed-forward's half width in the first round; later rounds
-            # (a wider search, when that was too long to fit) keep MIN_LEAD_EXTRA_M, which
-            # FLYG measured to stay within the bound, and add the time already spent.
+            # The lead-in left when the plan becomes active should cover the bound's
+            # precondition: the feed-forward's half width in the first round; the second
+            # (a wider search, when that was too long to fit) MIN_LEAD_EXTRA_M, which FLYG
+            # measured to stay within the bound; the last none (FLYG measured up to 22.9 m
+            # track error then: outside the bound, so the flown clearance decides). Later
+            # rounds also add the time already spent.
             v_c = config.vehicles.guidance.cruise_speed_m_s
-            extra = smooth if k == 0 else MIN_LEAD_EXTRA_M / v_c
+            extra = (smooth, MIN_LEAD_EXTRA_M / v_c, 0.0)[min(k, 2)]
             p = replace(p, lead_in_latency_s=latency + (total if latency else 0.0) + extra)
         try:
             res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
