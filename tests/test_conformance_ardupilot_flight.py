@@ -147,9 +147,10 @@ def test_guided_change_heading_turns_90_deg_in_about_8_s_and_p1_2_clears(
     assert t.command_long(43002, 0, 400.0, 10.0) == DENIED
     assert t.command_long(43002, 0, 180.0, 10.0) == ACCEPTED  # a 90 deg right turn
     gps = _fly(t, 15.0)
-    t0 = gps[0].time_boot_ms
-    done = [m.time_boot_ms - t0 for m in gps if abs(_course_deg(m) + 90.0) < 5.0]
-    assert done and 4_000 <= done[0] <= 11_000
+    # timed on the vehicle clock from the first sample off the old course (> 2 deg)
+    started = [m.time_boot_ms for m in gps if abs(_course_deg(m)) > 2.0]
+    done = [m.time_boot_ms for m in gps if abs(_course_deg(m) + 90.0) < 5.0]
+    assert started and done and 3_500 <= done[0] - started[0] <= 11_000
     assert t.command_long(43002, 2, math.nan, math.nan) == ACCEPTED
     gps = _fly(t, 30.0)
     courses = [_course_deg(m) for m in gps]
@@ -198,7 +199,8 @@ def test_gcs_failsafe_off_by_default_and_counting_only_the_gcs_sysid(
                                              mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 4))
     t.auto_heartbeat = False  # from now on only the heartbeats sent below
     onboard_255()
-    for name, value in (("FS_LONG_ACTN", 1.0), ("FS_LONG_TIMEOUT", 5.0), ("FS_GCS_ENABL", 1.0)):
+    for name, value in (("FS_LONG_ACTN", 1.0), ("FS_LONG_TIMEOUT", 10.0),
+                        ("FS_GCS_ENABL", 1.0)):
         pv = t.param_set(name, value)
         assert pv is not None and pv.param_value == value
 
@@ -210,9 +212,9 @@ def test_gcs_failsafe_off_by_default_and_counting_only_the_gcs_sysid(
             t.client.mav.srcSystem = 255
     _fly(t, 10.0, onboard_255, every_wall_s=0.05)
     assert _mode(t) == "GUIDED"
-    _fly(t, 2.5, gcs_200, every_wall_s=0.2)  # + up to 1.5 s until the HEARTBEAT read
+    _fly(t, 4.0, gcs_200, every_wall_s=0.2)  # + about 1 s until the HEARTBEAT read
     assert _mode(t) == "GUIDED"
-    _fly(t, 4.0, gcs_200, every_wall_s=0.2)
+    _fly(t, 8.0, gcs_200, every_wall_s=0.2)
     assert _mode(t) == "RTL"
 
 

@@ -260,7 +260,7 @@ def test_data_link_loss_counts_only_gcs_heartbeats(px4_target: Target) -> None:
     def set_int32(name: str, value: int) -> None:
         pv = t.param_set(name, _int32_bytewise(value), mav.MAV_PARAM_TYPE_INT32)
         assert pv is not None and pv.param_type == mav.MAV_PARAM_TYPE_INT32
-    set_int32("COM_DL_LOSS_T", 5)
+    set_int32("COM_DL_LOSS_T", 8)
     t.auto_heartbeat = False  # from now on only an onboard computer's heartbeats
     t.heartbeat()  # the last GCS heartbeat: the loss timer runs from here
     set_int32("NAV_DLL_ACT", 2)  # Return
@@ -268,9 +268,9 @@ def test_data_link_loss_counts_only_gcs_heartbeats(px4_target: Target) -> None:
     def companion() -> None:
         t.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER,
                                              mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 4))
-    _fly(t, 2.5, companion, every_wall_s=0.2)  # + up to 1.5 s until the HEARTBEAT read
+    _fly(t, 4.0, companion, every_wall_s=0.2)  # + about 1 s until the HEARTBEAT read
     assert _mode(t) == "AUTO.LOITER"
-    _fly(t, 4.0, companion, every_wall_s=0.2)
+    _fly(t, 6.0, companion, every_wall_s=0.2)
     assert _mode(t) == "AUTO.RTL"
 
 
