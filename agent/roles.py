@@ -8,7 +8,8 @@ own state from its autopilot and what the bus brought; they return the track com
 :mod:`agent.guidance` (guidance parameters from the airframe, :func:`guidance_params_for`);
 a plan with a higher id is switched to with :func:`agent.guidance.switch` (the command filter
 carries over: no jump). The spacing d_FR = R / 2 of the segment the formation occupies
-(:func:`spacing_target`: narrow before a narrower segment, widen only once past it),
+(:class:`agent.formation.SpacingSchedule`: narrow before a narrower segment, widen only once
+every vehicle is past it, with the guidance's fillet tangents and the slots' extent),
 smoothed by :class:`agent.formation.SpacingProfile`. rho = (r, v, a, j, d, d', d'') with r, v
 measured, a and j from the vehicle model (eq. 3) driven by the command and its rate
 (:func:`leader_reference`).
@@ -38,7 +39,17 @@ import numpy.typing as npt
 
 from agent import estimator, guidance
 from agent.estimator import EstimatorGains
-from agent.formation import A_, D_, R_, REF_DIM, V_, SpacingLimits, SpacingProfile, make_reference
+from agent.formation import (
+    A_,
+    D_,
+    R_,
+    REF_DIM,
+    V_,
+    SpacingLimits,
+    SpacingProfile,
+    SpacingSchedule,
+    make_reference,
+)
 from agent.law import LawGains, local_law, paper_law
 from agent.topology import Topology
 from agent.track import SingularityGuard, hold_gain, kinematic_jet, track_command
@@ -131,26 +142,6 @@ def leader_reference(x0: FloatArray, vc0: FloatArray, cmd_rate: FloatArray, flee
     return make_reference(x0[:3], v[0], a[0], j[0], spacing)
 
 
-def spacing_target(cum: FloatArray, radii: FloatArray, s: float, speed_m_s: float,
-                   limits: SpacingLimits) -> float:
-    """d_FR at the leader's progress s along a plan (polyline arc length ``cum``, R per
-    segment): segment i bounds d_FR <= R_i / 2 while ``cum_i - v T_i - e <= s <= cum_i+1 + e``
-    with T_i the time a change from d_max to R_i / 2 takes and e = d_max the formation's
-    extent (narrow early, widen late; as ``gcs.mission_flight.spacing_target``)."""
-    e = limits.d_max_m
-    half = np.asarray(radii, dtype=np.float64) / 2.0
-
-    def change_time(delta: float) -> float:
-        d = abs(delta)
-        return max(limits.min_duration_s, 1.875 * d / limits.rate_max_m_s,
-                   math.sqrt(5.774 * d / limits.accel_max_m_s2))
-
-    ahead = np.array([speed_m_s * change_time(limits.d_max_m - h) + e for h in half])
-    active = (cum[:-1] - ahead <= s) & (s <= cum[1:] + e)
-    d = float(half[active].min()) if active.any() else float(half[-1])
-    return min(max(d, limits.d_min_m), limits.d_max_m)
-
-
 # ------------------------------------------------------------------------ degraded
 
 
@@ -220,7 +211,7 @@ class LeaderCore:
 
     def __init__(self, *, airframe: AirframeParams, cruise_m_s: float,
                  climb_rate_max_m_s: float, spacing: SpacingLimits, dt_control_s: float,
-                 plan_timeout_s: float) -> None:
+                 plan_timeout_s: float, slot_extent: float = 1.0) -> None:
         self.airframe = airframe
         self.fleet = Fleet.uniform(1, airframe)
         self.params = guidance_params_for(airframe, cruise_m_s, climb_rate_max_m_s,
@@ -228,8 +219,11 @@ class LeaderCore:
         self.spacing = spacing
         self.dt = dt_control_s
         self.plan_timeout_s = plan_timeout_s
+        self.slot_extent = slot_extent
+        """The farthest slot from the leader, in spacing units (the schedule's E)."""
         self.state: guidance.GuidanceState | None = None
         self.radii: FloatArray | None = None
+        self.schedule: SpacingSchedule | None = None
         self.profile: SpacingProfile | None = None
         self.d_goal = spacing.d_max_m
         self.finished_at: float | None = None
@@ -247,11 +241,16 @@ class LeaderCore:
         if plan_id <= self.plan_id:
             return False
         poly = guidance.Polyline.of(path_m)
+        tangents = guidance.Track.of(poly, self.params.turn_radius_m).tangent
+        schedule = SpacingSchedule.of(poly.cum, radii_m, self.spacing,
+                                      slot_extent=self.slot_extent, tangents_m=tangents,
+                                      reaction_s=2.0 * self.dt)
         if self.state is None:
             self.state = guidance.start(poly, own.position_m, own.track, own.t, plan_id=plan_id)
         else:
             self.state = guidance.switch(self.state, poly, own.position_m, plan_id)
         self.radii = np.asarray(radii_m, dtype=np.float64)
+        self.schedule = schedule
         self.finished_at = None
         return True
 
@@ -271,8 +270,8 @@ class LeaderCore:
                                                      self.params)
         if self.finished_at is None and guidance.finished(self.state):
             self.finished_at = own.t
-        goal = spacing_target(self.state.path.cum, self.radii, self.state.progress_m,
-                              self.params.cruise_speed_m_s, self.spacing)
+        assert self.schedule is not None
+        goal = float(self.schedule.target(self.state.progress_m, self.params.cruise_speed_m_s))
         if self.profile is None:
             self.profile = SpacingProfile.constant(goal, own.t)
             self.d_goal = goal
@@ -438,6 +437,5 @@ __all__ = [
     "OwnState",
     "guidance_params_for",
     "leader_reference",
-    "spacing_target",
     "track_state",
 ]

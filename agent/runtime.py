@@ -111,7 +111,8 @@ class Runtime:
                 airframe=self.af, cruise_m_s=self.af_cfg.cruise_m_s,
                 climb_rate_max_m_s=self.af_cfg.climb_rate_max_m_s,
                 spacing=config.formation.spacing.to_limits(), dt_control_s=self.dt,
-                plan_timeout_s=t.plan_s)
+                plan_timeout_s=t.plan_s,
+                slot_extent=float(np.linalg.norm(np.array(config.slots), axis=1).max()))
             self.follower: FollowerCore | None = None
             self.index = -1
         else:

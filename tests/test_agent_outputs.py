@@ -23,7 +23,6 @@ from agent.roles import (
     LeaderCore,
     OwnState,
     guidance_params_for,
-    spacing_target,
     track_state,
 )
 from agent.topology import Topology
@@ -171,17 +170,10 @@ def test_leader_switches_plans_without_a_jump() -> None:
         prev = out.cmd
         x = x + 0.05 * np.array([24.0, 0, 0])
     assert core.plan_id == 4
-    # the spacing follows R / 2 of plan 4 (25 m), smoothly (never below d_min)
+    # the spacing follows the look-ahead schedule of plan 4 (R / 2 = 25 m), smoothly
+    assert core.schedule is not None
+    assert core.d_goal == core.schedule.target(core.state.progress_m, 24.0) == 25.0
     assert 25.0 <= out.rho[12] <= 60.0
-
-
-def test_spacing_target_narrows_before_a_narrow_segment() -> None:
-    lim = SpacingLimits(d_min_m=25, d_max_m=100, rate_max_m_s=20, accel_max_m_s2=8)
-    cum = np.array([0.0, 2000.0, 4000.0])
-    radii = np.array([200.0, 50.0])
-    assert spacing_target(cum, radii, 0.0, 100.0, lim) == 100.0
-    assert spacing_target(cum, radii, 1500.0, 100.0, lim) == 25.0  # ahead of segment 1
-    assert spacing_target(cum, radii, 3000.0, 100.0, lim) == 25.0
 
 
 def test_follower_paper_and_distributed_agree_with_exact_inputs() -> None:
