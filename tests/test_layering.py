@@ -22,6 +22,7 @@ PURE_CORES = [
     "agent/roles.py",
     "sim_vehicle/dynamics.py",
     "gcs/offline.py",
+    "gcs/mission_flight.py",
     "gcs/scene.py",
     "gcs/clearance.py",
     *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "gcs" / "planning").glob("*.py")),
