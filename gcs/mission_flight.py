@@ -57,6 +57,7 @@ from gcs.planning import (
     PlannerParams,
     PlanningInputError,
     PlanResult,
+    StartBlockedError,
     blocked,
     replan,
     safety_radii,
@@ -439,6 +440,23 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
             p = replace(p, lead_in_latency_s=latency + (total if latency else 0.0) + extra)
         try:
             res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
+        except StartBlockedError as exc:
+            # The leader may fly anywhere >= r_safe (the margin is the guidance's error), but
+            # the planner wants r_safe + margin at the start: plan once more with the margin
+            # the leader has left (a weaker plan beats flying on into the blocked path).
+            left = exc.clearance_m - p.r_safe_m - 0.5
+            margin_now = float(getattr(p, "track_margin_m", 0.0))
+            if left < 0.0 or left >= margin_now:
+                log.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
+                return None, total
+            log.append(f"t={t:.2f} s: the leader is {exc.clearance_m:.1f} m from an obstacle: "
+                       f"planning with a {left:.1f} m margin")
+            p = replace(p, track_margin_m=left)
+            try:
+                res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
+            except PlanningInputError as exc2:
+                log.append(f"t={t:.2f} s: no plan ({reason}): {exc2}")
+                return None, total
         except PlanningInputError as exc:
             log.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
             return None, total
