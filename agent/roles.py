@@ -127,15 +127,16 @@ def leader_reference(x0: FloatArray, vc0: FloatArray, cmd_rate: FloatArray, flee
                      spacing: tuple[float, float, float], hold_s: float = 0.0) -> FloatArray:
     """rho of the leader from its state x0 = [r, v_g, gamma, chi], command and command rate.
 
-    V' from eq. (3) (its mean over the hold period when ``hold_s`` > 0); V'' = C (V^c' - V');
-    then v, a, j by :func:`agent.track.kinematic_jet` (as ``gcs.offline.leader_reference``,
-    which the agent cannot import).
+    V' from eq. (3) (its mean over the hold period ``hold_s`` when > 0, see
+    :func:`agent.track.hold_gain`); V'' = C (V^c' - V'), its derivative; then v, a, j by
+    :func:`agent.track.kinematic_jet`. The one definition: the offline flights
+    (``gcs.offline``, ``gcs.mission_flight``) use this too.
     """
     xs = x0[None, :]
     vcc = dynamics.clip_command(vc0[None, :], fleet)
     held = replace(fleet, c=hold_gain(fleet, hold_s))
     vdot = dynamics.track_rates(xs, vcc, held)
-    vddot = held.c * (cmd_rate[None, :] - vdot)
+    vddot = held.c * (cmd_rate[None, :] - vdot)  # d/dt of eq. (3) with the same gain
     if abs(vdot[0, 2]) >= fleet.chi_rate_max[0] - 1e-12:
         vddot[0, 2] = 0.0  # turn-rate limited: chi' is constant
     v, a, j = kinematic_jet(xs[:, 3:], vdot, vddot)

@@ -19,7 +19,7 @@ and the tracking error against the smoothed reference delta_i(t) the law tracks.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -29,13 +29,13 @@ from agent.formation import (
     REF_DIM,
     SpacingLimits,
     SpacingProfile,
-    make_reference,
     shape_offsets,
 )
 from agent.frames import AngleJet, frame_jet
 from agent.law import MODES, LawGains, local_law, paper_law
+from agent.roles import leader_reference
 from agent.topology import Topology
-from agent.track import SingularityGuard, hold_gain, kinematic_jet, track_command
+from agent.track import SingularityGuard, hold_gain, track_command
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import PAPER_TABLE1, AirframeParams, Fleet
 
@@ -147,31 +147,6 @@ class FlightLog:
     """Follower command saturations counted per channel over the flight."""
     spacing_changes: tuple[float, ...]
     """Times at which the leader asked for a new d_FR, s (the first is 0)."""
-
-
-def leader_reference(
-    x0: FloatArray,
-    vc0: FloatArray,
-    cmd_rate: FloatArray,
-    fleet: Fleet,
-    spacing: tuple[float, float, float],
-    hold_s: float = 0.0,
-) -> FloatArray:
-    """rho of the leader from its own state, command and command rate (the leader's view).
-
-    V' from eq. (3) (its mean over the hold period ``hold_s`` when > 0, see
-    :func:`agent.track.hold_gain`); V'' = C (V^c' - V'), its derivative; then v, a, j by
-    :func:`agent.track.kinematic_jet`.
-    """
-    xs = x0[None, :]
-    vcc = dynamics.clip_command(vc0[None, :], fleet)
-    held = replace(fleet, c=hold_gain(fleet, hold_s))
-    vdot = dynamics.track_rates(xs, vcc, held)
-    vddot = held.c * (cmd_rate[None, :] - vdot)  # d/dt of eq. (3) with the same gain
-    if abs(vdot[0, 2]) >= fleet.chi_rate_max[0] - 1e-12:
-        vddot[0, 2] = 0.0  # turn-rate limited: chi_dot is constant
-    v, a, j = kinematic_jet(xs[:, 3:], vdot, vddot)
-    return make_reference(x0[:3], v[0], a[0], j[0], spacing)
 
 
 def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
