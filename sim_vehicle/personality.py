@@ -586,6 +586,21 @@ class Personality:
         return math.inf
 
 
+def _lroundf(x: float) -> int:
+    """C ``lroundf``: the nearest integer, halves away from zero (``round`` in Python
+    rounds halves to even). ``x`` must be finite."""
+    return int(math.copysign(math.floor(abs(x) + 0.5), x))
+
+
+def _px4_lroundf_int8(x: float) -> int | None:
+    """``static_cast<int8_t>(lroundf(x))`` as PX4's commander reads ARM_DISARM param1
+    (wrapping modulo 256); None for a non-finite or out-of-``long`` value (undefined in C:
+    answered as an unsupported param)."""
+    if not (math.isfinite(x) and abs(x) < 2.0**62):
+        return None
+    return (_lroundf(x) + 128) % 256 - 128
+
+
 def _px4_custom(main: int, sub: int = 0) -> int:
     """PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
     return (main << 16) | (sub << 24)
@@ -798,13 +813,15 @@ class Px4(Personality):
         """Commander's ARM_DISARM: param1 not 0/1 -> no ACK ("Unsupported ARM_DISARM
         param", 1.16.2 SITL); refusals TEMPORARILY_REJECTED; external commands always run
         the arming checks (``arm(..., cmd.from_external || !forced)``), the force value
-        21196 only bypasses the landed check of a disarm."""
+        21196 only bypasses the landed check of a disarm. Both params are rounded as
+        commander does (``static_cast<int8_t>(lroundf(cmd.param1))``: 0.6 arms)."""
         p1, p2 = cmd.params[0], cmd.params[1]
-        if not math.isfinite(p1) or p1 not in (0.0, 1.0):
+        action = _px4_lroundf_int8(p1)
+        if action not in (0, 1):
             ap.say("Unsupported ARM_DISARM param", Severity.WARNING)
             return None
-        forced = math.isfinite(p2) and round(p2) == FORCE_ARM_DISARM_MAGIC
-        if p1 == 1.0:
+        forced = math.isfinite(p2) and _lroundf(p2) == FORCE_ARM_DISARM_MAGIC
+        if action == 1:
             if ap.armed:
                 return MavResult.ACCEPTED
             if not ap.armable(now_s):

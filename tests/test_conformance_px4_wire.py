@@ -95,6 +95,20 @@ def test_set_mode_message_is_acknowledged_as_do_set_mode(px4_target: Target) -> 
     t.heartbeat_msg(lambda m: m.custom_mode == OFFBOARD)
 
 
+def test_arm_disarm_param1_is_rounded_as_commander_does(px4_target: Target) -> None:
+    """Commander.cpp: ``arming_action = static_cast<int8_t>(lroundf(cmd.param1))``, so 0.6
+    arms and 0.4 disarms; 1.5 rounds to 2: "Unsupported ARM_DISARM param", no ACK (as
+    param1 = 2 on 1.16.2 SITL, AUTOPILOT_FACTS)."""
+    t = px4_target
+    t.wait_armable()
+    assert t.command_long(400, 0.6, 0.0) == ACCEPTED
+    t.heartbeat_msg(lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, fresh=True)
+    assert t.command_acks(400, 1.5, 0.0) == []
+    assert t.heartbeat_msg(fresh=True).base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert t.command_long(400, 0.4, 0.0) == ACCEPTED
+    t.heartbeat_msg(lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, fresh=True)
+
+
 # ---------------------------------------------------------------- message intervals
 
 

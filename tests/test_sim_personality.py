@@ -835,7 +835,7 @@ def test_refused_commands_change_nothing(pers: str) -> None:
     assert h.command(31337) is MavResult.UNSUPPORTED
     h.command(SET_MODE, NAN, NAN, NAN)
     h.command(SET_MODE, 1, 99999)
-    h.command(ARM, 0.5)
+    h.command(ARM, 2.5)  # PX4 lroundf: 3, unsupported; ArduPlane: not 0 or 1
     assert (h.ap.mode, h.ap.armed) == (mode, armed)
 
 
