@@ -168,6 +168,31 @@ class GuidanceParams:
             if getattr(self, accel) < 2.0 * self.turn_accel_nominal_rad_s2:
                 raise PathError(f"{accel} must be >= 2 turn_accel_nominal_rad_s2 (S-turns)")
 
+    TURN_FIELDS = (
+        "turn_rate_nominal_rad_s",
+        "turn_accel_nominal_rad_s2",
+        "turn_jerk_nominal_rad_s3",
+        "gamma_rate_max_rad_s",
+        "gamma_accel_max_rad_s2",
+        "turn_rate_max_rad_s",
+        "turn_accel_max_rad_s2",
+    )
+    """The settings :meth:`at_turn_rate` scales together."""
+
+    def at_turn_rate(self, turn_rate_nominal_rad_s: float) -> GuidanceParams:
+        """These settings at another nominal turn rate omega_n': every field of
+        :attr:`TURN_FIELDS` scaled by k = omega_n' / omega_n, so the turn entry keeps its
+        shape and its validated ratios (at the defaults alpha_n = j_n = 0.6 omega_n, rate
+        maxima 1.4 omega_n, acceleration maxima 1.6 omega_n >= 2 alpha_n: S-turns) and its
+        durations omega_n / alpha_n, alpha_n / j_n; l1 and l2 scale with v_c, R_t = v_c /
+        omega_n'. The one scaling rule: the agent's airframe-scaled leader
+        (:func:`agent.roles.guidance_params_for`) uses it. Raises :class:`PathError` for a
+        rate that is not finite and > 0."""
+        if not (math.isfinite(turn_rate_nominal_rad_s) and turn_rate_nominal_rad_s > 0):
+            raise PathError(f"turn rate must be finite and > 0, got {turn_rate_nominal_rad_s}")
+        k = turn_rate_nominal_rad_s / self.turn_rate_nominal_rad_s
+        return replace(self, **{name: k * getattr(self, name) for name in self.TURN_FIELDS})
+
     @property
     def turn_radius_m(self) -> float:
         """R_t = v_c / omega_n, m: the fillet radius of the flown track."""

@@ -92,23 +92,21 @@ def guidance_params_for(airframe: AirframeParams, cruise_m_s: float,
     """Leader guidance scaled to the airframe (the defaults are the paper's 100 m/s UAV
     with chi' <= 0.6 rad/s and c = 10 1/s).
 
-    Turn rates keep the defaults' shares of the airframe's turn-rate limit (nominal
-    0.25 / 0.6, largest 0.35 / 0.6), angular accelerations the defaults' ratios to them;
-    gamma_max 2/3 of the airframe's, within the climb-rate limit; the cross-track loop's
-    bandwidth 1/4 of the slower of c2, c3 (0.4 1/s of 10 in the defaults is 1/25, but a
-    slow plane's course lag 1/c3 of seconds leaves less room); the response lag 1/c3 plus
-    half a control period.
+    The turn settings are the defaults' at the nominal turn rate that keeps the defaults'
+    share of the airframe's turn-rate limit (0.25 / 0.6), by the guidance's own scaling rule
+    (:meth:`agent.guidance.GuidanceParams.at_turn_rate`); gamma_max 2/3 of the airframe's,
+    within the climb-rate limit; the cross-track loop's bandwidth 1/4 of the slower of c2,
+    c3 (0.4 1/s of 10 in the defaults is 1/25, but a slow plane's course lag 1/c3 of seconds
+    leaves less room); the response lag 1/c3 plus half a control period.
     """
-    w_af = airframe.chi_rate_max_rad_s
-    nominal = 0.25 / 0.6 * w_af
+    default = guidance.GuidanceParams()
+    share = default.turn_rate_nominal_rad_s / AirframeParams().chi_rate_max_rad_s
     c_min = min(airframe.c2_per_s, airframe.c3_per_s)
     gamma_climb = math.asin(min(1.0, climb_rate_max_m_s / cruise_m_s))
     gamma_max = min(2.0 / 3.0 * airframe.gamma_max_rad, gamma_climb)
-    return guidance.GuidanceParams(
+    return replace(
+        default,
         cruise_speed_m_s=cruise_m_s,
-        turn_rate_nominal_rad_s=nominal,
-        turn_accel_nominal_rad_s2=nominal,
-        turn_jerk_nominal_rad_s3=2.0 * nominal,
         bandwidth_rad_s=min(2.0, 2.0 * c_min),
         cross_track_gain_per_s=min(0.4, 0.25 * c_min),
         vertical_approach_angle_rad=min(math.radians(10.0), 0.5 * gamma_max),
@@ -116,11 +114,7 @@ def guidance_params_for(airframe: AirframeParams, cruise_m_s: float,
         speed_accel_max_m_s2=min(5.0, airframe.c1_per_s * 2.0),
         speed_jerk_max_m_s3=min(5.0, airframe.c1_per_s * 2.0),
         gamma_max_rad=gamma_max,
-        gamma_rate_max_rad_s=max(0.35 / 0.6 * w_af, nominal),
-        gamma_accel_max_rad_s2=2.4 * nominal,
-        turn_rate_max_rad_s=0.35 / 0.6 * w_af,
-        turn_accel_max_rad_s2=2.4 * nominal,
-    )
+    ).at_turn_rate(share * airframe.chi_rate_max_rad_s)
 
 
 def leader_reference(x0: FloatArray, vc0: FloatArray, cmd_rate: FloatArray, fleet: Fleet,

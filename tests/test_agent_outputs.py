@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent import outputs
+from agent import guidance, outputs
 from agent.config import AIRFRAME_PRESETS
 from agent.estimator import EstimatorGains
 from agent.formation import REF_DIM, SpacingLimits, make_reference
@@ -26,6 +26,7 @@ from agent.roles import (
     track_state,
 )
 from agent.topology import Topology
+from tests.test_guidance import fly_leader, flyable_path
 
 angles = st.floats(-math.pi, math.pi)
 speeds = st.floats(1.0, 200.0)
@@ -143,6 +144,35 @@ def test_guidance_params_fit_every_preset(preset: str) -> None:
     assert g.turn_rate_max_rad_s <= af.to_params().chi_rate_max_rad_s
     assert g.cruise_speed_m_s * math.sin(g.gamma_max_rad) <= af.climb_rate_max_m_s + 1e-9
     assert g.gamma_max_rad < af.to_params().gamma_max_rad
+
+
+BOUND_PRESETS = sorted(
+    name for name, af in AIRFRAME_PRESETS.items()
+    if abs(1.0 / af.c2_per_s - 1.0 / af.c3_per_s) <= 0.02
+)
+"""Presets within the bound's lag precondition: the guidance has one response lag (1/c3 +
+dt/2) for both angle channels, and track_bound_m assumes each channel's lag within
+lag_error_s = 20 ms of it, i.e. |1/c2 - 1/c3| <= 20 ms (arduplane-sitl's 1 s vs 2 s is not)."""
+
+
+@pytest.mark.parametrize("preset", BOUND_PRESETS)
+def test_airframe_scaled_leader_stays_within_its_track_bound(preset: str) -> None:
+    """The airframe-scaled guidance flown by the preset's own dynamics (eq. 1-3, commands
+    held for the agent's 50 ms period) on random flyable paths (leg rule at its R_t, S-turns,
+    minimum legs) stays within track_bound_m of its own params and reaches the end."""
+    af = AIRFRAME_PRESETS[preset]
+    airframe, dt = af.to_params(), 0.05
+    g = guidance_params_for(airframe, af.cruise_m_s, af.climb_rate_max_m_s, dt)
+    bound = guidance.track_bound_m(g, dt_control_s=dt)
+    for seed in range(4):
+        pts = flyable_path(np.random.default_rng(seed), g, 4)
+        path = guidance.Polyline.of(pts)
+        d0 = path.dirs[0]
+        x0 = np.array([*pts[0], g.cruise_speed_m_s, math.asin(d0[2]), math.atan2(d0[1], d0[0])])
+        _, _, xs, state = fly_leader(path, x0, path.length / g.cruise_speed_m_s + 60.0, g, dt=dt,
+                                     substeps=2, airframe=airframe, stop_at_end=True)
+        assert guidance.finished(state)
+        assert path.distance(xs[:, :3]).max() <= bound, (preset, seed)
 
 
 def test_leader_switches_plans_without_a_jump() -> None:

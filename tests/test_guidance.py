@@ -146,6 +146,23 @@ def test_bad_params_and_inputs_are_rejected() -> None:
     assert math.isfinite(guidance.command(state, np.zeros(3), 0.0, GuidanceParams())[0][2])
 
 
+@pytest.mark.parametrize("omega", [0.05, 0.25, 0.6])
+def test_scaling_to_a_turn_rate_keeps_the_turn_entry_shape(omega: float) -> None:
+    """at_turn_rate scales the turn settings together: R_t = v_c / omega', the entry's
+    durations omega_n / alpha_n and alpha_n / j_n unchanged (l1, l2 unchanged at one v_c),
+    the rest untouched; the result passes the validation (accel maxima >= 2 alpha_n)."""
+    base = GuidanceParams()
+    g = base.at_turn_rate(omega)
+    assert g.turn_radius_m == pytest.approx(base.cruise_speed_m_s / omega, rel=1e-12)
+    assert g.smoothing_length_m == pytest.approx(base.smoothing_length_m, rel=1e-12)
+    assert g.jerk_smoothing_length_m == pytest.approx(base.jerk_smoothing_length_m, rel=1e-12)
+    assert g.turn_accel_max_rad_s2 >= 2.0 * g.turn_accel_nominal_rad_s2
+    assert g.gamma_max_rad == base.gamma_max_rad and g.bandwidth_rad_s == base.bandwidth_rad_s
+    for bad in (0.0, -0.1, math.nan, math.inf):
+        with pytest.raises(PathError):
+            base.at_turn_rate(bad)
+
+
 @settings(max_examples=25, deadline=None)
 @given(
     st.integers(min_value=0, max_value=2**31 - 1),
