@@ -503,8 +503,9 @@ class Personality:
             flags |= MAV_MODE_FLAG_SAFETY_ARMED
         return flags
 
-    def unknown_mode_result(self) -> MavResult:
-        """The answer to DO_SET_MODE / SET_MODE naming no mode of this autopilot."""
+    def unknown_mode_result(self, p1: float, p2: float, p3: float) -> MavResult:
+        """The answer to DO_SET_MODE / SET_MODE (as DO_SET_MODE params) naming no mode of
+        this autopilot that is simulated; the mode does not change."""
         return MavResult.DENIED
 
     def mode_change_result(self, ap: Autopilot, mode: WireMode, now_s: float) -> MavResult:
@@ -599,6 +600,19 @@ def _px4_lroundf_int8(x: float) -> int | None:
     if not (math.isfinite(x) and abs(x) < 2.0**62):
         return None
     return (_lroundf(x) + 128) % 256 - 128
+
+
+def _c_uint8(x: float) -> int:
+    """``(uint8_t)x`` of a float as PX4 casts command params on x86/ARM SITL: truncated
+    towards zero, the low byte kept; NaN and out-of-range values give 0."""
+    if not (math.isfinite(x) and abs(x) < 2.0**31):
+        return 0
+    return math.trunc(x) & 0xFF
+
+
+PX4_AUTO_SUB_MODES = frozenset({2, 3, 4, 5, 6, 8, 9, *range(10, 18)})
+"""PX4_CUSTOM_SUB_MODE_AUTO_* commander switches to: TAKEOFF 2, LOITER 3, MISSION 4,
+RTL 5, LAND 6, FOLLOW_TARGET 8, PRECLAND 9, EXTERNAL1-8 10-17 (1.15 / 1.16)."""
 
 
 def _px4_custom(main: int, sub: int = 0) -> int:
@@ -770,17 +784,39 @@ class Px4(Personality):
         return float(value)
 
     def mode_from_do_set_mode(self, p1: float, p2: float, p3: float) -> WireMode | None:
-        if not (math.isfinite(p1) and math.isfinite(p2)):
-            return None
-        if not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return None
-        sub = int(p3) if math.isfinite(p3) else 0
-        main = int(p2)
-        if main == 4 and sub == 0:
-            sub = 3  # AUTO without a sub mode: PX4 picks Hold (AUTO.LOITER)
-        if not (0 <= main < 256 and 0 <= sub < 256):
-            return None
+        """Commander's VEHICLE_CMD_DO_SET_MODE (params read as ``uint8_t``): with
+        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED the main / sub mode (POSCTL whatever its sub
+        mode; AUTO without a sub mode is AUTO.MISSION, flown here as Hold: no missions are
+        simulated); without it the base-mode flags (AUTO -> mission, here Hold; manual
+        input + guided -> POSCTL, + stabilize -> STABILIZED, alone -> MANUAL)."""
+        base, main, sub = (_c_uint8(p) for p in (p1, p2, p3))
+        if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            if base & MAV_MODE_FLAG_AUTO_ENABLED:
+                return self.mode_by_name(self.hold_mode)
+            if not base & MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+                return None
+            if base & MAV_MODE_FLAG_GUIDED_ENABLED:
+                return self.mode_by_name("POSCTL")
+            if base & MAV_MODE_FLAG_STABILIZE_ENABLED:
+                return self.mode_by_name("STABILIZED")
+            return self.mode_by_name("MANUAL")
+        if main == 3:
+            sub = 0  # POSCTL (POSITION_SLOW is not simulated)
+        elif main == 4 and sub in (0, 4):
+            sub = 3  # AUTO.MISSION: no missions here, Hold (AUTO.LOITER)
+        elif main != 4:
+            sub = 0
         return self.mode_from_custom(_px4_custom(main, sub))
+
+    def unknown_mode_result(self, p1: float, p2: float, p3: float) -> MavResult:
+        """Commander: an AUTO sub mode it has no case for is TEMPORARILY_REJECTED
+        ("Unsupported auto mode"); any other unknown main mode or base mode leaves the
+        state unchanged and is ACCEPTED (``main_ret`` stays TRANSITION_NOT_CHANGED)."""
+        base, main, sub = (_c_uint8(p) for p in (p1, p2, p3))
+        if base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and main == 4 and \
+                sub not in PX4_AUTO_SUB_MODES:
+            return MavResult.TEMPORARILY_REJECTED
+        return MavResult.ACCEPTED
 
     def offboard_available(self, ap: Autopilot, now_s: float) -> bool:
         """``offboardCheck.cpp``: the offboard signal is there while the last setpoint is
@@ -1163,8 +1199,13 @@ class ArduPlane(Personality):
             return None
         return self.mode_from_custom(int(p2))
 
-    def unknown_mode_result(self) -> MavResult:
-        return MavResult.FAILED  # 4.7 SITL: "No such mode", FAILED (AUTOPILOT_FACTS)
+    def unknown_mode_result(self, p1: float, p2: float, p3: float) -> MavResult:
+        """``GCS_MAVLINK::_set_mode_common``: a custom mode the vehicle does not have is
+        FAILED (4.7 SITL: "No such mode"); without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED the
+        command is DENIED (no mapping from MAVLink base modes)."""
+        if math.isfinite(p1) and int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MavResult.FAILED
+        return MavResult.DENIED
 
     def command_handlers(self, ap: Autopilot) -> dict[int, Callable[[Command, float],
                                                                       MavResult | None]]:
@@ -1876,14 +1917,15 @@ class Autopilot:
         p = cmd.params
         mode = self.personality.mode_from_do_set_mode(p[0], p[1], p[2])
         if mode is None:
-            return self.personality.unknown_mode_result()
+            return self.personality.unknown_mode_result(p[0], p[1], p[2])
         return self.set_mode(mode, now_s)
 
     def set_mode_custom(self, custom_mode: int, now_s: float) -> MavResult:
         """SET_MODE message (custom_mode as in HEARTBEAT)."""
         mode = self.personality.mode_from_custom(custom_mode)
         if mode is None:
-            return self.personality.unknown_mode_result()
+            return self.personality.unknown_mode_result(
+                float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(custom_mode), 0.0)
         return self.set_mode(mode, now_s)
 
     # -- the control step ---------------------------------------------------

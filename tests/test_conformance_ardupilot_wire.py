@@ -34,6 +34,18 @@ def test_set_mode_message_changes_the_mode_without_an_ack(ardupilot_target: Targ
     assert not [m for m in t.received if m.get_type() == "COMMAND_ACK"]
 
 
+def test_do_set_mode_without_the_custom_flag_is_denied(ardupilot_target: Target) -> None:
+    """GCS_MAVLINK::_set_mode_common: only custom modes are taken; an unknown custom mode
+    is FAILED (4.7 SITL: "No such mode"), a base mode without
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED is DENIED; the mode stays."""
+    t = ardupilot_target
+    t.wait_armable()
+    before = t.heartbeat_msg(fresh=True).custom_mode
+    assert t.command_long(176, 1, 99, 0) == FAILED
+    assert t.command_long(176, mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, MANUAL, 0) == DENIED
+    assert t.heartbeat_msg(fresh=True).custom_mode == before
+
+
 @pytest.mark.parametrize("firmware", ["4.6", "4.7"])
 def test_set_message_interval_denies_a_non_zero_or_nan_param3(target_factory,  # type: ignore[no-untyped-def]
                                                               firmware: str) -> None:

@@ -109,6 +109,22 @@ def test_arm_disarm_param1_is_rounded_as_commander_does(px4_target: Target) -> N
     t.heartbeat_msg(lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, fresh=True)
 
 
+def test_do_set_mode_unknown_modes_and_base_modes_as_commander(px4_target: Target) -> None:
+    """Commander.cpp VEHICLE_CMD_DO_SET_MODE: an unknown custom main mode leaves the mode
+    as it is and is ACCEPTED (TRANSITION_NOT_CHANGED, never DENIED); an AUTO sub mode with
+    no case (7) is TEMPORARILY_REJECTED ("Unsupported auto mode"); without the custom
+    flag the base-mode flags choose (manual input + stabilize -> STABILIZED)."""
+    t = px4_target
+    t.wait_armable()
+    before = t.heartbeat_msg(fresh=True).custom_mode
+    assert t.command_long(176, 1, 99, 0) == ACCEPTED
+    assert t.command_long(176, 1, 4, 7) == TEMP_REJECTED
+    assert t.heartbeat_msg(fresh=True).custom_mode == before
+    assert t.command_long(176, mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                          | mav.MAV_MODE_FLAG_STABILIZE_ENABLED, 0, 0) == ACCEPTED
+    t.heartbeat_msg(lambda m: m.custom_mode == 7 << 16, t.wall(2.0))
+
+
 # ---------------------------------------------------------------- message intervals
 
 

@@ -185,10 +185,12 @@ def _repacked(packer: mav.MAVLink, rng: random.Random, params: list[bytes],
         ptype = rng.choice([t for t in range(256) if t != 6])
         msg = mav.MAVLink_param_set_message(rng.choice([0, 1]), 1, rng.choice(params),
                                             rng.choice((INF, -INF, NAN)), ptype)
-    elif kind == "SET_MODE":
-        while any(personality(n).mode_from_custom(msg.custom_mode) for n in PERSONALITIES):
+    elif kind == "SET_MODE":  # a custom mode neither autopilot has
+        msg.base_mode = rng.randrange(256) | 1  # custom flag (else PX4 maps the base mode)
+        while any(personality(n).mode_from_custom(msg.custom_mode) for n in PERSONALITIES) \
+                or personality("px4").mode_from_do_set_mode(
+                    1, (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF):
             msg.custom_mode = rng.randrange(2**32)
-        msg.base_mode = rng.randrange(256)
     buf = bytes(msg.pack(packer))
     packer.seq = (packer.seq + 1) % 256
     return buf
@@ -276,9 +278,12 @@ def _storm(fuzzed: Client, rng: random.Random, frames: int, params: list[bytes],
 
 
 def _no_command_accepted(c: Client) -> None:
+    """No request was ACCEPTED — except DO_SET_MODE (and SET_MODE) naming no mode: PX4's
+    commander ACCEPTS those and changes nothing (TRANSITION_NOT_CHANGED), which the twin
+    comparison checks."""
     acks = [m for m in c.received if m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 1]
     assert len(acks) > 100
-    accepted = [a for a in acks if a.result == mav.MAV_RESULT_ACCEPTED]
+    accepted = [a for a in acks if a.result == mav.MAV_RESULT_ACCEPTED and a.command != 176]
     assert not accepted, [str(a) for a in accepted[:5]]
 
 
