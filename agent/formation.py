@@ -375,13 +375,19 @@ class SpacingSchedule:
         """d_FR to ask for at leader progress s (m) and speed v (m/s)."""
         if not math.isfinite(s):
             raise FormationError(f"spacing schedule evaluated at a non-finite progress {s}")
+        starts, levels = self.steps(speed_m_s)
+        return float(levels[int(np.searchsorted(starts, s, side="right")) - 1])
+
+    def steps(self, speed_m_s: float) -> tuple[FloatArray, FloatArray]:
+        """:meth:`plateaus` at speed v, memoized: what :meth:`target` looks up and what the
+        leader publishes (``wire.Formation``'s ``spacing_levels_m`` and, without the
+        leading -inf, ``spacing_from_m``)."""
         v = self._speed(speed_m_s)
         if v not in self._memo:
             if len(self._memo) > 64:
                 self._memo.clear()
             self._memo[v] = self.plateaus(v)
-        starts, levels = self._memo[v]
-        return float(levels[int(np.searchsorted(starts, s, side="right")) - 1])
+        return self._memo[v]
 
     @staticmethod
     def _speed(speed_m_s: float) -> float:

@@ -249,6 +249,14 @@ class LeaderCore:
         self.finished_at = None
         return True
 
+    def spacing_steps(self) -> tuple[FloatArray, FloatArray]:
+        """The current plan's spacing schedule as this leader flies it (at its cruise speed):
+        (from_m (K-1,), levels_m (K,)), level k+1 asked for from progress from_m[k]; what
+        the ``wire.Formation`` message publishes."""
+        assert self.schedule is not None
+        starts, levels = self.schedule.steps(self.params.cruise_speed_m_s)
+        return starts[1:], levels
+
     def fresh(self, t: float) -> tuple[bool, str]:
         """Whether the leader has a current plan (stale: none, or finished > plan_s ago)."""
         if self.state is None:

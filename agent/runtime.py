@@ -235,13 +235,14 @@ class Runtime:
         return fresh, reason
 
     def _publish_formation(self, plan: wire.Plan) -> None:
-        """The formation with the spacing schedule of the plan taken (d_FR = R / 2 per
-        segment, clipped to the spacing limits), version = plan id, so a newer plan's
-        schedule always wins; a holder of a higher version (a ground station) keeps its."""
+        """The formation with the spacing schedule of the plan taken, as the leader flies it
+        (:meth:`LeaderCore.spacing_steps`), version = plan id, so a newer plan's schedule
+        always wins; a holder of a higher version (a ground station) keeps its."""
         held = self.bus.inbox.latest(self.bus.keys.formation)
         if held is not None and held.version >= plan.plan_id:
             return
-        sp = self.cfg.formation.spacing
+        assert self.leader is not None
+        steps_m, levels_m = self.leader.spacing_steps()
         topo = self.cfg.topology
         try:
             self.bus.publish_formation(wire.build(
@@ -249,9 +250,8 @@ class Runtime:
                 law_mode=self.cfg.law_mode, shape=self.cfg.formation.shape,
                 follower_ids=self.follower_ids, slots=[list(s) for s in self.cfg.slots],
                 topology_version=0, A=topo.A.tolist(), K=topo.K.tolist(),
-                spacing_plan_id=plan.plan_id,
-                spacing_schedule_m=list(wire.spacing_schedule(plan.safety_radii_m,
-                                                              sp.d_min_m, sp.d_max_m))))
+                spacing_plan_id=plan.plan_id, spacing_levels_m=levels_m.tolist(),
+                spacing_from_m=steps_m.tolist()))
         except (wire.WireError, BusError) as exc:
             self.log.warning("vehicle %d: formation not published: %s", self.vehicle.id, exc)
 

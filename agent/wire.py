@@ -25,7 +25,7 @@ needs), :class:`Plan` (with an optional planner :class:`PlanReport`), :class:`Fo
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from functools import cache
 from typing import Annotated, Any, Literal, TypeVar, Union
 
@@ -359,11 +359,14 @@ class Plan(_Message, tag="swarmlink.plan/2", frozen=True, kw_only=True,
 # ----------------------------------------------------------------------------- formation
 
 
-class Formation(_Message, tag="swarmlink.formation-spec/1", frozen=True, kw_only=True,
+class Formation(_Message, tag="swarmlink.formation-spec/2", frozen=True, kw_only=True,
                 forbid_unknown_fields=True):
     """The formation the followers hold, published reliably on ``swarmlink/<swarm>/formation``:
     shape, slots, spacing schedule and the topology (A, K) with its version.
 
+    ``/2`` carries the look-ahead spacing schedule the leader flies
+    (:class:`agent.formation.SpacingSchedule`'s plateaus: narrowed before a narrower segment,
+    widened only once the formation is past it), where ``/1`` carried R / 2 per segment.
     (Not to be confused with ``swarmlink.formation/1``, the report of ``swarm-gcs formation``.)
     """
 
@@ -386,9 +389,15 @@ class Formation(_Message, tag="swarmlink.formation-spec/1", frozen=True, kw_only
     K: tuple[Annotated[float, msgspec.Meta(ge=0.0, le=1e6)], ...]
     """(N,) leader links, ``K[i] > 0``: follower i hears the leader."""
     spacing_plan_id: Seq
-    """The plan whose segments :attr:`spacing_schedule_m` follows."""
-    spacing_schedule_m: Annotated[tuple[Length, ...], msgspec.Meta(max_length=MAX_ITEMS)]
-    """d_FR asked on each segment of that plan (R / 2 clipped to the spacing limits), m."""
+    """The plan the spacing schedule belongs to."""
+    spacing_levels_m: Annotated[tuple[Length, ...],
+                                msgspec.Meta(min_length=1, max_length=MAX_ITEMS)]
+    """d_FR targets the leader asks for along that plan, in order (K values), m: the
+    plateaus of its :class:`agent.formation.SpacingSchedule` at the cruise speed."""
+    spacing_from_m: Annotated[tuple[Coord, ...], msgspec.Meta(max_length=MAX_ITEMS)]
+    """Leader progress along the plan (polyline arc length from its first point, m) from
+    which each level after the first is asked for: K - 1 increasing values (the first level
+    holds before the first of them)."""
 
     def __post_init__(self) -> None:
         n = len(self.follower_ids)
@@ -402,6 +411,13 @@ class Formation(_Message, tag="swarmlink.formation-spec/1", frozen=True, kw_only
         except (FormationError, TopologyError) as exc:
             raise ValueError(str(exc)) from None
         _check(self.shape == "custom" or self.shape in SHAPES, f"unknown shape {self.shape!r}")
+        k = len(self.spacing_levels_m)
+        _check(len(self.spacing_from_m) == k - 1,
+               f"spacing_from_m needs one value per level after the first ({k - 1}), "
+               f"got {len(self.spacing_from_m)}")
+        steps = self.spacing_from_m
+        _check(all(steps[i] < steps[i + 1] for i in range(len(steps) - 1)),
+               "spacing_from_m must increase")
 
     def topology(self) -> Topology:
         """(A, K) as a validated :class:`~agent.topology.Topology`."""
@@ -602,12 +618,6 @@ def make_plan(*, plan_id: int, time_s: float, path: Any, safety_radii: Any,
                   reason=reason, report=report)
 
 
-def spacing_schedule(safety_radii_m: Sequence[float], d_min_m: float,
-                     d_max_m: float) -> tuple[float, ...]:
-    """d_FR per segment, SPEC §4: R / 2 clipped to [d_min, d_max]."""
-    return tuple(min(max(r / 2.0, d_min_m), d_max_m) for r in safety_radii_m)
-
-
 __all__ = [
     "MAX_PAYLOAD_BYTES",
     "MESSAGE_TYPES",
@@ -632,5 +642,4 @@ __all__ = [
     "make_plan",
     "plan_report",
     "schema_of",
-    "spacing_schedule",
 ]

@@ -206,6 +206,34 @@ def test_leader_switches_plans_without_a_jump() -> None:
     assert 25.0 <= out.rho[12] <= 60.0
 
 
+def test_leader_publishes_the_spacing_schedule_it_flies() -> None:
+    """The (from_m, levels) the Formation message carries are the leader's look-ahead
+    schedule: R / 2 per segment (200 / 50 / 200 m -> 100 / 25 / 100), narrowed so that the
+    change from rest is complete (at cruise speed) before the slot extent reaches the
+    narrow segment's fillet, widened only once the formation is past its far fillet; and
+    the leader's target at every progress is the published level."""
+    af = AIRFRAME_PRESETS["paper-100"]
+    limits = SpacingLimits()
+    core = LeaderCore(airframe=af.to_params(), cruise_m_s=100.0, climb_rate_max_m_s=50.0,
+                      spacing=limits, dt_control_s=0.02, plan_timeout_s=30.0)
+    path = np.array([[0, 0, 150], [3000, 0, 150], [6000, 600, 150], [9000, 0, 150]], float)
+    assert core.offer_plan(1, path, np.array([200.0, 50.0, 200.0]),
+                           _own(0.0, [0, 0, 150], [100, 0, 0]))
+    from_m, levels = core.spacing_steps()
+    assert levels.tolist() == [100.0, 25.0, 100.0] and from_m.shape == (2,)
+    cum = guidance.Polyline.of(path).cum
+    tangent = guidance.Track.of(guidance.Polyline.of(path), core.params.turn_radius_m).tangent
+    # v T(75 m): a minimum-jerk change from rest within the rate and acceleration limits
+    change_m = 100.0 * max(1.875 * 75.0 / limits.rate_max_m_s,
+                           math.sqrt(5.774 * 75.0 / limits.accel_max_m_s2))
+    assert from_m[0] + change_m <= cum[1] - tangent[1] - 100.0  # slot extent E = 1
+    assert from_m[1] >= cum[2] + tangent[2] + 25.0
+    for s in np.linspace(-500.0, cum[-1] + 500.0, 400):
+        k = int(np.searchsorted(from_m, s, side="right"))
+        assert core.schedule is not None
+        assert core.schedule.target(float(s), 100.0) == levels[k]
+
+
 def test_follower_paper_and_distributed_agree_with_exact_inputs() -> None:
     af = AIRFRAME_PRESETS["paper-100"].to_params()
     topo = Topology.of([[0, 0], [1, 0]], [1, 0])

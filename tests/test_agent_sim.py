@@ -146,7 +146,8 @@ def _leader_flight(tmp_path: Path, *, personality: str, output: str, airframe: s
             # the leader publishes the spacing schedule of the plan it took: R / 2 = 60 m
             form = bus.inbox.wait(bus.keys.formation, timeout=5.0)
             assert form is not None and form.spacing_plan_id == 1 and form.version == 1
-            assert form.spacing_schedule_m == (60.0,) and form.follower_ids == (1,)
+            assert form.spacing_levels_m == (60.0,) and form.spacing_from_m == ()
+            assert form.follower_ids == (1,)
             # On the track: course north within 5 deg (the heading deadband is 1 deg),
             # within 10 m of the line, altitude within 3 m (deadband 1.5 m), for 5 s.
             # Budget: a turn of up to 360 deg at the airframe's rate plus the convergence of

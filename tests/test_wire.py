@@ -51,7 +51,7 @@ def formation(**kw: Any) -> wire.Formation:
         version=1, time_s=0.0, law_mode="distributed", shape="diamond",
         follower_ids=[1, 2, 3, 4], slots=shape_offsets("diamond", 4).tolist(),
         topology_version=1, A=PAPER_A, K=[1, 0, 0, 0], spacing_plan_id=1,
-        spacing_schedule_m=[100.0, 25.0])
+        spacing_levels_m=[100.0, 25.0], spacing_from_m=[850.0])
     fields.update(kw)
     return wire.build(wire.Formation, **fields)
 
@@ -193,6 +193,9 @@ REFUSED = [
     (formation(), ["slots"], [[0.0, 1.0, 0.0]], "one per follower"),
     (formation(), ["K"], [1, 0, 0], "K of length 4"),
     (formation(), ["follower_ids"], [1, 1, 3, 4], "distinct"),
+    (formation(), ["spacing_from_m"], [], "one value per level after the first"),
+    (formation(), ["spacing_levels_m"], [100.0, 25.0, 60.0], "one value per level"),
+    (formation(), ["spacing_levels_m"], [100.0, 0.0], "Expected `float` > 0.0"),
     (obstacles(), ["spheres", 0, "radius_m"], 0.0, "radius_m"),
     (obstacles(), ["cones", 0, "base_center_en_m"], [1.0, 2.0, 3.0], "length 2"),
     (event(), ["kind"], "", "kind"),
@@ -269,9 +272,11 @@ def test_formation_gives_back_a_validated_topology() -> None:
     np.testing.assert_array_equal(f.slots_array(), shape_offsets("diamond", 4))
 
 
-def test_spacing_schedule_is_half_the_safety_radius_clipped() -> None:
-    assert wire.spacing_schedule([200.0, 50.0, 30.0, 400.0], 25.0, 100.0) == (
-        100.0, 25.0, 25.0, 100.0)
+def test_formation_spacing_steps_must_increase() -> None:
+    with pytest.raises(wire.WireError, match="must increase"):
+        formation(spacing_levels_m=[100.0, 25.0, 60.0], spacing_from_m=[900.0, 900.0])
+    f = formation(spacing_levels_m=[100.0, 25.0, 60.0], spacing_from_m=[-40.0, 900.0])
+    assert f.spacing_from_m == (-40.0, 900.0)  # a change may be due before the plan's start
 
 
 # ------------------------------------------------------------------------------ property
