@@ -260,9 +260,11 @@ def test_spacing_does_not_narrow_needlessly_early(seed: int, legs: int) -> None:
     poly = Polyline.of(pts)
     tan = Track.of(poly, GuidanceParams().turn_radius_m).tangent
     half = np.clip(radii / 2, limits.d_min_m, limits.d_max_m)
-    for s0, before, after, _ in out["retargets"]:
+    for s0, before, after, state in out["retargets"]:
         if after >= before:
             continue
+        # the previous change is complete: the profile is at rest on the level it left
+        assert state == (before, 0.0, 0.0), (s0, before, state)
         ahead = [i for i in range(len(half)) if half[i] < before and poly.cum[i + 1] > s0]
         assert ahead, "narrowed with no narrower segment ahead"
         i = ahead[0]
