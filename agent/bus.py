@@ -510,10 +510,16 @@ class SwarmBus:
         self._publisher(key, reliable=True, block=True).put(data)
 
     def _answer_from_served(self, key: str) -> Callable[[Any], None]:
-        def answer(query: Any) -> None:
+        def raw() -> bytes | None:
             with self._served_lock:
                 served = self._served.get(key)
-                data = None if served is None else served.raw
+                return None if served is None else served.raw
+        return self._answer(key, raw)
+
+    def _answer(self, key: str, raw: Callable[[], bytes | None]) -> Callable[[Any], None]:
+        """A queryable's handler: reply with ``raw()`` unless it is None."""
+        def answer(query: Any) -> None:
+            data = raw()
             if data is not None:
                 try:
                     query.reply(key, data, encoding=_ENCODING)
@@ -610,14 +616,7 @@ class SwarmBus:
                              timeout=query_timeout_s)
 
     def _answer_from_inbox(self, key: str) -> Callable[[Any], None]:
-        def answer(query: Any) -> None:
-            data = self.inbox.raw(key)
-            if data is not None:
-                try:
-                    query.reply(key, data, encoding=_ENCODING)
-                except zenoh.ZError as exc:
-                    self._log.debug("bus: reply on %s failed: %s", key, exc)
-        return answer
+        return self._answer(key, lambda: self.inbox.raw(key))
 
     def _on_reply(self, expected: type[Any]) -> Callable[[Any], None]:
         def on_reply(reply: Any) -> None:
