@@ -40,8 +40,6 @@ import numpy.typing as npt
 from agent import estimator, guidance
 from agent.estimator import EstimatorGains
 from agent.formation import (
-    A_,
-    D_,
     R_,
     REF_DIM,
     V_,
@@ -207,7 +205,6 @@ class LeaderCore:
     def __init__(self, *, airframe: AirframeParams, cruise_m_s: float,
                  climb_rate_max_m_s: float, spacing: SpacingLimits, dt_control_s: float,
                  plan_timeout_s: float, slot_extent: float = 1.0) -> None:
-        self.airframe = airframe
         self.fleet = Fleet.uniform(1, airframe)
         self.params = guidance_params_for(airframe, cruise_m_s, climb_rate_max_m_s,
                                           dt_control_s)
@@ -217,7 +214,6 @@ class LeaderCore:
         self.slot_extent = slot_extent
         """The farthest slot from the leader, in spacing units (the schedule's E)."""
         self.state: guidance.GuidanceState | None = None
-        self.radii: FloatArray | None = None
         self.schedule: SpacingSchedule | None = None
         self.profile: SpacingProfile | None = None
         self.d_goal = spacing.d_max_m
@@ -244,7 +240,6 @@ class LeaderCore:
             self.state = guidance.start(poly, own.position_m, own.track, own.t, plan_id=plan_id)
         else:
             self.state = guidance.switch(self.state, poly, own.position_m, plan_id)
-        self.radii = np.asarray(radii_m, dtype=np.float64)
         self.schedule = schedule
         self.finished_at = None
         return True
@@ -267,13 +262,12 @@ class LeaderCore:
 
     def step(self, own: OwnState) -> LeaderOutput:
         """Guidance command and rho at own.t (requires a plan: :meth:`fresh`)."""
-        assert self.state is not None and self.radii is not None
+        assert self.state is not None and self.schedule is not None
         switched = self.state.track_s is None
         cmd, cmd_rate, self.state = guidance.command(self.state, own.position_m, own.t,
                                                      self.params)
         if self.finished_at is None and guidance.finished(self.state):
             self.finished_at = own.t
-        assert self.schedule is not None
         goal = float(self.schedule.target(self.state.progress_m, self.params.cruise_speed_m_s))
         if self.profile is None:
             self.profile = SpacingProfile.constant(goal, own.t)
@@ -331,7 +325,6 @@ class FollowerCore:
         self.i = index
         self.topology = topology
         self.slot = np.asarray(slots, dtype=np.float64)[index:index + 1]
-        self.slots_all = np.asarray(slots, dtype=np.float64)
         self.mode = law_mode
         self.gains = gains
         self.est_gains = estimator_gains
@@ -415,19 +408,6 @@ class FollowerCore:
                                           )[0]
         self.estimate_t = t
         return self.estimate.copy()
-
-
-def spacing_of(rho: FloatArray) -> float:
-    """d_FR of a rho vector, m."""
-    return float(rho[D_])
-
-
-def leader_velocity(rho: FloatArray) -> FloatArray:
-    return np.asarray(rho[V_], dtype=np.float64)
-
-
-def leader_accel(rho: FloatArray) -> FloatArray:
-    return np.asarray(rho[A_], dtype=np.float64)
 
 
 __all__ = [

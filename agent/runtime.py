@@ -50,7 +50,7 @@ from agent.autopilot.link import Link, PendingCommand
 from agent.autopilot.sinks import SetpointSink, SinkInput, make_sink
 from agent.bus import BusError, SwarmBus, hearing_of
 from agent.config import MissionConfig
-from agent.formation import REF_DIM
+from agent.formation import A_, REF_DIM
 from agent.outputs import TrackCmd
 from agent.roles import DegradedPolicy, FollowerCore, Heard, LeaderCore, OwnState, track_state
 
@@ -211,7 +211,7 @@ class Runtime:
             if fresh:
                 out = self.leader.step(own)
                 self.cmd, self.rho_out, self.plan_id = out.cmd, out.rho, out.plan_id
-                self.accel = None if out.rho is None else out.rho[6:9].copy()
+                self.accel = None if out.rho is None else out.rho[A_].copy()
                 self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
             return fresh, reason
         assert self.follower is not None
