@@ -19,7 +19,8 @@ scene changes while the swarm flies:
 - **Latency**: a plan asked for at t is flown from t + its planning time (measured by the
   injected clock, or ``replan_latency_s``); the leader keeps flying the old plan
   meanwhile, which the plan's lead-in along the velocity covers.
-- **Fallback** when a plan cannot be had (the first one included): (1) a wider search:
+- **Fallback** when a plan cannot be had (the first one included): (0) if the blockage is
+  more than :data:`HOLD_PLAN_M` ahead, the plan is flown on and retried; (1) a wider search:
   up to ``replan_attempts`` rounds, each with twice the sample and time budget of the
   previous; (2) if all fail, the first of these that stays in the box and keeps
   r_safe + the track margin from every obstacle and the ground (the clearer side first):
@@ -50,9 +51,10 @@ import numpy.typing as npt
 from agent import estimator, formation, guidance
 from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, shape_offsets
 from agent.law import MODES, local_law, paper_law
+from agent.roles import leader_reference
 from agent.track import hold_gain, track_command
 from gcs.clearance import point_clearance, segment_clearance
-from gcs.offline import FlightLog, OfflineScenario, leader_frame, leader_reference
+from gcs.offline import FlightLog, OfflineScenario, leader_frame
 from gcs.planning import (
     PlannerParams,
     PlanningInputError,
@@ -185,6 +187,11 @@ INITIAL_BUDGET = 4
 """The first plan (before take-off) gets this many times the planner's sample and time
 budgets."""
 HOLD_S = 10.0
+HOLD_PLAN_M = 1000.0
+"""A blocked path whose blockage starts farther ahead than this is flown on (it is clear up
+to there) while the plan is retried; closer, a fallback manoeuvre is flown: 1000 m is the
+two retry periods at cruise (400 m) plus a replan's lead-in (322 m) and a 25 degree turn's
+fillet and leg (89 + 177 m)."""
 """Length of the hold-course fallback, in seconds of flight at cruise speed."""
 
 
@@ -645,6 +652,17 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                       spacing_schedule(rec.path, rec.safety_radii, sc, slots))
         gstate = guidance.switch(gstate, poly, x[0, :3], rec.plan_id)
 
+    def far_ahead(rest: FloatArray, segment: int | None) -> bool:
+        """The blocked segment of ``rest`` starts more than :data:`HOLD_PLAN_M` ahead: keep
+        flying the plan (clear up to there) and retry, rather than a fallback manoeuvre."""
+        if segment is None:
+            return True
+        ahead = float(np.linalg.norm(np.diff(rest[: segment + 1], axis=0), axis=1).sum())
+        if ahead > HOLD_PLAN_M:
+            notes.append(f"t={t:.2f} s: blocked {ahead:.0f} m ahead: flying on, retrying")
+            return True
+        return False
+
     def remaining() -> tuple[FloatArray, int]:
         """The rest of the current path from the leader's projection; its first index."""
         i = gstate.path.segment_at(gstate.progress_m)
@@ -685,8 +703,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             if rep.blocked:
                 new = ask(t, "blocked")
                 if new is None:
-                    new = fallback(t, "blocked")
                     retry_at = t + cfg.retry_period_s
+                    new = None if far_ahead(rest, rep.segment) else fallback(t, "blocked")
                 if new is not None:
                     plans.append(new)
                     pending = new
@@ -701,8 +719,11 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             if new is None:
                 retry_at = t + cfg.retry_period_s
                 left = gstate.path.length - gstate.progress_m
-                if left < 2.0 * cfg.retry_period_s * speed:  # the fallback runs out: renew it
-                    new = fallback(t, "retry")
+                rest, _ = remaining()
+                rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
+                runs_out = left < 2.0 * cfg.retry_period_s * speed
+                if (rep.blocked and not far_ahead(rest, rep.segment)) or runs_out:
+                    new = fallback(t, "retry")  # close to the blockage, or out of path
                     if new is not None:
                         plans.append(new)
                         pending = new
