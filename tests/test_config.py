@@ -17,11 +17,15 @@ import pytest
 from agent.config import (
     AIRFRAME_PRESETS,
     ConfigError,
+    Gains,
     MissionConfig,
+    SpacingSection,
     load_config,
     parse_config,
 )
-from agent.formation import shape_offsets
+from agent.estimator import EstimatorGains
+from agent.formation import SpacingLimits, shape_offsets
+from agent.law import LawGains
 from agent.topology import Topology
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +65,14 @@ def test_json_is_the_same_format(tmp_path: Path) -> None:
     f = tmp_path / "mission.json"
     f.write_text(json.dumps(paper_doc()))
     assert load_config(f) == load_config(PAPER)
+
+
+def test_config_defaults_are_the_cores_defaults() -> None:
+    """The config tables mirror the cores' parameter dataclasses field by field: an
+    omitted key must mean the core's own default, not a second copy that drifted."""
+    assert SpacingSection().to_limits() == SpacingLimits()
+    assert Gains().law() == LawGains()
+    assert Gains().estimator() == EstimatorGains()
 
 
 def test_presets_cover_the_airframes_of_issue_9() -> None:
