@@ -328,6 +328,8 @@ class VehicleLink:
             CMD_GET_HOME_POSITION: self._cmd_home,
         }.get(cmd.command)
         result: MavResult | None
+        if cmd.command == CMD_DO_SET_MODE and self.pers.acks_do_set_mode_early:
+            self._ack(msg, cmd.command, MavResult.ACCEPTED)
         if local is not None:
             result = local(cmd, now_s)
         else:

@@ -349,6 +349,9 @@ class Personality:
     # --- wire behaviour (read by link.py) ---
     acks_set_mode_message: bool = False
     """The SET_MODE message (11) is answered with a COMMAND_ACK for DO_SET_MODE (176)."""
+    acks_do_set_mode_early: bool = False
+    """A taken DO_SET_MODE command is first acknowledged ACCEPTED by the MAVLink layer,
+    then answered again with the mode change's verdict."""
     handles_request_data_stream: bool = False
     """REQUEST_DATA_STREAM sets the stream groups' rates (ArduPilot); else ignored."""
     stream_rates_hz: Mapping[str, Mapping[int, float]] = {}
@@ -668,6 +671,14 @@ class Px4(Personality):
     # PX4 v1.16 src/modules/mavlink: mavlink_receiver.cpp (commands, SET_MODE, setpoints,
     # set_message_interval), mavlink_main.cpp (stream defaults, capabilities), heartbeat
     acks_set_mode_message = True  # SET_MODE becomes VEHICLE_CMD_DO_SET_MODE; commander acks
+
+    @property
+    def acks_do_set_mode_early(self) -> bool:  # type: ignore[override]
+        """1.16: mavlink_receiver's MAV_CMD_DO_SET_MODE handler (PR #24704) forwards the
+        command and acks it ACCEPTED at once, before commander's verdict (1.16.2 SITL:
+        "ACCEPTED then TEMPORARILY_REJECTED"; fixed upstream by PR #27343, backported to
+        1.16 after 1.16.2). The SET_MODE message is acked once, by commander."""
+        return self.firmware == "1.16"
     handles_request_data_stream = False  # no handler (deprecated in PX4)
     stream_rates_hz = {
         "onboard": {  # MAVLINK_MODE_ONBOARD (SITL port 14540 + i)

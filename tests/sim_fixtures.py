@@ -209,6 +209,21 @@ class Client:
         self.send(mav.MAVLink_command_long_message(target, 1, command, 0, *p))
         return self._ack_result(command, start, timeout_s)
 
+    def command_acks(self, command: int, *params: float, target: int = 1,
+                     window_s: float = 1.5) -> list[int]:
+        """Send COMMAND_LONG (missing params NaN) and return every ACK result for it within
+        ``window_s`` wall seconds (PX4 1.16 answers DO_SET_MODE twice: ACCEPTED at once,
+        then commander's verdict; ``[]``: no ACK)."""
+        p = list(params) + [NAN] * (7 - len(params))
+        self.poll(0.0)
+        start = len(self.received)
+        self.send(mav.MAVLink_command_long_message(target, 1, command, 0, *p))
+        self.poll(window_s)
+        acks = [m for m in self.received[start:]
+                if m.get_type() == "COMMAND_ACK" and m.command == command]
+        self._unseen = [m for m in self._unseen if not any(m is a for a in acks)]
+        return [int(a.result) for a in acks]
+
     def command_int(self, command: int, frame: int, p1: float = 0.0, p2: float = 0.0,
                     p3: float = 0.0, p4: float = 0.0, x: int = 0, y: int = 0, z: float = 0.0,
                     target: int = 1, timeout_s: float = 5.0) -> int:

@@ -117,12 +117,31 @@ def test_do_set_mode_unknown_modes_and_base_modes_as_commander(px4_target: Targe
     t = px4_target
     t.wait_armable()
     before = t.heartbeat_msg(fresh=True).custom_mode
-    assert t.command_long(176, 1, 99, 0) == ACCEPTED
-    assert t.command_long(176, 1, 4, 7) == TEMP_REJECTED
+    assert t.command_acks(176, 1, 99, 0) == [ACCEPTED, ACCEPTED]
+    assert t.command_acks(176, 1, 4, 7) == [ACCEPTED, TEMP_REJECTED]
     assert t.heartbeat_msg(fresh=True).custom_mode == before
     assert t.command_long(176, mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
                           | mav.MAV_MODE_FLAG_STABILIZE_ENABLED, 0, 0) == ACCEPTED
     t.heartbeat_msg(lambda m: m.custom_mode == 7 << 16, t.wall(2.0))
+
+
+@pytest.mark.parametrize("firmware,first", [("1.16", [ACCEPTED]), ("1.15", [])])
+def test_do_set_mode_is_answered_twice_on_1_16(target_factory, firmware: str,  # type: ignore[no-untyped-def]
+                                               first: list[int]) -> None:
+    """1.16.2 SITL (AUTOPILOT_FACTS): DO_SET_MODE gets ACCEPTED at once (mavlink_receiver's
+    handler, PR #24704; removed by PR #27343 after 1.16.2), then commander's verdict:
+    OFFBOARD in the air with no setpoints -> ACCEPTED, TEMPORARILY_REJECTED; AUTO.LOITER
+    -> ACCEPTED twice. 1.15 has no such handler: commander's answer only. The SET_MODE
+    message is answered once (commander)."""
+    t = target_factory("px4", sim_args=("--firmware", firmware))
+    t.airborne()
+    assert t.command_acks(176, *t.do_set_mode_params("OFFBOARD")) == first + [TEMP_REJECTED]
+    assert t.command_acks(176, *t.do_set_mode_params("AUTO.LOITER")) == first + [ACCEPTED]
+    t.clear()
+    t.send(mav.MAVLink_set_mode_message(t.sysid, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                        LOITER))
+    t.sleep(1.5)
+    assert [m.result for m in t.received if m.get_type() == "COMMAND_ACK"] == [ACCEPTED]
 
 
 # ---------------------------------------------------------------- message intervals

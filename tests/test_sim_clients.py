@@ -358,11 +358,12 @@ def test_px4_offboard_one_setpoint_enters_and_the_loss_falls_back_to_position() 
         assert hb.autopilot == mav.MAV_AUTOPILOT_PX4 and hb.custom_mode == PX4_HOLD
         here = gcs.wait_for("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > 1_500)
         point = (here.x, here.y + 20_000.0, here.z)  # 20 km east, same altitude
-        # no setpoint: refused
-        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        # no setpoint: refused (1.16 first acks ACCEPTED, then commander's verdict)
+        assert gcs.command_acks(176, 129, 6, 0) == [mav.MAV_RESULT_ACCEPTED,
+                                                    mav.MAV_RESULT_TEMPORARILY_REJECTED]
         # one is enough
         _setpoint_at(gcs, *point)
-        assert gcs.command_long(176, 129, 6, 0) == mav.MAV_RESULT_ACCEPTED
+        assert gcs.command_acks(176, 129, 6, 0, window_s=0.1)[-1:] == [mav.MAV_RESULT_ACCEPTED]
         # flown straight at the point: course 90 deg within pi / chi_rate_max = 5.2 s
         _stream_to(gcs, point, 10.0, lambda m: m.get_type() == "GLOBAL_POSITION_INT"
                    and abs(_course_deg(m) - 90.0) < 0.5)
@@ -607,8 +608,9 @@ def _check_velocity(c: Client, v_ned: tuple[float, float, float], mode: int) -> 
 
 
 def test_px4_set_mode_message_is_acked_and_global_int_velocity_followed_by_1_14() -> None:
-    """PX4: the SET_MODE message becomes DO_SET_MODE and is acknowledged (176); an unknown
-    mode is refused. PX4 1.14 (``--firmware 1.14``) flies SET_POSITION_TARGET_GLOBAL_INT
+    """PX4: the SET_MODE message becomes DO_SET_MODE and is acknowledged (176), once; an
+    unknown main mode is ACCEPTED and changes nothing (commander: TRANSITION_NOT_CHANGED).
+    PX4 1.14 (``--firmware 1.14``) flies SET_POSITION_TARGET_GLOBAL_INT
     velocity as course and climb (1.15+ fixed-wing does not fly velocity-only at all)."""
     speedup = 2.0
     v_ned = (60.0, -80.0, -4.0)  # 100 m/s (the trim speed) north-west-ish, climbing
@@ -617,9 +619,11 @@ def test_px4_set_mode_message_is_acked_and_global_int_velocity_followed_by_1_14(
                                        "--mavlink", f"udpout:127.0.0.1:{gcs.port}"]):
         gcs.wait_for("HEARTBEAT")
         assert gcs.command_long(511, 32, 20_000) == mav.MAV_RESULT_ACCEPTED
-        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777))  # no such main mode
+        gcs.send(mav.MAVLink_set_mode_message(1, 1, 0x7777 << 16))  # no such main mode
         ack = gcs.wait_for("COMMAND_ACK", lambda m: m.command == 176)
-        assert ack.result != mav.MAV_RESULT_ACCEPTED
+        assert ack.result == mav.MAV_RESULT_ACCEPTED
+        gcs.clear()
+        assert gcs.wait_for("HEARTBEAT").custom_mode == PX4_HOLD  # unchanged
         _stream_global_velocity(gcs, v_ned, 0.2, speedup)  # one is enough
         gcs.clear()
         gcs.send(mav.MAVLink_set_mode_message(1, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
