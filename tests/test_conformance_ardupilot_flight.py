@@ -141,7 +141,7 @@ def test_guided_change_heading_turns_90_deg_in_about_8_s_and_p1_2_clears(
     # 4.7 SITL: GUIDED_CHANGE_HEADING p1 = 0 (course), p3 = 10 -> 90 deg in about 8 s,
     # settling slowly over the last 10 deg; p2 = 400 -> DENIED; p1 = 2 clears -> ACCEPTED
     t = _target(target_factory, kind)
-    _guided(t)
+    point = _guided(t)  # the guided point: where GUIDED was entered
     assert t.command_long(43002, 0, 90.0, 10.0) == ACCEPTED  # course east first
     _fly(t, 25.0)
     assert t.command_long(43002, 0, 400.0, 10.0) == DENIED
@@ -152,9 +152,18 @@ def test_guided_change_heading_turns_90_deg_in_about_8_s_and_p1_2_clears(
     done = [m.time_boot_ms for m in gps if abs(_course_deg(m) + 90.0) < 5.0]
     assert started and done and 3_500 <= done[0] - started[0] <= 11_000
     assert t.command_long(43002, 2, math.nan, math.nan) == ACCEPTED
-    gps = _fly(t, 30.0)
-    courses = [_course_deg(m) for m in gps]
-    assert max(courses) - min(courses) > 45.0  # back to circling the guided point
+    gps = _fly(t, 40.0)
+
+    def dist(m: Any) -> float:
+        e, n, _ = _enu(m)
+        return math.hypot(e - point[0], n - point[1])
+    # back to the guided point it had (item 14), not a loiter where the override ended:
+    # 40 s east then south put it ~600 m away; >= 25 s of the 40 s flown back at >= 20 m/s
+    # covers >= 500 m, so it ends within half that distance, circling the point
+    assert dist(gps[0]) > 400.0
+    assert dist(gps[-1]) < 0.5 * dist(gps[0])
+    courses = [_course_deg(m) for m in gps[len(gps) // 2:]]
+    assert max(courses) - min(courses) > 45.0  # turning around it, not flying straight
 
 
 @pytest.mark.parametrize("kind", ["sim", REAL])
