@@ -146,6 +146,33 @@ def test_flavours_from_heartbeat() -> None:
     assert not ArduPlane.guided_times_out and ArduPlane.safe_mode == "LOITER"
 
 
+def test_arduplane_takeoff_waits_for_the_tkoff_alt_echo(pair: tuple[Link, Autopilot]) -> None:
+    """A lost PARAM_SET must not become a takeoff to ArduPlane's default TKOFF_ALT: the
+    flavour re-sends it until the PARAM_VALUE echo shows the height, and only then sets
+    TAKEOFF (then arms)."""
+    link, ap = pair
+    ap.send(ap.frame(heartbeat(12)))  # LOITER, the sender's address known to the link
+    pump(link, 0.2)
+    plane = ArduPlane()
+
+    def step() -> tuple[object, list[mav.MAVLink_message]]:
+        out = plane.takeoff_step(link, link.telemetry, altitude_m=80.4, home_alt_amsl_m=0.0,
+                                 timeout_s=1.0)
+        return out, [m for m in ap.recv() if m.get_type() in ("PARAM_SET", "COMMAND_LONG")]
+
+    for _ in range(2):  # no echo (the frame was lost): the same PARAM_SET again, nothing else
+        out, sent = step()
+        assert out is None and [m.get_type() for m in sent] == ["PARAM_SET"]
+        assert sent[0].param_id == "TKOFF_ALT" and sent[0].param_value == 80.0
+        assert sent[0].param_type == mav.MAV_PARAM_TYPE_INT16
+    ap.send(ap.frame(mav.MAVLink_param_value_message(b"TKOFF_ALT", 80.0,
+                                                     mav.MAV_PARAM_TYPE_INT16, 900, 5)))
+    pump(link, 0.2)
+    out, sent = step()
+    assert out is not None and [m.get_type() for m in sent] == ["COMMAND_LONG"]
+    assert sent[0].command == mav.MAV_CMD_DO_SET_MODE and sent[0].param2 == 13.0  # TAKEOFF
+
+
 def test_fuzzed_frames_change_nothing(pair: tuple[Link, Autopilot]) -> None:
     """10^5 frames: noise, truncated and bit-flipped valid frames (bad CRC), valid
     frames from other systems, and valid frames of the vehicle that carry nothing usable

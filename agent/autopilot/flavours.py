@@ -149,16 +149,17 @@ class ArduPlane(_ArduPilot):
     safe_mode = "LOITER"
     guided_times_out = False
 
-    _takeoff_alt_set = False
-
     def takeoff_step(self, link: Link, te: Telemetry, *, altitude_m: float,
                      home_alt_amsl_m: float, timeout_s: float) -> PendingCommand | None:
         """TKOFF_ALT (an INT16 parameter, sent C-cast as ArduPilot wants) = the height asked,
-        then DO_SET_MODE TAKEOFF, then arm; the mode is re-set if start-up undoes it
-        (AUTOPILOT_FACTS)."""
-        if not self._takeoff_alt_set:
-            link.param_set("TKOFF_ALT", round(altitude_m), mav.MAV_PARAM_TYPE_INT16)
-            self._takeoff_alt_set = True
+        confirmed by its PARAM_VALUE echo (re-sent each step until then: a lost PARAM_SET
+        on a lossy link must not become a takeoff to the default 50 m), then DO_SET_MODE
+        TAKEOFF, then arm; the mode is re-set if start-up undoes it (AUTOPILOT_FACTS)."""
+        want = round(altitude_m)
+        echo = link.params.get("TKOFF_ALT")
+        if echo is None or round(echo[0]) != want:
+            link.param_set("TKOFF_ALT", want, mav.MAV_PARAM_TYPE_INT16)
+            return None
         if not self.in_mode(te, "TAKEOFF"):
             return self.set_mode(link, "TAKEOFF", armed=te.armed, timeout_s=timeout_s)
         if not te.armed:
