@@ -72,7 +72,6 @@ def _check_config(args: argparse.Namespace) -> int:
 
 _MAVLINK_URL = re.compile(r"^((udpin|udpout|udp|udpbcast|tcp|tcpin):[^:\s]+:\d{1,5}"
                           r"|/dev/\S+(,\d+)?)$")
-_ZENOH_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -81,7 +80,7 @@ def _run(args: argparse.Namespace) -> int:
     import threading
 
     from agent.bus import BusConfig, BusError
-    from agent.config import ConfigError, load_config
+    from agent.config import ZENOH_ENDPOINT, ConfigError, load_config
     from agent.runtime import RunOptions, run_agent
 
     def bad(message: str) -> int:
@@ -101,7 +100,7 @@ def _run(args: argparse.Namespace) -> int:
         return bad(f"--mavlink {args.mavlink!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
                    "tcp:HOST:PORT or a serial device")
     for ep in (args.zenoh_connect or []) + (args.zenoh_listen or []):
-        if not _ZENOH_ENDPOINT.match(ep):
+        if not ZENOH_ENDPOINT.match(ep):
             return bad(f"{ep!r} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")
     if args.takeoff is not None and not 1.0 <= args.takeoff <= 1000.0:
         return bad(f"--takeoff {args.takeoff}: the height must be within 1-1000 m")

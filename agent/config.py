@@ -292,7 +292,8 @@ class Timeouts(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A MAVLink command is retried (or reported) when not acknowledged in this, s."""
 
 
-_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+ZENOH_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+"""A Zenoh endpoint as the config and ``swarm-agent run --zenoh-*`` accept it."""
 
 
 class BusSection(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -310,7 +311,7 @@ class BusSection(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True
     def __post_init__(self) -> None:
         for name, eps in (("listen", self.listen), ("connect", self.connect)):
             for ep in eps:
-                if not _ENDPOINT.match(ep):
+                if not ZENOH_ENDPOINT.match(ep):
                     raise ValueError(f"{name}: {ep!r} is not a Zenoh endpoint "
                                      "(e.g. tcp/127.0.0.1:7447)")
         if self.mode == "client" and not self.connect:
@@ -507,6 +508,7 @@ __all__ = [
     "Timeouts",
     "TopologySection",
     "Vehicle",
+    "ZENOH_ENDPOINT",
     "load_config",
     "parse_config",
 ]
