@@ -414,16 +414,24 @@ class Target:
     def rate_hz(self, kind: str, sim_s: float) -> float:
         """Rate of ``kind`` over the next ``sim_s`` simulated seconds, measured on the
         vehicle's clock (time_boot_ms, or time_usec), so wall-clock jitter does not count."""
+        return self.rates_hz((kind,), sim_s)[kind]
+
+    def rates_hz(self, kinds: tuple[str, ...], sim_s: float) -> dict[str, float]:
+        """:meth:`rate_hz` of each of ``kinds``, all over the same ``sim_s`` window."""
         self.poll(0.0)
         start = len(self.received)
         self.sleep(sim_s)
-        stamps = sorted({int(m.time_boot_ms if hasattr(m, "time_boot_ms")
-                             else m.time_usec // 1000)
-                         for m in self.received[start:]
-                         if m.get_type() == kind and m.get_srcSystem() == self.sysid})
-        if len(stamps) < 3:
-            return 0.0 if not stamps else 1.0 / max(sim_s, 1e-9)
-        return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+        out = {}
+        for kind in kinds:
+            stamps = sorted({int(m.time_boot_ms if hasattr(m, "time_boot_ms")
+                                 else m.time_usec // 1000)
+                             for m in self.received[start:]
+                             if m.get_type() == kind and m.get_srcSystem() == self.sysid})
+            if len(stamps) < 3:
+                out[kind] = 0.0 if not stamps else 1.0 / max(sim_s, 1e-9)
+            else:
+                out[kind] = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+        return out
 
     # -- commands -----------------------------------------------------------
 

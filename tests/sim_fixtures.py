@@ -3,6 +3,7 @@ pymavlink UDP client. Imported explicitly by ``tests/test_sim_*.py``."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 import os
@@ -102,6 +103,17 @@ def sim_process(args: Sequence[str], *, cwd: Path | None = None) -> Iterator[Sim
             except ProcessLookupError:
                 pass
             proc.wait(timeout=5)
+
+
+async def until(gen: Any, pred: Callable[[Any], bool], timeout_s: float) -> Any:
+    """The first item of the async iterator ``gen`` (a MAVSDK ``subscribe_*`` stream)
+    satisfying ``pred``, within ``timeout_s`` wall seconds (else TimeoutError)."""
+    async def first() -> Any:
+        async for item in gen:
+            if pred(item):
+                return item
+        raise AssertionError("the stream ended")
+    return await asyncio.wait_for(first(), timeout_s)
 
 
 def write_init(path: Path, vehicles: list[dict[str, Any]]) -> Path:

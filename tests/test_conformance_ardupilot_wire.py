@@ -67,13 +67,10 @@ def test_default_groups_stream_at_one_hertz_from_boot(ardupilot_target: Target) 
     t.start()
     t.sleep(0.5)
     start = len(t.received)
-    t.sleep(6.0)
+    rates = t.rates_hz(("ATTITUDE", "GLOBAL_POSITION_INT", "RAW_IMU"), 6.0)
     got = {m.get_type() for m in t.received[start:]}
     assert set(SR_DEFAULT_STREAMS) <= got, set(SR_DEFAULT_STREAMS) - got
-    stamps = sorted({m.time_boot_ms for m in t.received[start:]
-                     if m.get_type() == "ATTITUDE"})
-    assert (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000) == pytest.approx(1.0,
-                                                                               rel=0.25)
+    assert rates == pytest.approx(dict.fromkeys(rates, 1.0), rel=0.25)
 
 
 def test_interval_zero_is_the_group_default_not_off(ardupilot_target: Target) -> None:

@@ -313,18 +313,11 @@ def test_mavsdk_canonical_offboard_example_enters_offboard(tmp_path: Any) -> Non
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
     from mavsdk.component_type import ComponentType
 
-    from tests.sim_fixtures import free_port_block, sim_process
+    from tests.sim_fixtures import free_port_block, sim_process, until
 
     port = free_port_block(1)
     init = tmp_path / "init.json"
     init.write_text(json.dumps({"vehicles": [{"position_m": [0, 0, 100], **SIH}]}))
-
-    async def until(gen: Any, pred: Callable[[Any], bool], timeout_s: float) -> Any:
-        async def inner() -> Any:
-            async for item in gen:
-                if pred(item):
-                    return item
-        return await asyncio.wait_for(inner(), timeout_s)
 
     async def fly() -> None:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from tests.conformance import NAN, Target
-from tests.sim_fixtures import free_port_block, sim_process
+from tests.sim_fixtures import free_port_block, sim_process, until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -259,13 +259,8 @@ def test_onboard_link_streams_at_its_default_rates(px4_target: Target) -> None:
     t = px4_target
     t.start()
     t.sleep(0.5)
-    start = len(t.received)
-    t.sleep(3.0)
-    for kind, hz in (("ATTITUDE", 100.0), ("GLOBAL_POSITION_INT", 50.0),
-                     ("LOCAL_POSITION_NED", 30.0)):
-        stamps = sorted({m.time_boot_ms for m in t.received[start:] if m.get_type() == kind})
-        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
-        assert rate == pytest.approx(hz, rel=0.2), kind
+    expected = {"ATTITUDE": 100.0, "GLOBAL_POSITION_INT": 50.0, "LOCAL_POSITION_NED": 30.0}
+    assert t.rates_hz(tuple(expected), 3.0) == pytest.approx(expected, rel=0.2)
 
 
 def test_gcs_link_streams_at_normal_mode_rates(target_factory) -> None:  # type: ignore[no-untyped-def]
@@ -274,13 +269,8 @@ def test_gcs_link_streams_at_normal_mode_rates(target_factory) -> None:  # type:
     t = target_factory("px4", sim_args=("--link", "gcs"))
     t.start()
     t.sleep(0.5)
-    start = len(t.received)
-    t.sleep(6.0)
-    for kind, hz in (("ATTITUDE", 15.0), ("GLOBAL_POSITION_INT", 5.0),
-                     ("LOCAL_POSITION_NED", 1.0)):
-        stamps = sorted({m.time_boot_ms for m in t.received[start:] if m.get_type() == kind})
-        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
-        assert rate == pytest.approx(hz, rel=0.25), kind
+    expected = {"ATTITUDE": 15.0, "GLOBAL_POSITION_INT": 5.0, "LOCAL_POSITION_NED": 1.0}
+    assert t.rates_hz(tuple(expected), 6.0) == pytest.approx(expected, rel=0.25)
 
 
 # ---------------------------------------------------------------- status messages
@@ -428,7 +418,7 @@ def test_body_ned_velocity_is_rotated_by_the_yaw(target_factory) -> None:  # typ
 # ---------------------------------------------------------------- MAVSDK
 
 
-def test_mavsdk_canonical_offboard_example_enters_offboard() -> None:
+def test_mavsdk_is_armable_then_canonical_offboard_example_on_the_ground() -> None:
     """MAVSDK-Python's offboard example: wait until armable, arm, one set_velocity_ned,
     then offboard.start() -> OFFBOARD (real PX4 1.16: one setpoint younger than
     COM_OF_LOSS_T is enough, AUTOPILOT_FACTS)."""
@@ -439,13 +429,6 @@ def test_mavsdk_canonical_offboard_example_enters_offboard() -> None:
     from mavsdk.component_type import ComponentType
 
     port = free_port_block(1)
-
-    async def until(gen, pred, timeout_s):  # type: ignore[no-untyped-def]
-        async def inner():  # type: ignore[no-untyped-def]
-            async for item in gen:
-                if pred(item):
-                    return item
-        return await asyncio.wait_for(inner(), timeout_s)
 
     async def example() -> None:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

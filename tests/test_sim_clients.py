@@ -20,7 +20,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle.scenario import PAPER_TABLE_1
-from tests.sim_fixtures import NAN, Client, client_block, free_port_block, sim_process
+from tests.sim_fixtures import NAN, Client, client_block, free_port_block, sim_process, until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -61,13 +61,6 @@ def test_mavsdk_arms_takes_off_and_offboard_position_is_flown() -> None:
         async for item in gen:
             return item
 
-    async def wait_until(gen, pred, timeout_s):  # type: ignore[no-untyped-def]
-        async def inner():  # type: ignore[no-untyped-def]
-            async for item in gen:
-                if pred(item):
-                    return item
-        return await asyncio.wait_for(inner(), timeout_s)
-
     async def fly() -> None:
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mavsdk:
@@ -84,10 +77,10 @@ def test_mavsdk_arms_takes_off_and_offboard_position_is_flown() -> None:
             assert await first(tel.subscribe_armed()) is False
             await action.set_takeoff_altitude(60.0)  # PARAM_SET MIS_TAKEOFF_ALT
             await action.arm()
-            assert await wait_until(tel.subscribe_armed(), bool, 5.0) is True
+            assert await until(tel.subscribe_armed(), bool, 5.0) is True
             await action.takeoff()
             # climbs, then holds (AUTO.LOITER) at 60 m
-            await wait_until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
+            await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 30.0)
             pos = await first(tel.subscribe_position())
             assert pos.relative_altitude_m == pytest.approx(60.0, abs=3.0)
             vel = await first(tel.subscribe_velocity_ned())
@@ -97,15 +90,15 @@ def test_mavsdk_arms_takes_off_and_offboard_position_is_flown() -> None:
             # at trim airspeed), not velocity-only ones; one setpoint is enough to start
             await offboard.set_position_ned(PositionNedYaw(20_000.0, 0.0, -60.0, 0.0))
             await offboard.start()
-            await wait_until(tel.subscribe_flight_mode(),
+            await until(tel.subscribe_flight_mode(),
                              lambda m: m == FlightMode.OFFBOARD, 5.0)
             # turning onto north takes at most pi / chi_rate_max = 5.2 s; FW_AIRSPD_TRIM
-            await wait_until(tel.subscribe_velocity_ned(),
+            await until(tel.subscribe_velocity_ned(),
                              lambda v: abs(v.north_m_s - 100) < 1 and abs(v.east_m_s) < 1, 10.0)
             pos = await first(tel.subscribe_position())
             assert pos.relative_altitude_m == pytest.approx(60.0, abs=3.0)
             await offboard.stop()  # MAVSDK sends DO_SET_MODE AUTO.LOITER
-            await wait_until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+            await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
 
     with sim_process(["--vehicles", "1", "--mavlink", f"udpout:127.0.0.1:{port}"]):
         asyncio.run(fly())
