@@ -74,7 +74,7 @@ lead-in), the distance from the flown track to the polyline stays below::
           + 5 % of the corner cut + 0.25 m    second-order terms dropped above (small angles,
                                               chord vs. arc, the loop's overshoot; 0.72 m)
 
-derived from the geometry and the filter, not from a flight: 15.05 m at the defaults
+derived from the geometry and the filter, not from a flight: 15.04 m at the defaults
 (:func:`track_bound_terms`). The flown track lies inside the fillet's corner, between the
 fillet and the smoothed track, so the corner cut and the smoothing add. The command rate y'
 is returned too: the leader agent uses it to compute its jerk.

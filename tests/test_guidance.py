@@ -396,6 +396,12 @@ def test_bound_terms_sum_to_the_bound_and_bad_arguments_are_refused() -> None:
     terms = track_bound_terms(params)
     assert sum(terms.values()) == pytest.approx(track_bound_m(params))
     assert params.turn_radius_m == pytest.approx(400.0)
+    # the module docstring's figures, by hand from its closed forms (R_t 400 m, l1 167 m,
+    # l2 100 m, theta_max 25 deg, dtau 20 ms, dt 20 ms)
+    documented = {"corner_cut_m": 9.48, "smoothing_m": 3.94, "lag_m": 0.87,
+                  "discretisation_m": 0.03, "margin_m": 0.72}
+    assert terms == pytest.approx(documented, abs=0.006)
+    assert track_bound_m(params) == pytest.approx(15.04, abs=0.006)
     # a tighter turn rate: a smaller radius, a smaller corner cut
     tight = GuidanceParams(turn_rate_nominal_rad_s=0.3)
     assert track_bound_terms(tight)["corner_cut_m"] < terms["corner_cut_m"]
