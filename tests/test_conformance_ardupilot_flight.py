@@ -99,11 +99,9 @@ def test_velocity_only_global_setpoint_moves_the_altitude_on_4_6_only(
     start = _guided(t)
     _global_sp(t, start[0], start[1], 30.0, MASK_VELOCITY)
     gps = _fly(t, 40.0)
-    alt = gps[-1].relative_alt / 1000.0
-    if firmware == "4.6":
-        assert alt == pytest.approx(30.0, abs=3.0)
-    else:
-        assert alt == pytest.approx(start[2], abs=3.0)
+    expected = {"4.6": 30.0, "4.7": start[2]}[firmware]  # the setpoint's alt / unchanged
+    assert abs(start[2] - 30.0) > 20.0  # the two outcomes are told apart
+    assert gps[-1].relative_alt / 1000.0 == pytest.approx(expected, abs=3.0)
 
 
 # ---------------------------------------------------------------------------

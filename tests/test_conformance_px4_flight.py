@@ -139,7 +139,7 @@ def test_offboard_in_the_air_without_setpoints_is_temporarily_rejected(
     t = px4_target
     t.airborne()
     acks = t.command_acks(176, *t.do_set_mode_params("OFFBOARD"))
-    assert TEMPORARILY_REJECTED in acks
+    assert acks == [ACCEPTED, TEMPORARILY_REJECTED]
     t.sleep(1.0)
     assert _mode(t) == "AUTO.LOITER"
 

@@ -197,9 +197,6 @@ def test_common_messages_are_sent_before_the_ack(px4_target: Target, msg_id: int
         after = [m.get_type() for m in t.received[start:]]
         ack_at = after.index("COMMAND_ACK")
         assert reply in after[:ack_at], (command, after)
-    q = t.wait_for("ATTITUDE_QUATERNION") if msg_id == 31 else None
-    if q is not None:  # a unit quaternion
-        assert math.fsum(v * v for v in (q.q1, q.q2, q.q3, q.q4)) == pytest.approx(1.0)
 
 
 def test_new_messages_agree_with_position_and_attitude(target_factory) -> None:  # type: ignore[no-untyped-def]
@@ -231,6 +228,7 @@ def test_new_messages_agree_with_position_and_attitude(target_factory) -> None: 
         assert o.frame_id == mav.MAV_FRAME_LOCAL_NED and o.child_frame_id == \
             mav.MAV_FRAME_BODY_FRD
         for q in ((aq[ms].q1, aq[ms].q2, aq[ms].q3, aq[ms].q4), tuple(o.q)):
+            assert math.fsum(v * v for v in q) == pytest.approx(1.0, abs=1e-5)  # a rotation
             w, x, y, z = q
             roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
             pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
