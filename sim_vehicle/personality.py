@@ -1304,7 +1304,8 @@ class ArduPlane(Personality):
 
     def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
         """``handle_command_int_do_reposition`` (COMMAND_INT only: the COMMAND_LONG form is
-        UNSUPPORTED, 4.7 SITL): DENIED for a bad location; in GUIDED or with param2 bit 0,
+        UNSUPPORTED, 4.7 SITL): DENIED for a bad location or one ``Location::sanitize``
+        would change (lat = lon = 0, relative altitude 0); in GUIDED or with param2 bit 0,
         GUIDED at the point (the heading override cleared), param3 > 0 the loiter radius,
         param4 != 0 counter-clockwise; else FAILED."""
         if not cmd.via_int:
@@ -1312,6 +1313,13 @@ class ArduPlane(Personality):
         target = cmd.target_enu_m
         if target is None or not all(abs(c) <= MAX_POSITION_M for c in target
                                      if not math.isnan(c)):
+            return MavResult.DENIED
+        # Location::sanitize changed something -> DENIED: lat = lon = 0 ("the current
+        # point") and a relative altitude of 0 ("the current altitude") are refused
+        if cmd.params[4] == 0.0 and cmd.params[5] == 0.0:
+            return MavResult.DENIED
+        if cmd.params[6] == 0.0 and cmd.frame in (Frame.GLOBAL_RELATIVE_ALT,
+                                                  Frame.GLOBAL_RELATIVE_ALT_INT):
             return MavResult.DENIED
         flags = cmd.params[1]
         change_mode = math.isfinite(flags) and int(flags) & DO_REPOSITION_FLAGS_CHANGE_MODE

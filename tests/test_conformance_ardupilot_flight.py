@@ -251,6 +251,12 @@ def test_command_answers_in_the_air(target_factory: Callable[..., Target], kind:
     assert t.command_long(400, 0.0, 0.0) == FAILED
     assert t.command_long(178, 0, 25.0, -1) == FAILED  # LOITER
     t.set_mode("GUIDED")
+    # handle_command_int_do_reposition: a location Location::sanitize changes is DENIED
+    # (lat = lon = 0 "here", relative altitude 0 "this altitude"), the mode stays
+    lat, lon = _latlon(500.0, 0.0)
+    rel = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    assert t.command_int(192, rel, -1, 1, 0, 0, 0, 0, 80.0) == DENIED
+    assert t.command_int(192, rel, -1, 1, 0, 0, lat, lon, 0.0) == DENIED
     assert t.command_long(178, 0, 25.0, -1) == ACCEPTED
     assert t.command_long(178, 0, 99.0, -1) == FAILED
     assert t.command_long(17) == ACCEPTED  # NAV_LOITER_UNLIM: LOITER
