@@ -1025,3 +1025,157 @@ def test_climb_flattened_proposals_lie_between_the_sample_and_the_reference_line
     s = np.clip((X[ok, :2] - c[:2]) @ (g[:2] - c[:2]) / np.sum((g[:2] - c[:2]) ** 2), 0, 1)
     z_ref = c[2] + (g[2] - c[2]) * s
     np.testing.assert_allclose(out[ok, 2] - z_ref, f * (X[ok, 2] - z_ref), atol=1e-9)
+
+
+def _side_sphere(pos: np.ndarray, u: np.ndarray, along: float, left: float,
+                 radius: float) -> tuple[np.ndarray, float]:
+    """A sphere centred ``along`` m ahead of ``pos`` on the course ``u`` (horizontal unit)
+    and ``left`` m to its left."""
+    n = np.array([-u[1], u[0], 0.0])
+    return pos + along * u + left * n, radius
+
+
+def _with_sphere(scene: Scene, centre: np.ndarray, radius: float) -> Scene:
+    o = scene.obstacles
+    return replace(scene, obstacles=replace(o, sphere_centers=np.vstack([o.sphere_centers,
+                                                                         centre]),
+                                            sphere_radii=np.append(o.sphere_radii, radius)))
+
+
+def _exact(scene: Scene, a: np.ndarray, b: np.ndarray, params: PlannerParams) -> float:
+    tol = params.clearance_tol_m
+    return float(segment_clearance(a[None], b[None], scene.obstacles, tol_m=tol)[0] - tol)
+
+
+@pytest.mark.parametrize("env", ["simple", "general", "complex"])
+def test_a_leader_inside_the_margin_replans_with_the_margin_from_the_root_on(env: str) -> None:
+    """FINDING 4: a leader 60 m from a sphere (r_safe 50 <= 60 < r_safe + margin 70), the
+    sphere behind-left of it (centre 100 m behind, 240 m left, radius 200: clearance
+    sqrt(100^2 + 240^2) - 200 = 60 m at the leader, 83 m at the lead-in's knee 50 m
+    ahead). plan()/the old rule refuse that start; plan_from_state accepts it: the lead-in
+    keeps >= r_safe (its last R_t tan(12.5 deg) = 88.7 m >= 70 m), every later edge keeps
+    >= 70 m (exact numpy segment clearance and dense points, recomputed here), R of the
+    lead-in is clip(d - 20, 50, 200) = 50. 3 of 4 free states must plan (as in the
+    lead-in test: the goal is ahead, the added sphere is behind)."""
+    speed = 100.0
+    lead = FLY.lead_in_m(speed)
+    t_max = FLY.tangent_m(FLY.theta_max_rad)
+    req = FLY.required_clearance_m
+    found = 0
+    for seed in range(4):
+        base = make_scene(env, seed)
+        pos = _free_starts(base, 1, seed)[0]
+        tg = base.goal - pos
+        u = np.array([tg[0], tg[1], 0.0]) / np.linalg.norm(tg[:2])
+        centre, radius = _side_sphere(pos, u, -100.0, 240.0, 200.0)
+        scene = _with_sphere(base, centre, radius)
+        c0 = float(point_clearance(pos[None], scene.obstacles)[0])
+        assert FLY.r_safe_m <= c0 < req and c0 == pytest.approx(60.0, abs=0.01)
+        with pytest.raises(StartBlockedError):  # the tree itself still needs the margin
+            plan(Problem.from_scene(scene, start=pos, velocity=u), FLY, algorithm="improved",
+                 rng=np.random.default_rng(seed))
+        r = plan_from_state(scene, position=pos, velocity=speed * u, params=FLY,
+                            rng=np.random.default_rng(seed), clock=time.perf_counter)
+        if not r.ok:
+            assert r.path.shape == (0, 3)
+            continue
+        found += 1
+        path = r.path
+        np.testing.assert_allclose(path[0], pos)
+        np.testing.assert_allclose(path[1], pos + lead * u, atol=1e-9)
+        d_lead = _exact(scene, path[0], path[1], FLY)
+        assert FLY.r_safe_m <= d_lead < req  # the case this test is about
+        assert _exact(scene, path[1] - t_max * u, path[1], FLY) >= req
+        tol = FLY.clearance_tol_m
+        after = segment_clearance(path[1:-1], path[2:], scene.obstacles, tol_m=tol) - tol
+        assert np.all(after >= req - 1e-9), after
+        s = np.linspace(0, 1, 300)[:, None]
+        for a, b in zip(path[1:-1], path[2:], strict=True):
+            assert point_clearance(a + s * (b - a), scene.obstacles).min() >= req - 1e-6
+        assert r.safety_radii[0] == pytest.approx(FLY.r_safe_m)  # clip(60 - 20, 50, 200)
+        np.testing.assert_allclose(r.safety_radii, safety_radii(path, scene, FLY), atol=1e-9)
+        whole = Problem.from_scene(scene, start=pos, velocity=u)
+        for reference in (False, True):
+            rep = evaluate_path(path, whole, FLY, reference=reference)
+            assert rep.valid, rep.problems
+        # The same path judged as a first plan (no velocity): leg 0 needs the margin.
+        first = evaluate_path(path, Problem.from_scene(scene, start=pos), FLY)
+        assert not first.valid and any("segments [0]" in p for p in first.problems)
+    assert found >= 3, (env, found)
+
+
+def test_a_leader_below_r_safe_or_without_room_for_its_fillet_is_refused() -> None:
+    """Below r_safe (45 m): StartBlockedError with the clearance; without a lead-in (R_t =
+    0, no latency) the tree is rooted at the position, so 60 m < 70 m is refused too; a
+    sphere beside the lead-in's last 88.7 m (60 m from it at 100 m ahead; the straight
+    first 50 m keep >= 64.8 m) is ``lead_in_blocked``."""
+    base = make_scene("simple", 0)
+    pos = np.array([1000.0, 1000.0, 300.0])
+    u = np.array([1.0, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    near = _with_sphere(base, *_side_sphere(pos, u, -100.0, math.sqrt(245.0**2 - 100.0**2),
+                                            200.0))
+    with pytest.raises(StartBlockedError) as exc:
+        plan_from_state(near, position=pos, velocity=100.0 * u, params=FLY, rng=rng)
+    assert exc.value.clearance_m == pytest.approx(45.0, abs=0.01)
+    assert exc.value.r_safe_m == FLY.r_safe_m
+    inside = _with_sphere(base, *_side_sphere(pos, u, -100.0, 240.0, 200.0))
+    bare = replace(FLY, turn_radius_m=0.0, lead_in_latency_s=0.0)
+    with pytest.raises(StartBlockedError) as exc:
+        plan_from_state(inside, position=pos, velocity=100.0 * u, params=bare, rng=rng)
+    assert exc.value.r_safe_m == bare.required_clearance_m
+    ahead = _with_sphere(base, *_side_sphere(pos, u, 100.0, 260.0, 200.0))
+    assert _exact(ahead, pos, pos + 50.0 * u, FLY) >= 64.0
+    assert lead_in(ahead, pos, 100.0 * u, FLY) is None
+    r = plan_from_state(ahead, position=pos, velocity=100.0 * u, params=FLY, rng=rng)
+    assert r.status is PlanStatus.LEAD_IN_BLOCKED
+
+
+@pytest.mark.parametrize("reference", [False, True], ids=["kernel", "numpy"])
+def test_evaluate_path_checks_a_lead_in_at_r_safe_and_its_fillet_with_the_margin(
+        reference: bool) -> None:
+    """Path start -> A (300 m along the velocity) -> goal (1000 m, 20 deg left at A), R_t =
+    400 m, margin 20. Sphere 1 (behind-left of the start, clearance 60 m at the start):
+    valid as a lead-in (leg 0 >= r_safe), invalid as a first plan or when leg 0 turns 5
+    deg off the velocity (then it needs 70 m); R_0 = clip(d_0 - 20, 50, 200). Sphere 2
+    (radius 20, 80 m right of leg 0 at 50 m before A: 60 m from leg 0, 74 m from A and
+    leg 1): inside the fillet's tangent R_t tan(10 deg) = 70.5 m before A, so invalid;
+    with leg 1 straight on (no fillet) valid."""
+    pos = np.array([1000.0, 1000.0, 300.0])
+    u = np.array([1.0, 0.0, 0.0])
+    a = pos + 300.0 * u
+    h = math.radians(20.0)
+    goal = a + 1000.0 * np.array([math.cos(h), math.sin(h), 0.0])
+    box_min, box_max = np.zeros(3), np.array([2500.0, 2500.0, 1000.0])
+
+    def problem(centre: np.ndarray, radius: float, direction: np.ndarray | None,
+                end: np.ndarray = goal) -> Problem:
+        o = ObstacleSet(sphere_centers=centre[None], sphere_radii=np.array([radius]),
+                        ground_z=0.0)
+        return Problem(start=pos, goal=end, obstacles=o, bounds_min=box_min,
+                       bounds_max=box_max, initial_direction=direction)
+
+    path = np.vstack([pos, a, goal])
+    c1, r1 = _side_sphere(pos, u, -100.0, 240.0, 200.0)
+    rep = evaluate_path(path, problem(c1, r1, u), FLY, reference=reference)
+    assert rep.valid, rep.problems
+    assert 59.9 <= rep.clearances_m[0] <= 60.0
+    assert rep.safety_radii_m[0] == pytest.approx(
+        np.clip(rep.clearances_m[0] - 20.0, 50.0, 200.0))
+    assert not evaluate_path(path, problem(c1, r1, None), FLY, reference=reference).valid
+    off = np.array([math.cos(math.radians(5.0)), math.sin(math.radians(5.0)), 0.0])
+    bad = evaluate_path(path, problem(c1, r1, off), FLY, reference=reference)
+    assert not bad.valid and any("segments [0]" in p for p in bad.problems)
+    c2, r2 = _side_sphere(a, u, -50.0, -80.0, 20.0)
+    rep2 = evaluate_path(path, problem(c2, r2, u), FLY, reference=reference)
+    assert not rep2.valid and any("fillet" in p for p in rep2.problems), rep2.problems
+    assert rep2.clearances_m[1] >= FLY.required_clearance_m  # leg 1 itself is clear
+    straight_goal = a + 1000.0 * u
+    straight = np.vstack([pos, a, straight_goal])
+    rep3 = evaluate_path(straight, problem(c2, r2, u, straight_goal), FLY,
+                         reference=reference)
+    assert rep3.valid, rep3.problems
+    # A single leg straight along the velocity is the goal leg: it needs the margin.
+    one = evaluate_path(np.vstack([pos, straight_goal]), problem(c1, r1, u, straight_goal),
+                        FLY, reference=reference)
+    assert not one.valid

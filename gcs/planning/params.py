@@ -93,7 +93,10 @@ class PlannerParams:
     (corner cutting R_t (1 / cos(theta / 2) - 1), cross-track error, transients), m. The
     tree and the validator require leader clearance >= r_safe + track_margin_m (ground
     included), and the safety radius of segment i is R_i = clip(d_i - track_margin_m,
-    r_safe, R'_safe), the clearance the flown track keeps. 0: the paper's benchmark."""
+    r_safe, R'_safe), the clearance the flown track keeps. A plan from the leader's state
+    accepts a leader (and the straight part of its lead-in) at >= r_safe, where it may
+    legitimately fly; the margin is required from the lead-in's last R_t tan(theta_max / 2)
+    and the tree's root on (:func:`gcs.planning.lead_in`). 0: the paper's benchmark."""
     max_climb_deg: float | None = None
     """Largest flight-path angle |gamma| of a leg, degrees (None: unlimited, the paper's
     benchmark). Every tree edge, goal leg and turn-around leg obeys it and

@@ -133,14 +133,26 @@ def _close(a: FloatArray, b: FloatArray) -> bool:
                                                                   strict=True))
 
 
+def _is_lead_in(turns: FloatArray, problem: Problem, lengths: FloatArray) -> bool:
+    """Whether leg 0 is a lead-in: a problem with an initial direction, leg 0 straight
+    along it (turn <= 1e-6 rad) and followed by at least one more leg (a single leg is the
+    goal leg, which needs the margin)."""
+    return (problem.initial_direction is not None and turns.shape[0] >= 2
+            and float(turns[0]) <= 1e-6 and float(lengths[0]) > 0.0)
+
+
 def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
                   reference: bool = False) -> PathReport:
     """Check ``path`` (N, 3) against SPEC §5 and compute its metrics.
 
     Checks: end points, box, segment length, turns <= theta_max (the first against the
     problem's initial direction), flight-path angles <= max_climb_deg (not for a first leg
-    straight along the initial direction), clearance >= r_safe + track_margin from every obstacle
-    and the ground, and (with a turn radius) the per-vertex leg rule of
+    straight along the initial direction), clearance >= r_safe + track_margin from every
+    obstacle and the ground (a first leg straight along the initial direction and followed
+    by more legs, i.e. a lead-in, needs only r_safe except its last R_t tan(theta_2 / 2),
+    the fillet into leg 2; R of every segment, the lead-in's included, is
+    clip(d - track_margin, r_safe, R'_safe)), and (with a turn radius) the per-vertex leg
+    rule of
     :func:`leg_shortfalls`. Segment clearances are exact (within ``clearance_tol_m``,
     never above the true value):
     :func:`gcs.planning.kernels.segment_clearance_pairs`, or with ``reference=True`` the
@@ -193,12 +205,30 @@ def evaluate_path(path: FloatArray, problem: Problem, params: PlannerParams, *,
                             f"{params.max_climb_deg} deg: "
                             f"{np.degrees(np.arcsin(np.minimum(sin_g[idx], 1))).round(2).tolist()}")
     clear = path_clearances(p, problem.obstacles, params, reference=reference)
-    need = params.required_clearance_m
+    need = np.full(clear.shape[0], params.required_clearance_m)
+    if _is_lead_in(turns, problem, lengths):
+        # A lead-in straight along the leader's velocity (a plan from a state, FINDING 4):
+        # the leader is already flying it, so its flown error is the straight-line tracking
+        # error, not the margin: r_safe. Its last t = R_t tan(theta_2 / 2) (where the fillet
+        # into leg 2 starts; the flown track cuts that corner by up to the margin) needs
+        # r_safe + margin, as everything from the tree's root on.
+        need[0] = params.r_safe_m
+        tail = min(float(lengths[0]), params.tangent_m(float(turns[1])))
+        if tail > 0.0:
+            u0 = (p[1] - p[0]) / lengths[0]
+            knee = np.vstack([p[1] - tail * u0, p[1]])
+            c_tail = float(path_clearances(knee, problem.obstacles, params,
+                                           reference=reference)[0])
+            if c_tail < params.required_clearance_m:
+                problems.append(f"the lead-in's last {tail:.1f} m (the fillet into leg 1) "
+                                f"come within {c_tail:.2f} m of an obstacle or the ground "
+                                f"(< r_safe + margin {params.required_clearance_m} m)")
     close = np.nonzero(clear < need)[0]
     if close.size:
         problems.append(f"segments {close.tolist()} come within "
                         f"{np.round(clear[close], 2).tolist()} m of an obstacle or the ground "
-                        f"(< r_safe + margin {need} m)")
+                        f"(< {np.round(need[close], 2).tolist()} m: r_safe, + margin after "
+                        "a lead-in)")
     cost = float(edge_cost(lengths, turns, clear, problem.straight_length, params).sum())
     counted = turns if problem.initial_direction is not None else turns[1:]
     mean_turn = float(np.degrees(counted.mean())) if counted.size else 0.0

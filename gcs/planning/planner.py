@@ -79,9 +79,10 @@ class PlanStatus(StrEnum):
     INVALID_OUTPUT = "invalid_output"
     """A path was built but failed the final SPEC §5 check (a bug guard; never returned)."""
     LEAD_IN_BLOCKED = "lead_in_blocked"
-    """A plan from a state: the straight lead-in along the velocity leaves the box or comes
-    closer than r_safe + track_margin to an obstacle or the ground (no flyable plan starts
-    there; the caller's fallback applies)."""
+    """A plan from a state: the straight lead-in along the velocity leaves the box, comes
+    closer than r_safe to an obstacle or the ground, or its last R_t tan(theta_max / 2)
+    (the fillet into the tree, up to the root) closer than r_safe + track_margin (no
+    flyable plan starts there; the caller's fallback applies)."""
 
 
 @dataclass(frozen=True, kw_only=True)

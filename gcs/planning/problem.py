@@ -75,22 +75,26 @@ class Problem:
         """Whether point ``p`` lies in the box (boundary included)."""
         return bool(np.all(p >= self.bounds_min) and np.all(p <= self.bounds_max))
 
-    def check(self, r_safe_m: float) -> None:
+    def check(self, r_safe_m: float, *, start_clearance_m: float | None = None) -> None:
         """Raise a :class:`PlanningInputError` subclass if this problem cannot be planned:
         start or goal outside the box, or closer than ``r_safe_m`` (the planner passes
-        r_safe + track_margin) to an obstacle surface or the ground."""
+        r_safe + track_margin) to an obstacle surface or the ground. ``start_clearance_m``
+        (default ``r_safe_m``) is what the start alone needs: a plan from the leader's
+        state passes r_safe (the leader may fly anywhere >= r_safe; its tree is rooted at
+        the lead-in's end, which needs r_safe + track_margin)."""
         for name in ("start", "goal"):
             p = getattr(self, name)
             if not self.inside(p):
                 raise PlanningInputError(f"{name} {p.tolist()} is outside the box "
                                          f"{self.bounds_min.tolist()}..{self.bounds_max.tolist()}",
                                          field=name)
+        need_start = r_safe_m if start_clearance_m is None else start_clearance_m
         c_start = float(point_clearance(self.start, self.obstacles)[0])
-        if c_start < r_safe_m:
+        if c_start < need_start:
             raise StartBlockedError(
                 f"start {self.start.tolist()} is {c_start:.1f} m from an obstacle surface or "
-                f"the ground (< required clearance {r_safe_m} m)", clearance_m=c_start,
-                r_safe_m=r_safe_m)
+                f"the ground (< required clearance {need_start} m)", clearance_m=c_start,
+                r_safe_m=need_start)
         c_goal = float(point_clearance(self.goal, self.obstacles)[0])
         if c_goal < r_safe_m:
             raise GoalBlockedError(

@@ -11,8 +11,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.clearance import segment_clearance
-from gcs.planning.errors import PlanningInputError
+from gcs.clearance import point_clearance, segment_clearance
+from gcs.planning.errors import PlanningInputError, StartBlockedError
 from gcs.planning.params import PlannerParams
 from gcs.planning.path import evaluate_path
 from gcs.planning.planner import Algorithm, IterationStats, PlanResult, PlanStatus, plan
@@ -99,10 +99,12 @@ def _angle_deg(a: FloatArray, b: FloatArray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, float(a @ b) / (na * nb)))))
 
 
-def _clear(scene: Scene, a: FloatArray, b: FloatArray, params: PlannerParams) -> bool:
-    """Whether segment a -> b keeps >= r_safe + track_margin (exact, ground included)."""
+def _clear(scene: Scene, a: FloatArray, b: FloatArray, params: PlannerParams,
+           need: float | None = None) -> bool:
+    """Whether segment a -> b keeps >= ``need`` (default r_safe + track_margin; exact,
+    certified as value - tol, ground included)."""
     tol = params.clearance_tol_m
-    need = params.required_clearance_m
+    need = params.required_clearance_m if need is None else need
     c = segment_clearance(a[None], b[None], scene.obstacles, cap_m=need + 2 * tol,
                           tol_m=tol)[0] - tol
     return bool(c >= need)
@@ -117,16 +119,34 @@ def lead_in(scene: Scene, position: FloatArray, velocity: FloatArray,
     """End of the straight lead-in from ``position`` along ``velocity``: position +
     L v / |v| with L = :meth:`PlannerParams.lead_in_m` (|v|) = R_t tan(theta_max / 2) +
     |v| lead_in_latency_s. ``position`` itself when L < min_segment_m (no lead-in: the
-    paper's defaults). None when the lead-in leaves the box or comes closer than r_safe +
-    track_margin to an obstacle or the ground."""
+    paper's defaults). None when the lead-in leaves the box or is not clear.
+
+    Clear means (FINDING 4 of the flight contract): the lead-in keeps >= r_safe from
+    every obstacle and the ground (the leader is already flying it, straight along its
+    velocity, so the flown error there is the guidance's straight-line tracking error,
+    FLYG measured <= 0.81 m across and 0.44 m vertically, not the margin), except its last
+    t = min(L, R_t tan(theta_max / 2)) before the tree's root, where the fillet into the
+    first tree edge starts (the flown track cuts that corner by up to the margin): that
+    stretch, and the root itself, keep >= r_safe + track_margin like every tree edge.
+    So a leader between r_safe and r_safe + track_margin of an obstacle can replan as
+    long as its lead-in gets out to r_safe + track_margin before the root."""
     p = np.asarray(position, dtype=np.float64).reshape(3)
     v = np.asarray(velocity, dtype=np.float64).reshape(3)
     speed = float(np.linalg.norm(v))
     length = params.lead_in_m(speed)
     if length < params.min_segment_m:
         return p.copy()
-    end: FloatArray = p + (length / speed) * v
-    if not _inside(scene, end) or not _clear(scene, p, end, params):
+    u = v / speed
+    end: FloatArray = p + length * u
+    if not _inside(scene, end):
+        return None
+    tail = min(length, params.tangent_m(params.theta_max_rad))
+    knee = end - tail * u
+    if tail < length and not _clear(scene, p, knee, params, params.r_safe_m):
+        return None
+    root_ok = (_clear(scene, knee, end, params) if tail > 0.0 else
+               float(point_clearance(end[None], scene.obstacles)[0]) >= params.required_clearance_m)
+    if not root_ok:
         return None
     return end
 
@@ -304,9 +324,16 @@ def plan_from_state(scene: Scene, *, position: FloatArray, velocity: FloatArray,
     attempts, the checks) and ``samples`` adds up all plan calls; with a ``clock`` the
     calls share one ``time_budget_s``. Status ``lead_in_blocked`` when the lead-in is not
     clear; otherwise the last plan call's failure status.
+    Clearance (FINDING 4): the leader may fly anywhere >= r_safe from obstacles (the
+    margin is the guidance's flown-track error), so the position and the straight part of
+    the lead-in need only r_safe; the lead-in's last R_t tan(theta_max / 2) (the fillet
+    into the tree) and everything from the tree's root on (every tree edge, turn-around
+    legs, the goal leg) need r_safe + track_margin (see :func:`lead_in`). R of the
+    lead-in is clip(d - track_margin, r_safe, R'_safe) like every segment's.
     Raises :class:`gcs.planning.errors.PlanningInputError` (or a subclass) for a
-    non-finite or zero velocity or a leader within r_safe + track_margin of an obstacle
-    or the ground.
+    non-finite or zero velocity, a goal within r_safe + track_margin, or a leader within
+    r_safe of an obstacle or the ground (:class:`StartBlockedError`; within r_safe +
+    track_margin when there is no lead-in, the tree then being rooted at the position).
     """
     rnd = _Round(params, clock)
     v = np.asarray(velocity, dtype=np.float64).reshape(-1)
@@ -314,9 +341,18 @@ def plan_from_state(scene: Scene, *, position: FloatArray, velocity: FloatArray,
         raise PlanningInputError(f"velocity must be 3 finite numbers, not all zero, got "
                                  f"{v.tolist()}", field="velocity")
     whole = Problem.from_scene(scene, start=position, velocity=v)
-    whole.check(params.required_clearance_m)
+    whole.check(params.required_clearance_m, start_clearance_m=params.r_safe_m)
     pos = whole.start
     u = v / float(np.linalg.norm(v))
+    if params.lead_in_m(float(np.linalg.norm(v))) < params.min_segment_m:
+        # No lead-in: the tree is rooted at the position itself, so it needs r_safe + margin.
+        c0 = float(point_clearance(pos[None], scene.obstacles)[0])
+        if c0 < params.required_clearance_m:
+            raise StartBlockedError(
+                f"start {pos.tolist()} is {c0:.1f} m from an obstacle surface or the ground "
+                f"(< required clearance {params.required_clearance_m} m: no lead-in, the "
+                "tree is rooted at the start)", clearance_m=c0,
+                r_safe_m=params.required_clearance_m)
     root = lead_in(scene, pos, v, params)
     if root is None:
         return rnd.finish(_failed(PlanStatus.LEAD_IN_BLOCKED, algorithm, params,
