@@ -342,9 +342,6 @@ class Personality:
     land_mode: str | None = None
     guided_mode: str = ""
     """The companion-controlled mode (OFFBOARD / GUIDED)."""
-    streams_by_default: bool = True
-    """PX4 streams telemetry unasked; ArduPilot only after REQUEST_DATA_STREAM /
-    SET_MESSAGE_INTERVAL (AUTOPILOT_FACTS)."""
 
     # --- wire behaviour (read by link.py) ---
     acks_set_mode_message: bool = False
@@ -656,7 +653,6 @@ class Px4(Personality):
     takeoff_mode = "AUTO.TAKEOFF"
     land_mode = "AUTO.LAND"
     guided_mode = "OFFBOARD"
-    streams_by_default = True
     p_speed_min = "FW_AIRSPD_MIN"
     p_speed_max = "FW_AIRSPD_MAX"
     p_cruise = "FW_AIRSPD_TRIM"
@@ -1076,7 +1072,6 @@ class ArduPlane(Personality):
     takeoff_mode = "TAKEOFF"
     land_mode = None
     guided_mode = "GUIDED"
-    streams_by_default = False
     p_speed_min = "AIRSPEED_MIN"
     p_speed_max = "AIRSPEED_MAX"
     p_cruise = "AIRSPEED_CRUISE"
