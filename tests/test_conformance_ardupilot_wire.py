@@ -179,6 +179,32 @@ def test_sys_status_prearm_check_once_armable(target_factory) -> None:  # type: 
     assert t.command_long(400, 1, 0) == ACCEPTED
 
 
+def test_failsafe_and_loiter_defaults_as_arduplane(ardupilot_target: Target) -> None:
+    """Parameter defaults (issue 7 items 5, 14; ArduPlane Parameters.cpp, GCS_Common):
+    FS_GCS_ENABL 0 (observed on 4.7 SITL), FS_LONG_ACTN 0 (Continue), MAV_GCS_SYSID 255
+    (SYSID_MYGCS before 4.7), WP_LOITER_RAD 60 m."""
+    t = ardupilot_target
+    gcs_id = "MAV_GCS_SYSID" if t.firmware == "4.7" else "SYSID_MYGCS"
+    got = {name: t.param_get(name).param_value
+           for name in ("FS_GCS_ENABL", "FS_LONG_ACTN", gcs_id, "WP_LOITER_RAD")}
+    assert got == {"FS_GCS_ENABL": 0.0, "FS_LONG_ACTN": 0.0, gcs_id: 255.0,
+                   "WP_LOITER_RAD": 60.0}
+
+
+def test_arming_is_forced_by_2989_or_21196(target_factory) -> None:  # type: ignore[no-untyped-def]
+    """GCS_Common.cpp handle_command_component_arm_disarm: param2 2989 or 21196 arms
+    without the arming checks; otherwise a not-armable plane (here SIM_ARM_DELAY 20 s, as
+    4.7 SITL for ~23 s after boot) is FAILED. Simulator only."""
+    t = target_factory("ardupilot", vehicle={"params": {"SIM_ARM_DELAY": 20.0}})
+    t.start()
+    assert t.command_long(400, 1, 0) == FAILED
+    assert t.command_long(400, 1, 2989) == ACCEPTED
+    t.heartbeat_msg(lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, fresh=True)
+    assert t.command_long(400, 0, 0) == ACCEPTED  # on the ground: disarms
+    assert t.command_long(400, 1, 21196) == ACCEPTED
+    t.heartbeat_msg(lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, fresh=True)
+
+
 def test_setpoint_local_frames_other_than_local_offset_ned_are_dropped(
         ardupilot_target: Target) -> None:
     """GCS_MAVLink_Plane.cpp handle_set_position_target_local_ned: only

@@ -329,6 +329,32 @@ def test_int32_parameters_travel_bytewise(px4_target: Target) -> None:
     assert pv.param_type == mav.MAV_PARAM_TYPE_REAL32 and 1.0 < pv.param_value < 1000.0
 
 
+def test_failsafe_and_navigation_defaults_as_px4(px4_target: Target) -> None:
+    """Parameter defaults (issue 7 items 5, 14; commander_params.c, navigator_params.c,
+    rtl_params.c, mission_params.c): COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT 0 (Position),
+    NAV_DLL_ACT 0 (off), COM_DL_LOSS_T 10 s (INT32s bytewise), NAV_LOITER_RAD 80 m,
+    RTL_RETURN_ALT 60 m, MIS_TAKEOFF_ALT 2.5 m."""
+    t = px4_target
+    ints = {name: _bytewise_int(t.param_get(name).param_value)
+            for name in ("COM_OBL_RC_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T")}
+    assert ints == {"COM_OBL_RC_ACT": 0, "NAV_DLL_ACT": 0, "COM_DL_LOSS_T": 10}
+    reals = {name: t.param_get(name).param_value for name in (
+        "COM_OF_LOSS_T", "NAV_LOITER_RAD", "RTL_RETURN_ALT", "MIS_TAKEOFF_ALT")}
+    assert reals == pytest.approx({"COM_OF_LOSS_T": 1.0, "NAV_LOITER_RAD": 80.0,
+                                   "RTL_RETURN_ALT": 60.0, "MIS_TAKEOFF_ALT": 2.5})
+
+
+def test_external_arming_never_skips_the_checks(target_factory) -> None:  # type: ignore[no-untyped-def]
+    """Commander.cpp: ``arm(reason, cmd.from_external || !forced)`` — a MAVLink arm with
+    the force value 21196 still runs the checks: TEMPORARILY_REJECTED while not armable
+    (here SIM_ARM_DELAY 20 s, as PX4 SITL is for 4.5 s after boot). Simulator only."""
+    t = target_factory("px4", vehicle={"params": {"SIM_ARM_DELAY": 20.0}})
+    t.start()
+    assert t.command_long(400, 1, 21196) == TEMP_REJECTED
+    assert t.command_long(400, 1, 0) == TEMP_REJECTED
+    assert not t.heartbeat_msg(fresh=True).base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+
+
 def test_parameter_requests_need_the_exact_system_id(px4_target: Target) -> None:
     """mavlink_parameters.cpp answers PARAM_REQUEST_READ / LIST only when target_system is
     its own id: a broadcast (0) gets nothing."""
