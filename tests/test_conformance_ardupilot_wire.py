@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from tests.conformance import NAN, Target
+from tests.sim_fixtures import free_port_block, sim_process, until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -224,3 +225,32 @@ def test_setpoint_local_frames_other_than_local_offset_ned_are_dropped(
         0, 0, 0, 0, 0, 0, 0, 0))
     t.sleep(25.0)
     assert t.relative_alt_m() == pytest.approx(130.0, abs=5.0)
+
+
+def test_mavsdk_health_is_armable_on_the_arduplane_personality() -> None:
+    """MAVSDK's ``health().is_armable`` reads SYS_STATUS MAV_SYS_STATUS_PREARM_CHECK,
+    which ArduPlane fills (4.7 SITL: present, healthy once armable): over TCP (SERIAL0's
+    transport) MAVSDK sees the plane armable, then armed after ``action.arm()``."""
+    import asyncio
+    import socket
+
+    from mavsdk.asyncio.mavsdk import Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.component_type import ComponentType
+    port = free_port_block(1, socket.SOCK_STREAM)
+
+    async def check() -> None:
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(config) as mavsdk:
+            await mavsdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+            system = await mavsdk.first_autopilot(timeout_s=30.0)
+            assert system is not None
+            tel = TelemetryAsync(system)
+            await until(tel.subscribe_health(), lambda h: h.is_armable, 20.0)
+            await ActionAsync(system).arm()
+            assert await until(tel.subscribe_armed(), bool, 10.0) is True
+
+    with sim_process(["--vehicles", "1", "--personality", "ardupilot-plane",
+                      "--mavlink", f"tcpin:127.0.0.1:{port}"]):
+        asyncio.run(check())
