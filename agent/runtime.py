@@ -131,6 +131,12 @@ class Runtime:
             ack_s=t.ack_s)
         self.hearing = hearing_of(config, options.vehicle_id)
         self.follower_ids = [v.id for v in config.followers]
+        leader_id = config.leader.id
+        self.leader_rho_key = bus.keys.rho(leader_id) if leader_id in self.hearing.rhos else None
+        """The leader's rho key when this vehicle hears it (fixed by the topology)."""
+        self.neighbour_rho_keys = [(j, bus.keys.rho(fid)) for j, fid in enumerate(self.follower_ids)
+                                   if fid in self.hearing.rhos and fid != options.vehicle_id]
+        """(row j of A, rho key) of the followers this vehicle hears."""
         self.phase = "connect"
         self.phase_since = clock()
         self.started = self.phase_since
@@ -215,16 +221,14 @@ class Runtime:
                 self.alt_target = (out.altitude_target_m, out.altitude_rate_m_s)
             return fresh, reason
         assert self.follower is not None
-        keys = self.bus.keys
-        leader_id = self.cfg.leader.id
-        leader = self._heard(self.bus.inbox.latest(keys.rho(leader_id))
-                             if leader_id in self.hearing.rhos else None, now)
+        inbox = self.bus.inbox
+        leader = None if self.leader_rho_key is None else \
+            self._heard(inbox.latest(self.leader_rho_key), now)
         neighbours: dict[int, Heard] = {}
-        for j, fid in enumerate(self.follower_ids):
-            if fid in self.hearing.rhos and fid != self.vehicle.id:
-                h = self._heard(self.bus.inbox.latest(keys.rho(fid)), now)
-                if h is not None:
-                    neighbours[j] = h
+        for j, key in self.neighbour_rho_keys:
+            h = self._heard(inbox.latest(key), now)
+            if h is not None:
+                neighbours[j] = h
         fresh, reason = self.follower.fresh(now, leader, neighbours)
         if fresh:
             fo = self.follower.step(own, leader, neighbours)
