@@ -56,7 +56,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sim_vehicle.personality import ArduPlane, Personality, Px4
-from tests.sim_fixtures import PORT_RANGE, free_port_block, sim_process
+from tests.sim_fixtures import PORT_RANGE, free_port_block, kill_process_group, sim_process
 
 GCS_SYSID = 255
 GCS_COMPID = 190
@@ -320,12 +320,7 @@ class Target:
                 proc.wait(timeout=5)
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 pass
-        if proc.poll() is None:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            proc.wait(timeout=5)
+        kill_process_group(proc)
 
     def close(self) -> None:
         """Stop the vehicle process and close the client (idempotent)."""

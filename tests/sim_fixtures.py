@@ -97,12 +97,18 @@ def sim_process(args: Sequence[str], *, cwd: Path | None = None) -> Iterator[Sim
         sim.stderr = "".join(err)
         assert rc == 0, f"simulator exit code {rc} on SIGINT: {sim.stderr[-2000:]}"
     finally:
-        if proc.poll() is None:
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            proc.wait(timeout=5)
+        kill_process_group(proc)
+
+
+def kill_process_group(proc: subprocess.Popen[Any]) -> None:
+    """SIGKILL the process group of ``proc`` (started with ``start_new_session``) if it
+    still runs, and reap it."""
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=5)
 
 
 async def until(gen: Any, pred: Callable[[Any], bool], timeout_s: float) -> Any:
