@@ -8,6 +8,10 @@ z = 0, which is also the ground: an obstacle surface like the others
 uniform in the box; cone sizes are not in the paper and are drawn
 from :class:`SceneConfig` ranges. Rejection sampling keeps every obstacle surface at least
 ``keep_out_m`` away from the start and from the target centre, so no obstacle covers either.
+A mission scene may also ask for a clear *departure* (``make_scene(..., departure=...)``):
+every obstacle surface then keeps ``clearance_m`` from the segment start -> start +
+``length_m`` * direction (rejected draws are re-drawn from the same seeded generator, so
+it stays reproducible); without it the draws are exactly the planning benchmark's.
 
 Dynamic changes (:func:`step`): each sphere is re-initialised with probability sigma0
 (paper: when a random factor sigma < sigma0 = 0.05), never within a keep-out of the swarm.
@@ -24,16 +28,19 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.clearance import ObstacleSet, point_clearance
+from gcs.clearance import ObstacleSet, point_clearance, segment_clearance
 
 FloatArray = NDArray[np.float64]
 EnvName = Literal["simple", "general", "complex"]
+Departure = tuple[Sequence[float] | FloatArray, float, float]
+"""(direction (3,), length_m, clearance_m) of a launch the scene keeps clear."""
 
 ENV_SPHERES: dict[str, int] = {"simple": 10, "general": 15, "complex": 20}
 """Number of 200 m spheres per environment (paper section 5)."""
 
 __all__ = [
     "ENV_SPHERES",
+    "Departure",
     "Scene",
     "SceneConfig",
     "SceneError",
@@ -153,21 +160,39 @@ def _free(points: FloatArray, obstacles: ObstacleSet, keep_out_m: float) -> bool
     return bool(np.all(point_clearance(points, obstacles) >= keep_out_m))
 
 
+_CAP_M = 1e4
+"""Cap of the departure clearance computation, m (far beyond any clearance asked)."""
+
+
+def _departure_clear(one: ObstacleSet, seg: tuple[FloatArray, FloatArray, float] | None,
+                     ) -> bool:
+    """The obstacle(s) ``one`` keep the departure segment's clearance (True if none)."""
+    if seg is None:
+        return True
+    a, b, need = seg
+    d = segment_clearance(a[None, :], b[None, :], one, cap_m=_CAP_M, tol_m=0.05)
+    return bool(d.min() >= need)
+
+
 def _draw_sphere(rng: np.random.Generator, cfg: SceneConfig, keep: FloatArray,
-                 keep_out_m: float) -> FloatArray:
+                 keep_out_m: float,
+                 seg: tuple[FloatArray, FloatArray, float] | None = None) -> FloatArray:
     lo = np.asarray(cfg.box_min_m)
     hi = np.asarray(cfg.box_max_m)
     r = cfg.sphere_radius_m
     for _ in range(cfg.max_draws):
         c = rng.uniform(lo, hi)
-        if keep.size == 0 or np.all(np.linalg.norm(keep - c, axis=1) - r >= keep_out_m):
+        if (keep.size == 0 or np.all(np.linalg.norm(keep - c, axis=1) - r >= keep_out_m)) \
+                and _departure_clear(ObstacleSet(sphere_centers=c[None, :],
+                                                 sphere_radii=np.array([r])), seg):
             out: FloatArray = c
             return out
     raise SceneError("no room for a sphere outside the keep-out zones", reason="crowded")
 
 
-def _draw_cone(rng: np.random.Generator, cfg: SceneConfig,
-               keep: FloatArray) -> tuple[FloatArray, float, float]:
+def _draw_cone(rng: np.random.Generator, cfg: SceneConfig, keep: FloatArray,
+               seg: tuple[FloatArray, FloatArray, float] | None = None,
+               ) -> tuple[FloatArray, float, float]:
     lo = np.asarray(cfg.box_min_m)
     hi = np.asarray(cfg.box_max_m)
     for _ in range(cfg.max_draws):
@@ -176,17 +201,22 @@ def _draw_cone(rng: np.random.Generator, cfg: SceneConfig,
         h = float(rng.uniform(*cfg.cone_height_m))
         one = ObstacleSet(cone_base_centers=c[None, :], cone_base_radii=np.array([a]),
                           cone_heights=np.array([h]))
-        if _free(keep, one, cfg.keep_out_m):
+        if _free(keep, one, cfg.keep_out_m) and _departure_clear(one, seg):
             return c, a, h
     raise SceneError("no room for a cone outside the keep-out zones", reason="crowded")
 
 
 def make_scene(env: str, seed: int, *, config: SceneConfig | None = None,
-               n_spheres: int | None = None) -> Scene:
+               n_spheres: int | None = None, departure: Departure | None = None) -> Scene:
     """Build the seeded scene ``env`` (simple / general / complex) reproducibly.
 
     ``n_spheres`` overrides the environment's sphere count (``env`` is then a free label).
-    The same (env, seed, config) always gives the same scene.
+    ``departure`` = (direction, length_m, clearance_m): every obstacle surface keeps
+    >= clearance_m from the segment start -> start + length_m * direction/|direction|
+    (a mission's launch; the ground is not an obstacle drawn here). Obstacles that would
+    not are re-drawn from the same generator. None (the planning benchmark): the draws
+    are exactly those without it. The same (env, seed, config, departure) always gives
+    the same scene; :class:`SceneError` if the departure leaves the box or is malformed.
     """
     cfg = config or SceneConfig()
     if n_spheres is None:
@@ -199,14 +229,15 @@ def make_scene(env: str, seed: int, *, config: SceneConfig | None = None,
     # Independent streams per environment so scenes of one env do not shift with another's.
     env_key = sum(ord(ch) * 131**i for i, ch in enumerate(env)) % (2**31)
     rng = np.random.default_rng([int(seed), env_key])
+    seg = None if departure is None else _departure_segment(departure, cfg)
     keep = np.array([cfg.start_m, cfg.goal_m], dtype=float)
     cb, ca, ch = [], [], []
     for _ in range(cfg.n_cones):
-        c, a, h = _draw_cone(rng, cfg, keep)
+        c, a, h = _draw_cone(rng, cfg, keep, seg)
         cb.append(c)
         ca.append(a)
         ch.append(h)
-    centers = [_draw_sphere(rng, cfg, keep, cfg.keep_out_m) for _ in range(n_spheres)]
+    centers = [_draw_sphere(rng, cfg, keep, cfg.keep_out_m, seg) for _ in range(n_spheres)]
     obstacles = ObstacleSet(
         sphere_centers=np.array(centers).reshape(-1, 3),
         sphere_radii=np.full(n_spheres, cfg.sphere_radius_m),
@@ -218,6 +249,31 @@ def make_scene(env: str, seed: int, *, config: SceneConfig | None = None,
     return Scene(env=env, seed=int(seed), bounds_min=np.array(cfg.box_min_m),
                  bounds_max=np.array(cfg.box_max_m), start=np.array(cfg.start_m),
                  goal=np.array(cfg.goal_m), goal_radius=cfg.goal_radius_m, obstacles=obstacles)
+
+
+def _departure_segment(departure: Departure, cfg: SceneConfig,
+                       ) -> tuple[FloatArray, FloatArray, float]:
+    """(start, end, clearance) of a checked departure."""
+    try:
+        direction, length, clearance = departure
+        u = np.asarray(direction, dtype=np.float64).reshape(3)
+        length, clearance = float(length), float(clearance)
+    except (TypeError, ValueError) as exc:
+        raise SceneError(f"departure must be (direction (3,), length_m, clearance_m): {exc}",
+                         reason="departure") from None
+    norm = float(np.linalg.norm(u))
+    if not (np.all(np.isfinite(u)) and norm > 0):
+        raise SceneError(f"departure direction {u} must be finite and non-zero",
+                         reason="departure")
+    if not (math.isfinite(length) and length > 0 and math.isfinite(clearance)
+            and clearance >= 0):
+        raise SceneError(f"departure length {length} must be > 0 and clearance {clearance} "
+                         ">= 0 (finite)", reason="departure")
+    a = np.asarray(cfg.start_m, dtype=np.float64)
+    b = a + length * u / norm
+    if np.any(b < np.asarray(cfg.box_min_m)) or np.any(b > np.asarray(cfg.box_max_m)):
+        raise SceneError(f"departure end {b} leaves the box", reason="departure")
+    return a, b, clearance
 
 
 @dataclass(frozen=True, kw_only=True)

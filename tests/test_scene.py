@@ -111,3 +111,58 @@ def test_step_moving_cones_and_bad_inputs() -> None:
         step(s, np.random.default_rng(0), sigma0=1.5)
     with pytest.raises(SceneError):
         step(s, np.random.default_rng(0), keep_out_points=[[np.nan, 0.0, 0.0]])
+
+
+def _digest(scene) -> str:  # type: ignore[no-untyped-def]
+    import hashlib
+
+    o = scene.obstacles
+    h = hashlib.sha256()
+    for arr in (o.sphere_centers, o.sphere_radii, o.cone_base_centers, o.cone_base_radii,
+                o.cone_heights):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+# Digests of the planning benchmark's scenes as generated before departures existed
+# (commit 7b1bba3): a departure keep-out must not change a single draw without one.
+BENCHMARK_DIGESTS = {
+    ("simple", 0): "50a535a324273b6c", ("simple", 4): "7f17d81d3c767c2b",
+    ("general", 4): "fcaa093a3d6af9ef", ("general", 13): "b41b55f8108038a4",
+    ("complex", 13): "febeb9522c2da4ac", ("complex", 17): "5e5eaa22ceb725f9",
+}
+
+
+@pytest.mark.parametrize(("env", "seed"), sorted(BENCHMARK_DIGESTS))
+def test_benchmark_scenes_are_unchanged_without_a_departure(env: str, seed: int) -> None:
+    assert _digest(make_scene(env, seed)) == BENCHMARK_DIGESTS[(env, seed)]
+    assert _digest(make_scene(env, seed, departure=None)) == BENCHMARK_DIGESTS[(env, seed)]
+
+
+@pytest.mark.parametrize("env", sorted(ENV_SPHERES))
+def test_a_departure_is_kept_clear_reproducibly(env: str) -> None:
+    from gcs.clearance import segment_clearance
+
+    dep = ((1.0, 0.0, 0.0), 622.0, 166.0)
+    a, b = np.array([50.0, 50.0, 150.0]), np.array([672.0, 50.0, 150.0])
+    redrawn = 0
+    for seed in range(20):
+        s = make_scene(env, seed, departure=dep)
+        o = replace(s.obstacles, ground_z=None)  # the ground is not a drawn obstacle
+        d = segment_clearance(a[None], b[None], o, cap_m=1e4, tol_m=0.05)
+        assert float(d.min()) >= 166.0 - 0.05 - 1e-9, (env, seed)
+        assert s.to_dict() == make_scene(env, seed, departure=dep).to_dict()
+        assert s.obstacles.n_spheres == ENV_SPHERES[env] and s.obstacles.n_cones == 8
+        clear = point_clearance(np.vstack([s.start, s.goal]), s.obstacles)
+        assert np.all(clear >= SceneConfig().keep_out_m - 1e-9)
+        plain = make_scene(env, seed)
+        redrawn += s.to_dict() != plain.to_dict()
+    assert redrawn > 0  # some benchmark scenes block this departure (general 4, 13 ...)
+
+
+def test_a_bad_departure_is_refused() -> None:
+    for dep in (((0.0, 0.0, 0.0), 600.0, 100.0), ((1.0, 0.0, 0.0), -1.0, 100.0),
+                ((1.0, 0.0, 0.0), 600.0, float("nan")), ((1.0, 0.0, 0.0), 5000.0, 10.0),
+                ((1.0, 0.0), 600.0, 100.0)):
+        with pytest.raises(SceneError):
+            make_scene("simple", 0, departure=dep)  # type: ignore[arg-type]
