@@ -13,6 +13,7 @@ import csv
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -170,17 +171,24 @@ def warm_up_planner() -> None:
 def fly_missions(env: str, seed: int, modes: list[str], cfg: MissionConfig,
                  ) -> tuple[Scene, list[MissionLog]]:
     """Plan and fly one seeded scene in each mode; a static mission plans once for both."""
-    from gcs.mission_flight import fly_mission, mission_planner_params, plan_with_retries
+    from gcs.mission_flight import (
+        fly_mission,
+        mission_departure,
+        mission_planner_params,
+        plan_with_retries,
+    )
 
     warm_up_planner()
-    scene = make_scene(env, seed)
+    sc = cfg.vehicles
+    scene = make_scene(env, seed, departure=mission_departure(sc, cfg.planner))
     initial = None
     if not cfg.dynamic:  # both modes fly the same first plan
-        sc = cfg.vehicles
-        initial, _ = plan_with_retries(scene, sc.initial[0, :3],
-                                       dynamics.velocity(sc.initial[:1])[0], cfg,
-                                       cfg.planner or mission_planner_params(sc),
-                                       np.random.default_rng([seed, 2]), time.perf_counter)
+        initial, spent = plan_with_retries(scene, sc.initial[0, :3],
+                                           dynamics.velocity(sc.initial[:1])[0], cfg,
+                                           cfg.planner or mission_planner_params(sc),
+                                           np.random.default_rng([seed, 2]), time.perf_counter)
+        if initial is not None:
+            initial = replace(initial, time_s=spent)  # measured, for the report only
     logs = [fly_mission(scene, cfg, mode, seed=seed, clock=time.perf_counter, initial=initial,
                         plan_first=cfg.dynamic)
             for mode in modes]

@@ -7,18 +7,23 @@ scene changes while the swarm flies:
 
 - **Obstacle changes** (SPEC §5): every ``change_period_s`` each sphere is re-initialised
   with probability ``sigma0`` (:func:`gcs.scene.step`), never onto the swarm: the new
-  surface keeps ``keep_out_m`` from every vehicle and from the leader's straight-ahead
-  positions over the next ``keep_out_ahead_s`` seconds (the swarm cannot dodge what
-  appears inside its reaction distance: planning latency plus a turn).
+  surface keeps ``keep_out_m`` from every vehicle and from the leader's positions along
+  its current plan (and a plan about to become active) over the next
+  ``keep_out_ahead_s`` seconds at cruise (10 s = 1000 m: what a 100 m/s aircraft with a
+  400 m turn radius needs to see a new obstacle, replan and turn away; a sphere put
+  closer along the plan can plug a corridor the swarm is already committed to).
 - **Re-check** on every change: the remaining path (from the leader's projection on it)
   is checked for the formation with :func:`gcs.planning.blocked` (leader clearance and
   the spacing in force). Blocked: replan from the leader's current state (new plan id,
   :func:`agent.guidance.switch`, spacing schedule rebuilt from the new R). Not blocked:
   the safety radii R of the remaining segments are recomputed, so an obstacle that moved
   closer narrows the spacing ahead.
-- **Latency**: a plan asked for at t is flown from t + its planning time (measured by the
-  injected clock, or ``replan_latency_s``); the leader keeps flying the old plan
-  meanwhile, which the plan's lead-in along the velocity covers.
+- **Latency** (deterministic): a plan asked for at t is flown from t +
+  ``planning_latency_s`` (a fixed model of the planning time, whatever the wall clock
+  says); the leader keeps flying the old plan meanwhile, which the plan's lead-in along
+  the velocity covers. Plans are made with sample budgets only (no clock reaches the
+  planner), so the same seed flies the same mission; an injected clock only measures the
+  planning time for the report.
 - **Fallback** when a plan cannot be had (the first one included): (0) if the blockage is
   more than :data:`HOLD_PLAN_M` ahead, the plan is flown on and retried; (1) a wider search:
   up to ``replan_attempts`` rounds, each with twice the sample and time budget of the
@@ -59,7 +64,6 @@ from gcs.planning import (
     PlannerParams,
     PlanningInputError,
     PlanResult,
-    StartBlockedError,
     blocked,
     replan,
     safety_radii,
@@ -80,6 +84,7 @@ __all__ = [
     "MissionLog",
     "ObstacleEvent",
     "PlanRecord",
+    "FOLLOWER_SLOT_ERROR_M",
     "LEAD_IN_LATENCY_S",
     "default_plan_fn",
     "fly_mission",
@@ -88,6 +93,7 @@ __all__ = [
     "guidance_lead_in_s",
     "guidance_turn_radius_m",
     "loiter_path",
+    "mission_departure",
     "mission_planner_params",
     "mission_report",
     "plan_with_retries",
@@ -111,8 +117,11 @@ class MissionConfig:
     """Probability that a sphere is re-initialised at a tick (paper: sigma < sigma0)."""
     keep_out_m: float = 300.0
     """A re-initialised sphere's surface keeps this far from every vehicle, m."""
-    keep_out_ahead_s: float = 5.0
-    """... and from the leader's straight-ahead positions over this horizon, s."""
+    keep_out_ahead_s: float = 10.0
+    """... and from the leader's positions along its current plan (straight on past its
+    end) over this horizon at cruise speed, s. 10 s = 1000 m at 100 m/s: the time to
+    replan (``planning_latency_s``) and turn away at R_t = 400 m (a 90 degree turn is
+    628 m of arc), so no sphere appears inside the swarm's reaction distance."""
     time_limit_s: float = 150.0
     """The flight ends unsuccessfully at this time, s."""
     leader_clearance_m: float = 50.0
@@ -123,8 +132,10 @@ class MissionConfig:
     """Success needs every two vehicles >= this apart, m."""
     join_up_s: float = 10.0
     """Spacing-error statistics leave out the join-up from the table-1 states, s."""
-    replan_latency_s: float | None = None
-    """Delay from asking for a plan to flying it, s; None: its measured planning time."""
+    planning_latency_s: float = 1.0
+    """Modelled planning latency: a plan asked for at t becomes active at the first control
+    step at or after t + this, s (fixed, so flights are reproducible; the measured worst
+    replan after warm-up was 0.63 s). The plan's lead-in covers it."""
     replan_attempts: int = 3
     """Planning rounds per replan (each next one with twice the budgets) before loitering."""
     retry_period_s: float = 2.0
@@ -144,6 +155,7 @@ class MissionConfig:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"MissionConfig.{name}={v} must be finite and > 0")
         for name in ("keep_out_m", "keep_out_ahead_s", "leader_clearance_m",
+                     "planning_latency_s",
                      "follower_clearance_m", "min_separation_m", "join_up_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -155,14 +167,17 @@ class MissionConfig:
             raise ValueError("MissionConfig.loiter_radius_m must be None or finite > 0")
         if self.replan_attempts < 1:
             raise ValueError("MissionConfig.replan_attempts must be >= 1")
-        if self.replan_latency_s is not None and not (
-                math.isfinite(self.replan_latency_s) and self.replan_latency_s >= 0):
-            raise ValueError("MissionConfig.replan_latency_s must be None or finite >= 0")
 
 
 LEAD_IN_LATENCY_S = 1.0
-"""Planning latency a plan's straight lead-in covers, s (PlannerParams.lead_in_latency_s):
-replans measured here take 0.05-0.6 s after :func:`gcs.planning.warm_up`."""
+"""Default planning latency a plan's straight lead-in covers, s (MissionConfig's
+``planning_latency_s``, PlannerParams.lead_in_latency_s): replans measured here took
+0.05-0.63 s after :func:`gcs.planning.warm_up`."""
+FOLLOWER_SLOT_ERROR_M = 1.0
+"""Allowance for a follower's distance from its slot, added to the track margin so that
+followers keep >= R / 2 with their slot error included, m: FLYG measured <= 0.5 m at
+d_FR = 25 m (the narrow spacing a tight corridor gets; 0.27 / 0.49 m paper / distributed
+in 25 degree S-turns)."""
 
 
 def guidance_turn_radius_m(g: guidance.GuidanceParams) -> float:
@@ -225,8 +240,10 @@ def mission_planner_params(vehicles: OfflineScenario,
     """The one place a mission's PlannerParams are built from the airframe and guidance.
 
     Turn radius R_t = :func:`guidance_turn_radius_m`; track margin = the guidance's bound
-    :func:`guidance_bound_m`; climb limit :func:`guidance_climb_max_rad`; lead-in latency
-    :data:`LEAD_IN_LATENCY_S` + :func:`guidance_lead_in_s` (the lead-in then covers the
+    :func:`guidance_bound_m` + :data:`FOLLOWER_SLOT_ERROR_M` (15.04 + 1.0 m); climb limit
+    :func:`guidance_climb_max_rad`; lead-in latency :data:`LEAD_IN_LATENCY_S` +
+    :func:`guidance_lead_in_s` (the default; :func:`plan_with_retries` sets it per round
+    from ``MissionConfig.planning_latency_s``; the lead-in then covers the
     planning latency and the bound's precondition: R_t tan(theta_max / 2) + the
     feed-forward's half width before the first fillet); r_safe and
     R'_safe are the scenario's (see the geometry contract in the README). Fields the
@@ -239,11 +256,33 @@ def mission_planner_params(vehicles: OfflineScenario,
         "r_safe_m": vehicles.r_safe_m,
         "r_safe_max_m": vehicles.r_safe_max_m,
         "turn_radius_m": guidance_turn_radius_m(g),
-        "track_margin_m": guidance_bound_m(g),
+        "track_margin_m": guidance_bound_m(g) + FOLLOWER_SLOT_ERROR_M,
         "lead_in_latency_s": LEAD_IN_LATENCY_S + guidance_lead_in_s(g),
     }
     have = {f.name for f in fields(p)}
     return replace(p, **{k: v for k, v in wanted.items() if k in have})
+
+
+def mission_departure(vehicles: OfflineScenario, planner: PlannerParams | None = None,
+                      ) -> tuple[FloatArray, float, float]:
+    """The departure a mission scene keeps clear (``gcs.scene.make_scene(departure=...)``):
+    (direction, length_m, clearance_m) of the leader's launch.
+
+    Direction: the leader's table-1 velocity. Length: the first plan's straight lead-in
+    (R_t tan(theta_max / 2) + the guidance's feed-forward half width: 88.7 + 133 = 222 m;
+    no latency part, it is planned before take-off) + R_t (400 m) = 622 m: one turn's room
+    beyond the lead-in, so the leader can manoeuvre from its launch state whatever lies
+    further on. Clearance: r_safe + track margin + the widest spacing d_max
+    (50 + 16.04 + 100 = 166 m), so the whole formation at its widest keeps its bounds there.
+    """
+    p = planner or mission_planner_params(vehicles)
+    g = vehicles.guidance
+    v = np.asarray(dynamics.velocity(vehicles.initial[:1].astype(np.float64))[0])
+    speed = float(np.linalg.norm(v))
+    lead = replace(p, lead_in_latency_s=guidance_lead_in_s(g)).lead_in_m(speed)
+    length = float(lead) + float(p.turn_radius_m)
+    clearance = float(p.r_safe_m) + _track_margin(p) + float(vehicles.spacing.d_max_m)
+    return v / max(speed, 1e-9), length, clearance
 
 
 def _track_margin(params: PlannerParams) -> float:
@@ -316,14 +355,17 @@ class PlanRecord:
     active_t: float
     """Time the leader began flying it, s."""
     reason: str
-    """initial, blocked, retry, loiter or hold."""
+    """initial, blocked, retry, or the fallback manoeuvre's name (loiter, climbing turn,
+    climbing hold, hold, steep climbing turn)."""
     path: FloatArray
     safety_radii: FloatArray
     planning_time_s: float
-    """Total time of the planning rounds it took (0 for a loiter circle), s."""
+    """Measured wall time of the planning rounds it took, s (0 without a clock and for a
+    fallback manoeuvre); reported only, it steers nothing."""
     algorithm: str
+    """The planner (improved, informed, target-bias) or ``fallback`` (a manoeuvre)."""
     status: str
-    """The planner's status (ok) or the fallback's name."""
+    """The planner's status: ``ok`` for every plan flown."""
 
 
 @dataclass(frozen=True)
@@ -405,21 +447,22 @@ def _poly(path: FloatArray) -> guidance.Polyline:
 
 def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
                       config: MissionConfig, params: PlannerParams, rng: np.random.Generator,
-                      clock: Clock | None, plan_fn: PlanFn | None = None, *, t: float = 0.0,
-                      reason: str = "initial",
+                      clock: Clock | None = None, plan_fn: PlanFn | None = None, *,
+                      t: float = 0.0, reason: str = "initial",
                       notes: list[str] | None = None) -> tuple[PlanResult | None, float]:
     """Plan from (position, velocity) with the wider-search retries of the fallback.
 
-    Up to ``config.replan_attempts`` rounds, each with twice the sample and time budgets of
-    the previous; the ``initial`` plan (made before take-off) starts from
-    :data:`INITIAL_BUDGET` times the budgets and needs no latency lead-in. The first round's
-    lead-in covers :data:`LEAD_IN_LATENCY_S` (not for the initial plan) and
-    :func:`guidance_lead_in_s`; later rounds cover the latency and the time spent so far,
-    plus :data:`MIN_LEAD_EXTRA_M` in the second round and nothing more in the third (then
-    outside the guidance bound's precondition). A plan with a leg
-    steeper than the guidance flies (:func:`guidance_climb_max_rad`) is refused. Returns
-    the plan (None if every round failed) and the total planning time; reasons go to
-    ``notes``.
+    Up to ``config.replan_attempts`` rounds, each with twice the sample budget of the
+    previous; the ``initial`` plan (made before take-off) starts from
+    :data:`INITIAL_BUDGET` times the budget and needs no latency lead-in. The planner gets
+    no clock (sample budgets only), so the result depends on the inputs and ``rng`` alone;
+    ``clock``, if given, only measures the wall time spent (returned, for the report).
+    Every round's lead-in covers ``config.planning_latency_s`` (not for the initial plan)
+    and the guidance's feed-forward half width (:func:`guidance_lead_in_s`) in the first
+    round, :data:`MIN_LEAD_EXTRA_M` in the second, nothing more in the third (then outside
+    the guidance bound's precondition). A plan with a leg steeper than the guidance flies
+    (:func:`guidance_climb_max_rad`) is refused. Returns the plan (None if every round
+    failed) and the measured planning time (0 without a clock); reasons go to ``notes``.
     """
     fn = plan_fn or default_plan_fn
     log = notes if notes is not None else []
@@ -427,7 +470,7 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     total = 0.0
     p = params
     smooth = guidance_lead_in_s(config.vehicles.guidance)
-    latency = 0.0 if reason == "initial" else LEAD_IN_LATENCY_S
+    latency = 0.0 if reason == "initial" else config.planning_latency_s
     if reason == "initial":
         p = replace(p, max_samples_first=INITIAL_BUDGET * p.max_samples_first,
                     time_budget_s=INITIAL_BUDGET * p.time_budget_s)
@@ -435,39 +478,23 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
         if k:
             p = replace(p, max_samples_first=2 * p.max_samples_first,
                         time_budget_s=2 * p.time_budget_s)
-        if hasattr(p, "lead_in_latency_s"):
-            # The lead-in left when the plan becomes active should cover the bound's
-            # precondition: the feed-forward's half width in the first round; the second
-            # (a wider search, when that was too long to fit) MIN_LEAD_EXTRA_M, which FLYG
-            # measured to stay within the bound; the last none (FLYG measured up to 22.9 m
-            # track error then: outside the bound, so the flown clearance decides). Later
-            # rounds also add the time already spent.
-            v_c = config.vehicles.guidance.cruise_speed_m_s
-            extra = (smooth, MIN_LEAD_EXTRA_M / v_c, 0.0)[min(k, 2)]
-            p = replace(p, lead_in_latency_s=latency + (total if latency else 0.0) + extra)
+        # The lead-in left when the plan becomes active should cover the bound's
+        # precondition: the feed-forward's half width in the first round; the second
+        # (a wider search, when that was too long to fit) MIN_LEAD_EXTRA_M, which FLYG
+        # measured to stay within the bound; the last none (FLYG measured up to 22.9 m
+        # track error then: outside the bound, so the flown clearance decides).
+        v_c = config.vehicles.guidance.cruise_speed_m_s
+        extra = (smooth, MIN_LEAD_EXTRA_M / v_c, 0.0)[min(k, 2)]
+        p = replace(p, lead_in_latency_s=latency + extra)
+        t0 = clock() if clock is not None else 0.0
         try:
-            res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
-        except StartBlockedError as exc:
-            # The leader may fly anywhere >= r_safe (the margin is the guidance's error), but
-            # the planner wants r_safe + margin at the start: plan once more with the margin
-            # the leader has left (a weaker plan beats flying on into the blocked path).
-            left = exc.clearance_m - p.r_safe_m - 0.5
-            margin_now = float(getattr(p, "track_margin_m", 0.0))
-            if left < 0.0 or left >= margin_now:
-                log.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
-                return None, total
-            log.append(f"t={t:.2f} s: the leader is {exc.clearance_m:.1f} m from an obstacle: "
-                       f"planning with a {left:.1f} m margin")
-            p = replace(p, track_margin_m=left)
-            try:
-                res = fn(scene, position, velocity, p, rng, clock, config.algorithm)
-            except PlanningInputError as exc2:
-                log.append(f"t={t:.2f} s: no plan ({reason}): {exc2}")
-                return None, total
+            # StartBlockedError (a PlanningInputError) comes only with the leader closer
+            # than r_safe: the planner accepts a start and lead-in at >= r_safe.
+            res = fn(scene, position, velocity, p, rng, None, config.algorithm)
         except PlanningInputError as exc:
             log.append(f"t={t:.2f} s: no plan ({reason}): {exc}")
-            return None, total
-        total += res.time_s
+            return None, total + (clock() - t0 if clock is not None else 0.0)
+        total += clock() - t0 if clock is not None else 0.0
         steep = _steepest_leg_rad(res.path, velocity) if res.ok else 0.0
         if res.ok and steep > climb_max + 1e-6:
             log.append(f"t={t:.2f} s: planning round {k + 1}: a leg climbs "
@@ -486,12 +513,13 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     """Plan and fly one mission in one law mode.
 
     ``seed`` seeds the planner's and the scene changes' generators (independent streams);
-    ``clock`` times the planning rounds (and bounds them by their time budget);
+    ``clock`` only measures the planning rounds' wall time for the report (nothing that
+    steers the flight depends on it: plans use sample budgets, a plan becomes active
+    ``config.planning_latency_s`` after it was asked for);
     ``initial`` is a first plan already made from the leader's table-1 state by
     :func:`plan_with_retries` (so both modes of a static mission fly the same plan);
     ``plan_first=False`` with no ``initial``: that planning failed, start with the
-    fallback. Deterministic when ``clock`` is None or ``replan_latency_s`` is set and no
-    time budget binds.
+    fallback. The same inputs and seed give the same flight.
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
@@ -536,8 +564,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                                        notes=notes)
         if res is None:
             return None
-        lat = total if cfg.replan_latency_s is None else cfg.replan_latency_s
-        rec = PlanRecord(next_id[0], t, _after(t, lat, dt), reason, res.path,
+        rec = PlanRecord(next_id[0], t, _after(t, cfg.planning_latency_s, dt), reason,
+                         res.path,
                          segment_radii(res.path, scene, params), total, cfg.algorithm,
                          res.status.value)
         next_id[0] += 1
@@ -594,7 +622,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             return None
         _, kind, pts = best
         rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), kind, pts,
-                         segment_radii(pts, scene, params), 0.0, kind, kind)
+                         segment_radii(pts, scene, params), 0.0, "fallback", "ok")
         next_id[0] += 1
         notes.append(f"t={t:.2f} s: {reason}: replan failed, {kind} (plan {rec.plan_id})")
         return rec
@@ -617,7 +645,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         ahead = x[0, :3] + velocity0() / max(float(np.linalg.norm(velocity0())), 1e-9) * 5e3
         path0 = np.vstack([x[0, :3], ahead])
         first = PlanRecord(next_id[0], 0.0, 0.0, "hold", path0,
-                           segment_radii(path0, scene, params), 0.0, "hold", "hold")
+                           segment_radii(path0, scene, params), 0.0, "fallback", "ok")
         next_id[0] += 1
         retry_at = cfg.retry_period_s
     plans.append(first)
@@ -663,6 +691,16 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             return True
         return False
 
+    def plan_ahead() -> FloatArray:
+        """The leader's positions over the next ``keep_out_ahead_s`` at cruise along the
+        plan it flies (from its polyline progress; straight on past the plan's end) and
+        along a plan about to become active, every :data:`KEEP_OUT_STEP_M`."""
+        reach = cfg.keep_out_ahead_s * speed
+        out = [_along(gstate.path, gstate.progress_m, reach)]
+        if pending is not None:
+            out.append(_along(_poly(pending.path), 0.0, reach))  # starts where it was asked
+        return np.vstack(out)
+
     def remaining() -> tuple[FloatArray, int]:
         """The rest of the current path from the leader's projection; its first index."""
         i = gstate.path.segment_at(gstate.progress_m)
@@ -676,9 +714,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         # Scene changes and the plan's re-check (the GCS's job).
         if cfg.dynamic and t >= next_tick - 1e-9:
             next_tick += cfg.change_period_s
-            v0 = velocity0()
-            ahead = x[0, :3] + np.arange(1.0, cfg.keep_out_ahead_s + 1e-9)[:, None] * v0
-            keep = np.vstack([x[:, :3], ahead])
+            keep = np.vstack([x[:, :3], plan_ahead()])
             try:
                 res = scene_step(scene, change_rng, keep_out_points=keep,
                                  keep_out_m=cfg.keep_out_m, sigma0=cfg.sigma0)
@@ -802,6 +838,25 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                       events=tuple(events), plan_id=np.array(rec_id, dtype=np.int64),
                       clearance=np.array(rec_clear), separation=np.array(rec_sep),
                       reached_t=reached, radii_refreshes=refreshes, notes=tuple(notes))
+
+
+KEEP_OUT_STEP_M = 25.0
+"""Spacing of the keep-out points along the plan, m: with a 300 m keep-out a sphere surface
+between two points is at most 300 - (300 - sqrt(300^2 - 12.5^2)) = 299.7 m away."""
+
+
+def _along(poly: guidance.Polyline, s0: float, reach_m: float) -> FloatArray:
+    """Points of ``poly`` from arc length s0 over ``reach_m`` (straight on along the last
+    segment past its end), every :data:`KEEP_OUT_STEP_M`."""
+    s = s0 + np.arange(0.0, reach_m + 1e-9, KEEP_OUT_STEP_M)
+    inside = s <= poly.length
+    pts = [poly.point_at(float(v)) for v in s[inside]]
+    if not inside.all():
+        end = poly.point_at(poly.length)
+        d = np.asarray(poly.points[-1] - poly.points[-2], dtype=np.float64)
+        d /= max(float(np.linalg.norm(d)), 1e-9)
+        pts += [end + (float(v) - poly.length) * d for v in s[~inside]]
+    return np.array(pts, dtype=np.float64).reshape(-1, 3)
 
 
 def _after(t: float, latency_s: float, dt: float) -> float:

@@ -14,8 +14,12 @@ Files in the record folder:
   {``t``, ``index``, ``sphere``: {``center``, ``radius``}};
 - ``trajectory.csv`` — one row per vehicle per sample (:data:`TRAJECTORY_COLUMNS`;
   vehicle 0 is the leader, whose spacing error is empty);
-- ``plans.jsonl`` — one line per plan flown: {``id``, ``t``, ``active_t``, ``reason``,
-  ``algorithm``, ``status``, ``planning_time_s``, ``path``, ``safety_radii``}.
+- ``plans.jsonl`` — one line per plan flown: {``active_t``, ``plan``}: ``plan`` is the
+  wire's :class:`agent.wire.Plan` message exactly as the bus carries it
+  (``wire.encode(msg, fmt="json")``: ``schema``, ``plan_id``, ``time_s`` (asked for),
+  ``status``, ``algorithm``, ``path_m``, ``safety_radii_m``, ``planning_time_s``,
+  ``reason``, ...), ``active_t`` the record's own addition: when the leader began flying
+  it, s. One plan definition: read a line back with :func:`read_plan`.
 
 Only the inputs' plain values are used, so any source (offline flight or telemetry) that
 has them can write a record.
@@ -34,6 +38,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from agent import wire
 from gcs.scene import Scene
 
 FloatArray = npt.NDArray[np.float64]
@@ -48,22 +53,35 @@ FILES = ("report.json", "scene.json", "obstacle_events.jsonl", "trajectory.csv",
 
 
 class PlanLike(Protocol):
-    plan_id: int
-    t: float
-    active_t: float
-    reason: str
-    algorithm: str
-    status: str
-    planning_time_s: float
-    path: FloatArray
-    safety_radii: FloatArray
+    @property
+    def plan_id(self) -> int: ...
+    @property
+    def t(self) -> float: ...
+    @property
+    def active_t(self) -> float: ...
+    @property
+    def reason(self) -> str: ...
+    @property
+    def algorithm(self) -> str: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def planning_time_s(self) -> float: ...
+    @property
+    def path(self) -> FloatArray: ...
+    @property
+    def safety_radii(self) -> FloatArray: ...
 
 
 class EventLike(Protocol):
-    t: float
-    index: int
-    center: tuple[float, float, float]
-    radius: float
+    @property
+    def t(self) -> float: ...
+    @property
+    def index(self) -> int: ...
+    @property
+    def center(self) -> tuple[float, float, float]: ...
+    @property
+    def radius(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -101,12 +119,25 @@ def _write_jsonl(path: Path, rows: Iterable[object]) -> None:
             fh.write(json.dumps(_clean(row), allow_nan=False) + "\n")
 
 
+def plan_message(p: PlanLike) -> wire.Plan:
+    """The wire's Plan message of a plan flown (validated by :func:`agent.wire.make_plan`)."""
+    return wire.make_plan(plan_id=p.plan_id, time_s=p.t, path=p.path,
+                          safety_radii=p.safety_radii, status=p.status,
+                          algorithm=p.algorithm, planning_time_s=p.planning_time_s,
+                          reason=p.reason)
+
+
 def plan_row(p: PlanLike) -> dict[str, Any]:
-    """One plans.jsonl line."""
-    return {"id": p.plan_id, "t": p.t, "active_t": p.active_t, "reason": p.reason,
-            "algorithm": p.algorithm, "status": p.status,
-            "planning_time_s": p.planning_time_s, "path": np.asarray(p.path).tolist(),
-            "safety_radii": np.asarray(p.safety_radii).tolist()}
+    """One plans.jsonl line: {``active_t``, ``plan``: the wire Plan's JSON}."""
+    plan = json.loads(wire.encode(plan_message(p), fmt="json"))
+    return {"active_t": p.active_t, "plan": plan}
+
+
+def read_plan(row: dict[str, Any]) -> tuple[float, wire.Plan]:
+    """(active_t, the wire Plan) of one plans.jsonl row; :class:`agent.wire.WireError` if
+    the plan is not a valid message."""
+    data = json.dumps(row["plan"]).encode("utf-8")
+    return float(row["active_t"]), wire.decode(data, wire.Plan, fmt="json")
 
 
 def event_row(e: EventLike) -> dict[str, Any]:

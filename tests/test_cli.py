@@ -96,6 +96,17 @@ def test_mission_formation_writes_the_record(tmp_path: Path) -> None:
     assert set(report["min_obstacle_clearance_m"]) == {"leader", "followers"}
     scene = json.loads((out / "scene.json").read_text())
     assert len(scene["spheres"]) == 10 and len(scene["cones"]) == 8
+    # A mission scene keeps its departure clear: no sphere within r_safe + margin + d_max
+    # (166 m) of the first 622 m straight ahead of the table-1 start (50, 50, 150), +x.
+    for sph in scene["spheres"]:
+        c = sph["center"]
+        dx = min(max(c[0] - 50.0, 0.0), 622.0)
+        gap = ((c[0] - 50.0 - dx) ** 2 + (c[1] - 50.0) ** 2 + (c[2] - 150.0) ** 2) ** 0.5
+        assert gap - sph["radius"] >= 166.0 - 1e-6, sph
+    # plans.jsonl: the wire's Plan message per line, with the time it became active.
+    first = json.loads((out / "plans.jsonl").read_text().splitlines()[0])
+    assert first["plan"]["schema"] == "swarmlink.plan/2" and first["active_t"] == 0.0
+    assert first["plan"]["plan_id"] == report["replans"][0]["plan_id"]
     for name in [f for f in report["files"] if f.endswith(".png")]:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert {"fig14_flight_3d.png", "fig15_flight_xy.png", "fig21_spacing_paper.png"} <= set(

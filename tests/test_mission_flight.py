@@ -15,6 +15,7 @@ import pytest
 from gcs.clearance import ObstacleSet, point_clearance, segment_clearance
 from gcs.formation_run import fly_missions, mission_config, write_mission
 from gcs.mission_flight import (
+    FOLLOWER_SLOT_ERROR_M,
     MissionConfig,
     MissionLog,
     default_plan_fn,
@@ -29,7 +30,7 @@ from gcs.mission_flight import (
 )
 from gcs.offline import OfflineScenario
 from gcs.planning import PlannerParams, PlanningInputError
-from gcs.record import FILES, TRAJECTORY_COLUMNS, read_jsonl
+from gcs.record import FILES, TRAJECTORY_COLUMNS, read_jsonl, read_plan
 from gcs.scene import make_scene
 
 # SPEC §6 bounds, stated a priori: leader >= r_safe, followers >= r_safe / 2, 10 m apart.
@@ -81,7 +82,9 @@ def test_planner_params_come_from_the_guidance() -> None:
     p = mission_planner_params(sc)
     assert p.r_safe_m == sc.r_safe_m and p.r_safe_max_m == sc.r_safe_max_m
     assert p.turn_radius_m == guidance_turn_radius_m(sc.guidance)
-    assert p.track_margin_m == guidance_bound_m(sc.guidance)
+    # The margin covers the guidance's bound and the followers' slot error.
+    assert p.track_margin_m == guidance_bound_m(sc.guidance) + FOLLOWER_SLOT_ERROR_M
+    assert FOLLOWER_SLOT_ERROR_M >= 0.5  # FLYG's measured slot error at d_FR = 25 m
     # R_t is what the guidance flies: cruise speed over a turn rate within the airframe's.
     assert sc.guidance.cruise_speed_m_s / p.turn_radius_m <= sc.airframe.chi_rate_max_rad_s
     assert p.lead_in_latency_s > 0.0
@@ -185,8 +188,16 @@ def test_a_dynamic_mission_replans_and_keeps_every_bound(tmp_path: Path) -> None
     assert report == json.loads(json.dumps(r))
     assert report["success"] is True and report["mode"] == "distributed"
     assert len(read_jsonl(tmp_path / "obstacle_events.jsonl")) == len(log.events)
-    plans = read_jsonl(tmp_path / "plans.jsonl")
-    assert [p["id"] for p in plans] == ids
+    # plans.jsonl: each line the wire's Plan message (one definition) and when it flew.
+    rows = read_jsonl(tmp_path / "plans.jsonl")
+    assert all(set(row) == {"active_t", "plan"} for row in rows)
+    plans = [read_plan(row) for row in rows]
+    assert [m.plan_id for _, m in plans] == ids
+    for (active_t, m), rec in zip(plans, log.plans, strict=True):
+        assert active_t == rec.active_t and m.time_s == rec.t and m.reason == rec.reason
+        assert np.allclose(m.path_m, rec.path) and np.allclose(m.safety_radii_m,
+                                                               rec.safety_radii)
+        assert m.status == "ok" and m.flyable
     assert [p["plan_id"] for p in report["replans"]] == ids
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
     assert tuple(header) == TRAJECTORY_COLUMNS
@@ -215,7 +226,7 @@ def test_a_failed_plan_falls_back_and_the_retry_flies_on() -> None:
         return default_plan_fn(scene, pos, vel, params, rng, clock, alg)
 
     scene = make_scene("simple", 0)
-    cfg = MissionConfig(replan_latency_s=0.2)
+    cfg = MissionConfig(planning_latency_s=0.2)
     log = fly_mission(scene, cfg, "paper", seed=0, plan_fn=flaky)
     kinds = [p.reason for p in log.plans]
     assert kinds[0] in ("loiter", "climbing turn", "hold"), kinds
@@ -229,3 +240,30 @@ def test_a_failed_plan_falls_back_and_the_retry_flies_on() -> None:
     assert retry.t == pytest.approx(2 * cfg.retry_period_s)  # t = 0 failed, 2 s failed
     assert retry.active_t == pytest.approx(retry.t + 0.2)
     check_bounds(log)
+
+
+@pytest.mark.slow
+def test_the_same_seed_flies_the_same_dynamic_mission(tmp_path: Path) -> None:
+    """Reproducibility: no wall clock steers a flight (sample budgets, a fixed modelled
+    planning latency), so a seed flown twice gives the same record; only the measured
+    planning times (wall clock, reported) may differ."""
+    cfg = mission_config(algorithm="improved", dynamic=True)
+    runs = []
+    for k in range(2):
+        _, logs = fly_missions("general", 2, ["paper"], cfg)
+        out = tmp_path / str(k)
+        write_mission(out, logs[0], cfg, env="general", seed=2, plots=False)
+        report = json.loads((out / "report.json").read_text())
+        for r in report["replans"]:
+            r.pop("planning_time_s")
+        runs.append((report, (out / "trajectory.csv").read_text(),
+                     (out / "obstacle_events.jsonl").read_text(), logs[0]))
+    (r0, tr0, ev0, log0), (r1, tr1, ev1, log1) = runs
+    assert log0.events, "a dynamic flight that changes nothing would not test replanning"
+    assert r0 == r1
+    assert tr0 == tr1 and ev0 == ev1
+    assert np.array_equal(log0.flight.x, log1.flight.x)
+    # Plans become active exactly planning_latency_s (rounded up to a step) after the ask.
+    for p in log0.plans[1:]:
+        if p.algorithm != "fallback":
+            assert p.active_t == pytest.approx(p.t + cfg.planning_latency_s, abs=0.021)
