@@ -165,8 +165,10 @@ def test_pymavlink_flies_arduplane_guided_to_course_speed_altitude() -> None:
         course = [math.radians(_course_deg(m)) for _, m in track]
         speed = [math.hypot(m.vx, m.vy) / 100 for _, m in track]
         # rate-limited turn: |chi_dot| <= a_lat / v all along (a_lat = 10 m/s^2), over
-        # every 0.25 s (5 samples: time_boot_ms is truncated to 1 ms, vx, vy to 1 cm/s)
-        for k in range(5, len(track)):
+        # every 0.25 s (5 samples: time_boot_ms is truncated to 1 ms, vx, vy to 1 cm/s).
+        # track[0] is the last sample before the ACK: up to one 50 ms period of the loiter
+        # circle (0.5 rad/s) lies between it and track[1], so the windows start at track[1].
+        for k in range(6, len(track)):
             dchi = abs(math.remainder(course[k] - course[k - 5], 2 * math.pi))
             rate = dchi / (times[k] - times[k - 5])
             limit = 10.0 / min(speed[k - 5:k + 1])
