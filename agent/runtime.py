@@ -18,8 +18,10 @@ clock):
    ``engage`` (the guided mode: PX4 OFFBOARD after a setpoint, ArduPilot GUIDED, confirmed
    from HEARTBEAT, retried) -> ``fly`` (setpoints at ``rates.setpoint_hz``) ->
    ``loiter`` (the degraded policy's second stage: the autopilot's own loiter, no
-   streaming) or ``override`` (somebody else changed the mode: the agent stops streaming
-   and waits until the guided mode is back);
+   streaming), ``recover`` (the autopilot's own setpoint-loss failsafe after the agent's
+   own streaming gap: streaming again, the guided mode re-selected if the autopilot does
+   not return to it by itself) or ``override`` (somebody else changed the mode: the agent
+   stops streaming and waits until the guided mode is back);
 5. publish the vehicle's state (and the leader's rho, or the follower's estimate) at
    ``rates.state_hz``, and events on every transition.
 
@@ -82,7 +84,8 @@ class RunOptions:
     """How long shutdown tries to confirm the safe mode, s."""
 
 
-PHASES = ("connect", "setup", "takeoff", "wait", "engage", "fly", "loiter", "override")
+PHASES = ("connect", "setup", "takeoff", "wait", "engage", "fly", "loiter", "recover",
+          "override")
 
 
 class Runtime:
@@ -159,6 +162,8 @@ class Runtime:
         self.events_sent: deque[tuple[str, str]] = deque(maxlen=200)
         """The latest events (kind, text), for logs and tests."""
         self.slot_error_m = math.nan
+        self.failsafe_mode = ""
+        """The autopilot's failsafe mode the agent is recovering from (phase ``recover``)."""
 
     # ------------------------------------------------------------------ helpers
 
@@ -300,7 +305,7 @@ class Runtime:
             self.event("telemetry_recovered", "own position fresh again")
         fresh, reason = self._core(own)
         before, after = self.policy.update(fresh, reason, own)
-        if self.phase in ("fly", "loiter", "engage") and before != after:
+        if self.phase in ("fly", "loiter", "engage", "recover") and before != after:
             if after == "hold":
                 self.event("degraded", f"{reason}: holding course "
                            f"{math.degrees(self.policy.hold_course_rad):.0f} deg and altitude "
@@ -343,6 +348,8 @@ class Runtime:
         pos_hz = min(self.cfg.rates.control_hz, 50.0)
         asked = self.flavour.request_streams(self.link, position_hz=pos_hz,
                                              timeout_s=self.cfg.timeouts.ack_s)
+        for name in self.flavour.loss_params:  # what the autopilot does on a gap
+            self.link.param_request(name)
         self.sink.prepare(self.link, now)
         self._enter("setup", now)
         self.pending = asked[-1] if asked else None
@@ -421,6 +428,21 @@ class Runtime:
         assert self.flavour is not None
         fl, te = self.flavour, self.link.telemetry
         if not fl.in_guided(te):
+            # Our own failsafe or an override? The autopilot's setpoint-loss failsafe can
+            # only have fired if the agent itself sent nothing for its timeout (a loop
+            # stall, stale telemetry): then the mode is the documented fallback and the gap
+            # is at least the timeout (the autopilot counts from the setpoint's arrival,
+            # later than its sending). Anything else is somebody else's choice.
+            gap = now - self.last_setpoint
+            fs = fl.own_failsafe(self.link)
+            if fs is not None and fl.in_mode(te, fs[1]) and gap >= 0.9 * fs[0]:
+                self.failsafe_mode = fs[1]
+                self.event("own_failsafe", f"{fs[1]} after the agent's own {gap:.1f} s "
+                           f"setpoint gap (timeout {fs[0]:g} s): streaming again, "
+                           f"{fl.guided_mode} expected back", "warning")
+                self._enter("recover", now)
+                self._recover(now, own)
+                return
             self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} by "
                        "the autopilot or another client: not streaming until "
                        f"{fl.guided_mode} is back", "warning")
@@ -444,6 +466,36 @@ class Runtime:
         if not fl.in_mode(te, fl.safe_mode) and now - self.last_try >= max(
                 self.cfg.timeouts.ack_s, 1.0):
             self.pending = fl.set_mode(self.link, fl.safe_mode, armed=te.armed,
+                                       timeout_s=self.cfg.timeouts.ack_s)
+            self.last_try = now
+
+    def _recover(self, now: float, own: OwnState) -> None:
+        """After the autopilot's own failsafe (:meth:`_fly`): stream again (PX4 clears the
+        fallback and re-enters OFFBOARD on the next setpoint); if the guided mode is not
+        back within ``ack_s``, select it; any other mode change meanwhile is an override."""
+        assert self.flavour is not None
+        fl, te = self.flavour, self.link.telemetry
+        if fl.in_guided(te):
+            self.event("engaged", f"{fl.guided_mode} back after the failsafe: flying again")
+            self.sink.prepare(self.link, now)
+            self._enter("fly", now)
+            self._emit(now, own)
+            return
+        if not fl.in_mode(te, self.failsafe_mode):
+            self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} during "
+                       f"the recovery from {self.failsafe_mode}: not streaming until "
+                       f"{fl.guided_mode} is back", "warning")
+            self._enter("override", now)
+            return
+        if self.policy.health == "loiter":
+            self._enter("loiter", now)
+            self._loiter(now, own)
+            return
+        if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+            self._emit(now, own)
+        ack = max(self.cfg.timeouts.ack_s, 1.0)
+        if now - self.phase_since >= ack and now - self.last_try >= ack:
+            self.pending = fl.set_mode(self.link, fl.guided_mode, armed=te.armed,
                                        timeout_s=self.cfg.timeouts.ack_s)
             self.last_try = now
 
@@ -477,7 +529,7 @@ class Runtime:
         te = self.link.telemetry
         V = track_state(own.velocity_m_s)
         health = {"ok": "ok", "hold": "degraded", "loiter": "degraded"}[self.policy.health]
-        if self.phase == "override":
+        if self.phase in ("override", "recover"):
             health = "failsafe"
         mode = self.flavour.mode_name(te.custom_mode) if self.flavour else ""
         try:
@@ -516,7 +568,7 @@ class Runtime:
             return True
         self.sink.finish(self.link, self.clock())
         te = self.link.telemetry
-        ours = self.phase in ("engage", "fly", "takeoff") or fl.in_guided(te)
+        ours = self.phase in ("engage", "fly", "takeoff", "recover") or fl.in_guided(te)
         if not ours:
             self.event("stopped", f"{reason}; vehicle in {fl.mode_name(te.custom_mode)}")
             return True

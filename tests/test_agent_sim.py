@@ -527,3 +527,92 @@ def test_px4_plane_follower_holds_its_slot(tmp_path: Path) -> None:
             held = len(window) == 10 and max(window) < d / 4
         assert held, f"slot not held: {window}; {log.read_text()[-2000:]}"
         assert bus.inbox.latest(bus.keys.state(1)).mode == "OFFBOARD"
+
+
+PX4_OFFBOARD = 6 << 16
+PX4_POSCTL = 3 << 16
+PX4_LOITER = (4 << 16) | (3 << 24)
+
+
+@pytest.mark.slow
+def test_px4_own_failsafe_after_a_stall_recovers_but_an_override_is_not_fought(
+        tmp_path: Path) -> None:
+    """A PX4-personality leader on a plan north along its own line. (1) SIGSTOP for 3 s
+    (> COM_OF_LOSS_T 1 s): PX4's offboard-loss failsafe (COM_OBL_RC_ACT 0: POSCTL) takes
+    the vehicle out of OFFBOARD; after SIGCONT the agent calls it its own failsafe, streams
+    again and the vehicle is back in OFFBOARD, flying the setpoints (a new plan 200 m east
+    turns it, which POSCTL's straight and level flight would not). (2) A test client
+    switches to AUTO.LOITER: the agent reports an override and never takes it back."""
+    swarm = f"fs{os.getpid()}"
+    cfg = mission(tmp_path, swarm=swarm, output="px4-plane", airframe="px4-sih-plane")
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [0.0, 0.0, 100.0], "speed_m_s": 13.0, "gamma_rad": 0.0,
+         "chi_rad": math.pi / 2, "airborne": True}])
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    log = tmp_path / "agent.log"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "px4", "--airframe", "px4-sih-plane",
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "0", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], log) as proc:
+        obs = Observer(port)
+        try:
+            bus.listen_events()
+            bus.listen_all_vehicles()
+            bus.listen_mission(query_timeout_s=1.0)
+            bus.publish_plan(straight_plan(1, 0.0, 100.0))
+            seen: list[wire.Event] = []
+            assert wait_events(bus, {"engaged"}, 20.0, seen) is not None, log.read_text()[-3000:]
+            obs.poll(2.0)
+            assert obs.custom_mode == PX4_OFFBOARD
+            # (1) the agent's own stall: PX4 falls back to POSCTL within COM_OF_LOSS_T + the
+            # 1 Hz HEARTBEAT; 3 s of stall leave it there for over a second
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                stopped = time.monotonic()
+                fallback = None
+                while time.monotonic() - stopped < 3.0:
+                    obs.poll(0.1)
+                    if fallback is None and obs.custom_mode == PX4_POSCTL:
+                        fallback = time.monotonic() - stopped
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            assert fallback is not None and fallback <= 2.5, f"mode {obs.custom_mode}"
+            # back in OFFBOARD: the first setpoint clears the fallback (PX4), seen on the
+            # next HEARTBEAT (1 s) — 3 s allow for the agent's restart after the stall
+            resumed = time.monotonic()
+            while time.monotonic() - resumed < 3.0 and obs.custom_mode != PX4_OFFBOARD:
+                obs.poll(0.1)
+            assert obs.custom_mode == PX4_OFFBOARD, log.read_text()[-3000:]
+            assert wait_events(bus, {"engaged"}, 3.0, seen) is not None, log.read_text()[-3000:]
+            kinds = [e.kind for e in seen]
+            assert "own_failsafe" in kinds and "override" not in kinds, kinds
+            # following setpoints: a plan 200 m east turns the plane off north by > 20 deg
+            # within 15 s (at the SIH plane's turn rate a 20 deg turn takes a few seconds)
+            bus.publish_plan(straight_plan(2, 200.0, 100.0))
+            end = time.monotonic() + 15.0
+            turned = False
+            while time.monotonic() < end and not turned:
+                obs.poll(0.2)
+                st = bus.inbox.latest(bus.keys.state(0))
+                turned = st is not None and math.degrees(st.chi_rad) < 70.0 and \
+                    st.mode == "OFFBOARD"
+            assert turned, f"not flying plan 2: {bus.inbox.latest(bus.keys.state(0))}"
+            # (2) an operator override: AUTO.LOITER from another client; the agent stops
+            # and does not select OFFBOARD again (watched for 5 s: five HEARTBEATs)
+            obs.conn.mav.command_long_send(1, 1, 176, 0, 129.0, 4.0, 3.0, 0, 0, 0, 0)
+            assert wait_events(bus, {"override"}, 5.0, seen) is not None, log.read_text()[-3000:]
+            obs.poll(1.2)  # the HEARTBEAT the agent saw, on the observer's socket too
+            watch = time.monotonic()
+            while time.monotonic() - watch < 5.0:
+                obs.poll(0.1)
+                assert obs.custom_mode == PX4_LOITER, f"mode {obs.custom_mode} after override"
+            for e in bus.inbox.take_events():
+                assert e.kind != "engaged", e
+            st = bus.inbox.latest(bus.keys.state(0))
+            assert st is not None and st.health == "failsafe" and st.mode == "AUTO.LOITER"
+            assert proc.poll() is None
+        finally:
+            obs.close()

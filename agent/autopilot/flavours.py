@@ -37,6 +37,9 @@ class Flavour:
     guided_times_out = True
     """False for ArduPlane: its GUIDED_CHANGE_HEADING override never times out, so the agent
     must itself leave GUIDED on its way out."""
+    loss_params: tuple[str, ...] = ()
+    """Parameters that say what the autopilot does when the setpoint stream stops (read at
+    connect, :meth:`own_failsafe`)."""
 
     def mode_name(self, custom_mode: int) -> str:
         for name, code in self.modes.items():
@@ -54,6 +57,11 @@ class Flavour:
                  timeout_s: float) -> PendingCommand:
         """DO_SET_MODE (COMMAND_LONG); the change itself is confirmed from HEARTBEAT."""
         raise NotImplementedError
+
+    def own_failsafe(self, link: Link) -> tuple[float, str] | None:
+        """(timeout s, mode) of the autopilot's setpoint-loss failsafe that clears itself
+        when setpoints return, or None when it has none (ArduPilot: GUIDED stays GUIDED)."""
+        return None
 
     def request_streams(self, link: Link, *, position_hz: float,
                         timeout_s: float) -> list[PendingCommand]:
@@ -85,6 +93,23 @@ class Px4(Flavour):
     guided_mode = "OFFBOARD"
     safe_mode = "AUTO.LOITER"
     needs_setpoint_before_guided = True
+    loss_params = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT")
+    OFFBOARD_LOSS_MODES: Mapping[int, str] = {
+        0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
+        5: "AUTO.LOITER"}
+    """COM_OBL_RC_ACT -> the mode PX4 falls back to (commander_params.c; 6 Terminate and
+    7 Disarm cut the motors: nothing to recover from)."""
+
+    def own_failsafe(self, link: Link) -> tuple[float, str] | None:
+        """COM_OF_LOSS_T after the last setpoint PX4 runs COM_OBL_RC_ACT (defaults 1 s,
+        0 = POSCTL, as read at connect); the fallback clears itself and re-enters OFFBOARD
+        when setpoints return, unless somebody else changed the mode (AUTOPILOT_FACTS)."""
+        loss_t = link.params.get("COM_OF_LOSS_T", (1.0,))[0]
+        act = int(link.params.get("COM_OBL_RC_ACT", (0.0,))[0])
+        mode = self.OFFBOARD_LOSS_MODES.get(act)
+        if mode is None or not (0.0 < loss_t < 60.0):
+            return None
+        return float(loss_t), mode
 
     def set_mode(self, link: Link, name: str, *, armed: bool,
                  timeout_s: float) -> PendingCommand:

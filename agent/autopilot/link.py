@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -284,8 +285,15 @@ class Link:
     def _on_param_value(self, msg: Any, now: float) -> None:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         name = name.rstrip("\x00")
-        if math.isfinite(msg.param_value):
-            self.params[name] = (float(msg.param_value), now)
+        value = float(msg.param_value)
+        if self.telemetry.autopilot == mav.MAV_AUTOPILOT_PX4 and msg.param_type in (
+                mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_UINT32):
+            # PX4 carries integer parameters bytewise in the float (param_value's bits)
+            raw = struct.pack("<f", msg.param_value)
+            value = float(struct.unpack(
+                "<i" if msg.param_type == mav.MAV_PARAM_TYPE_INT32 else "<I", raw)[0])
+        if math.isfinite(value):
+            self.params[name] = (value, now)
 
     def _on_statustext(self, msg: Any, now: float) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
