@@ -691,6 +691,10 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             return True
         return False
 
+    def spacing_checked(t: float) -> float:
+        """The spacing in force, for the blocked check, less :data:`SPACING_TIE_M`."""
+        return max(float(profile.evaluate(t)[0]) - SPACING_TIE_M, 0.0)
+
     def plan_ahead() -> FloatArray:
         """The leader's positions over the next ``keep_out_ahead_s`` at cruise along the
         plan it flies (from its polyline progress; straight on past the plan's end) and
@@ -735,7 +739,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             # pending plan became active, if the scene changed while it was computed).
             changed_since = None
             rest, i0 = remaining()
-            rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
+            rep = blocked(rest, scene, 0, spacing_checked(t), params=params)
             if rep.blocked:
                 new = ask(t, "blocked")
                 if new is None:
@@ -756,7 +760,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                 retry_at = t + cfg.retry_period_s
                 left = gstate.path.length - gstate.progress_m
                 rest, _ = remaining()
-                rep = blocked(rest, scene, 0, float(profile.evaluate(t)[0]), params=params)
+                rep = blocked(rest, scene, 0, spacing_checked(t), params=params)
                 runs_out = left < 2.0 * cfg.retry_period_s * speed
                 if (rep.blocked and not far_ahead(rest, rep.segment)) or runs_out:
                     new = fallback(t, "retry")  # close to the blockage, or out of path
@@ -840,6 +844,11 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                       reached_t=reached, radii_refreshes=refreshes, notes=tuple(notes))
 
 
+SPACING_TIE_M = 1e-3
+"""Taken off the spacing in force before the blocked check, m. The schedule sets d_FR =
+R_i / 2 = (d_i - margin) / 2 on a tight segment, so the check's need there,
+2 d_FR + margin, equals d_i up to rounding: a tie (complex 6 dynamic: need exceeded the
+clearance by 7e-13 m), not a blockage, which replanned and flew a fallback needlessly."""
 KEEP_OUT_STEP_M = 25.0
 """Spacing of the keep-out points along the plan, m: with a 300 m keep-out a sphere surface
 between two points is at most 300 - (300 - sqrt(300^2 - 12.5^2)) = 299.7 m away."""

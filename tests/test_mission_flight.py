@@ -267,3 +267,17 @@ def test_the_same_seed_flies_the_same_dynamic_mission(tmp_path: Path) -> None:
     for p in log0.plans[1:]:
         if p.algorithm != "fallback":
             assert p.active_t == pytest.approx(p.t + cfg.planning_latency_s, abs=0.021)
+
+
+@pytest.mark.slow
+def test_the_spacing_in_force_on_a_tight_segment_is_not_a_blockage() -> None:
+    """complex 6 dynamic: the leader flies a segment whose R makes d_FR = R/2 exactly, so
+    the blocked check's need 2 d_FR + margin equals the clearance (a rounding tie). An
+    obstacle change elsewhere must not turn that into a replan and a fallback manoeuvre."""
+    cfg = mission_config(algorithm="improved", dynamic=True)
+    _, logs = fly_missions("complex", 6, ["paper"], cfg)
+    log = logs[0]
+    assert log.events
+    assert all(p.algorithm != "fallback" for p in log.plans), log.notes
+    assert not any("blocked" in n for n in log.notes), log.notes
+    check_bounds(log)
