@@ -11,7 +11,10 @@ Subcommands so far:
 - ``swarm-agent run --id I --mavlink URL --config FILE [--zenoh-connect EP ...]
   [--zenoh-listen EP ...] [--takeoff M]``: fly vehicle I of the mission
   (:mod:`agent.runtime`); exit 0 when stopped by SIGINT / SIGTERM (the vehicle left in its
-  loiter mode), 1 on a runtime failure, 2 for a bad config or bad arguments.
+  loiter mode), 1 on a runtime failure, 2 for a bad config or bad arguments;
+- ``swarm-agent identify --mavlink URL --output KIND [--config FILE --id I] [--json FILE]``:
+  fly speed, course and climb steps in the guided mode and print the fitted airframe block
+  (:mod:`agent.identify`); exit 1 when the flight fails, 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -125,6 +128,62 @@ def _run(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
 
 
+def _identify(args: argparse.Namespace) -> int:
+    import logging
+    import signal
+    import threading
+
+    from agent.autopilot.link import LinkError
+    from agent.config import ConfigError, load_config
+    from agent.identify import IdentifyError, IdentifyOptions, analyse, dumps, fly, prior_airframe
+
+    def bad(message: str) -> int:
+        print(f"swarm-agent identify: {message}", file=sys.stderr)
+        return 2
+
+    if not _MAVLINK_URL.match(args.mavlink):
+        return bad(f"--mavlink {args.mavlink!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                   "tcp:HOST:PORT or a serial device")
+    if (args.config is None) != (args.id is None):
+        return bad("--config and --id go together (the prior airframe and the sysid)")
+    sysid, airframe = args.sysid, None
+    if args.config is not None:
+        try:
+            vehicle = load_config(args.config).vehicle(args.id)
+        except ConfigError as exc:
+            return bad(f"{args.config}: {exc}")
+        except KeyError:
+            return bad(f"--id {args.id}: the mission has no such vehicle")
+        sysid, airframe = vehicle.sysid, vehicle.airframe_params
+    if not 1 <= sysid <= 255:
+        return bad(f"--sysid {sysid}: must be 1-255")
+    try:
+        opt = IdentifyOptions(speed_step_m_s=args.speed_step, course_step_deg=args.course_step,
+                              altitude_step_m=args.altitude_step, hold_s=args.hold)
+    except ValueError as exc:
+        return bad(str(exc))
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    prior = prior_airframe(args.output, airframe)
+    try:
+        record = fly(args.mavlink, sysid=sysid, output=args.output, prior=prior, opt=opt,
+                     should_stop=stop.is_set)
+        result = analyse(record, prior)
+    except (IdentifyError, LinkError, OSError) as exc:
+        print(f"swarm-agent identify: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if args.json:
+        Path(args.json).write_text(dumps(result) + "\n")
+    print(result.to_toml(), end="")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from agent import bench
 
@@ -158,6 +217,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="info",
                    choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=_run)
+    p = sub.add_parser("identify", help="fly small steps and fit eq. (3): the airframe block")
+    p.add_argument("--mavlink", required=True, help="autopilot endpoint (as for run)")
+    p.add_argument("--output", required=True, choices=["velocity", "px4-plane",
+                                                        "ardupilot-plane"])
+    p.add_argument("--config", help="mission config: the prior airframe and the sysid")
+    p.add_argument("--id", type=int, help="mission id of the vehicle in --config")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (without --config)")
+    p.add_argument("--json", metavar="FILE", help="also write the result as JSON")
+    p.add_argument("--speed-step", type=float, default=3.0, metavar="M_S")
+    p.add_argument("--course-step", type=float, default=20.0, metavar="DEG")
+    p.add_argument("--altitude-step", type=float, default=20.0, metavar="M")
+    p.add_argument("--hold", type=float, default=12.0, metavar="S",
+                   help="each step held this long (autopilot seconds)")
+    p.add_argument("--log-level", default="warning",
+                   choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=_identify)
     return parser
 
 

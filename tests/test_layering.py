@@ -20,6 +20,7 @@ PURE_CORES = [
     "agent/guidance.py",
     "agent/outputs.py",
     "agent/roles.py",
+    "agent/identify_fit.py",
     "sim_vehicle/dynamics.py",
     "gcs/offline.py",
     "gcs/mission_flight.py",
