@@ -26,7 +26,7 @@ scene changes while the swarm flies:
   planning time for the report.
 - **Fallback** when a plan cannot be had (the first one included): (0) if the blockage is
   more than :data:`HOLD_PLAN_M` ahead, the plan is flown on and retried; (1) a wider search:
-  up to ``replan_attempts`` rounds, each with twice the sample and time budget of the
+  up to ``replan_attempts`` rounds, each with twice the sample budget of the
   previous; (2) if all fail, the first of these that stays in the box and keeps
   r_safe + the track margin from every obstacle and the ground (the clearer side first):
   a level loiter circle of radius ``loiter_radius_m`` tangent to the velocity; a climbing
