@@ -149,6 +149,9 @@ class Record:
     band: tuple[float, float] | None
     """The autopilot's speed band from its parameters, when read."""
     problems: list[str] = field(default_factory=list)
+    cruise_m_s: float | None = None
+    """The autopilot's cruise / trim airspeed (its parameter, else the speed flown at
+    the start); the steps are flown about it, moved into the band by the step if needed."""
 
 
 def schedule(opt: IdentifyOptions, output: str) -> list[tuple[str, float, float, float, float]]:
@@ -226,7 +229,8 @@ def fly(url: str, *, sysid: int, output: str, prior: Airframe, opt: IdentifyOpti
             pump()
             time.sleep(0.005)
         band = _band(link)
-        v0 = _cruise(link, prior, band)
+        cruise = _cruise(link, prior, band)
+        v0 = cruise
         lo, hi = band if band is not None else (prior.v_min_m_s, prior.v_max_m_s)
         lo, hi = max(lo, prior.v_min_m_s), min(hi, prior.v_max_m_s)
         if lo > hi:
@@ -314,7 +318,9 @@ def fly(url: str, *, sysid: int, output: str, prior: Airframe, opt: IdentifyOpti
             t_step = link.samples[-1].t_s
             windows[ch] = (w0, t_step)
         samples = link.samples[first_sample:]
-        return _record(output, samples, changes, windows, (v0, chi0, h0), band, problems)
+        rec = _record(output, samples, changes, windows, (v0, chi0, h0), band, problems)
+        rec.cruise_m_s = cruise
+        return rec
     finally:
         if sink is not None:
             try:
@@ -407,11 +413,14 @@ class Identified:
     not_identified: dict[str, str]
     notes: list[str]
     fits: dict[str, dict[str, Any]]
+    flown_speed_m_s: float = math.nan
+    """The speed the steps were flown about, m/s."""
 
     def to_json(self) -> dict[str, Any]:
         return {"schema": "swarmlink.identify/1", "airframe": self.airframe,
                 "identified": self.identified, "not_identified": self.not_identified,
-                "notes": self.notes, "fits": self.fits}
+                "notes": self.notes, "fits": self.fits,
+                "flown_speed_m_s": self.flown_speed_m_s}
 
     def to_toml(self) -> str:
         lines = ["# swarm-agent identify: paste into the vehicle's [[vehicles]] table"]
@@ -451,7 +460,8 @@ def analyse(rec: Record, prior: Airframe) -> Identified:
         ident["v_min_m_s"], ident["v_max_m_s"] = rec.band
     else:
         missing["v_min_m_s"] = missing["v_max_m_s"] = "the autopilot's speed band not read"
-    out["cruise_m_s"] = min(max(v0, out["v_min_m_s"]), out["v_max_m_s"])
+    cruise = rec.cruise_m_s if rec.cruise_m_s is not None else v0
+    out["cruise_m_s"] = min(max(cruise, out["v_min_m_s"]), out["v_max_m_s"])
     ident["cruise_m_s"] = out["cruise_m_s"]
 
     # speed: c1
@@ -533,7 +543,7 @@ def analyse(rec: Record, prior: Airframe) -> Identified:
     airframe = msgspec.convert(out, Airframe)  # what agent.config will accept
     block = {k: float(val) for k, val in msgspec.structs.asdict(airframe).items()}
     return Identified(airframe=block, identified=ident, not_identified=missing,
-                      notes=notes, fits=_jsonable(fits))
+                      notes=notes, fits=_jsonable(fits), flown_speed_m_s=v0)
 
 
 def _jsonable(x: Any) -> Any:

@@ -203,7 +203,7 @@ def test_arduplane_personality_recovers_what_it_can(tmp_path: Path) -> None:
     assert ident["c1_per_s"] == pytest.approx(TRUE["SIM_C1"], rel=0.10)
     assert ident["c2_per_s"] == pytest.approx(TRUE["SIM_C2"], rel=0.10)
     # the bank-limited heading loop: effective bandwidth g P / v (module docstring)
-    v0 = res["airframe"]["cruise_m_s"]
+    v0 = res["flown_speed_m_s"]
     expected_c3 = STANDARD_GRAVITY_M_S2 * ARDUPLANE_GUIDED_HEADING_P / v0
     assert ident["c3_per_s"] == pytest.approx(expected_c3, rel=0.10)
     assert any("bank-limited" in n for n in res["notes"])
