@@ -122,3 +122,315 @@ def emit(rows: Sequence[dict[str, float | int | str]], json_path: str | None) ->
     if json_path:
         Path(json_path).write_text(json.dumps({"control": list(rows)}, indent=2))
         print(f"wrote {json_path}")
+
+
+# ---------------------------------------------------------------------------- agent bench
+#
+# ``swarm-agent bench``'s agent figures (issue 9 item 10): a real ``swarm-agent run``
+# process, a follower with the ``velocity`` output, between a Zenoh peer that publishes the
+# leader's rho and a scripted PX4 multicopter on loopback UDP (HEARTBEAT in OFFBOARD,
+# GLOBAL_POSITION_INT at 50 Hz on the follower's slot). Both ends live in this process on
+# one monotonic clock, so the latency is measured, not inferred:
+#
+#   latency_k = (arrival of the first SET_POSITION_TARGET_LOCAL_NED computed from rho
+#                sample k) - (the moment sample k was handed to Zenoh)
+#
+# Which setpoint used which sample is read from the setpoint itself: the samples carry the
+# leader acceleration a_z = +A, -A, +A, ... and law (13)'s u (the setpoint's acceleration
+# feed-forward, af_z = -u_z in NED) follows a_L one to one while the follower sits on its
+# slot (the error terms are centimetres), so the sign of af_z names the sample.
+
+AGENT_RHO_HZ = 10.0
+"""Rate of the bench's rho samples (each one a latency sample), Hz."""
+AGENT_ACCEL_M_S2 = 3.0
+"""|a_z| of the alternating samples, m/s^2 (far above the law's error terms here)."""
+BENCH_HOME = (47.397742, 8.545594, 488.0)
+
+
+def bench_mission(swarm: str, law_mode: str = "paper") -> dict[str, object]:
+    """The bench's mission: a leader (not run: the bench is its rho) and four followers in
+    a diamond, the ``copter`` airframe with the ``velocity`` output, default rates."""
+    return {
+        "schema": "swarmlink.mission/1", "swarm": swarm, "law_mode": law_mode,
+        "home": {"lat_deg": BENCH_HOME[0], "lon_deg": BENCH_HOME[1], "alt_m": BENCH_HOME[2]},
+        "vehicles": [{"id": i, "role": "leader" if i == 0 else "follower", "sysid": i + 1,
+                      "output": "velocity", "airframe": "copter"} for i in range(5)],
+        "topology": {"A": [[0, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]],
+                     "K": [1, 1, 1, 1]},
+        "formation": {"shape": "diamond", "spacing": {"d_min_m": 10.0, "d_max_m": 30.0,
+                                                      "rate_max_m_s": 1.0,
+                                                      "accel_max_m_s2": 0.5}},
+    }
+
+
+def follower_step_us(*, repeats: int = 2000, seed: int = 0) -> dict[str, float]:
+    """Median cost of one follower's own control step as the runtime runs it
+    (:meth:`agent.roles.FollowerCore.step`: estimator row + law (13) + conversion (21)),
+    follower 1 of the bench mission (it hears the leader and follower 0), per law mode."""
+    from agent.config import parse_config
+    from agent.roles import FollowerCore, Heard, OwnState
+
+    rng = np.random.default_rng(seed)
+    out: dict[str, float] = {}
+    for mode in ("paper", "distributed"):
+        cfg = parse_config(bench_mission("bench", mode))
+        af = cfg.vehicle(2).airframe_params.to_params()
+        core = FollowerCore(
+            index=1, topology=cfg.topology, slots=np.array(cfg.slots), law_mode=cfg.law_mode,
+            gains=cfg.gains.law(), estimator_gains=cfg.gains.estimator(), airframe=af,
+            dt_control_s=1.0 / cfg.rates.control_hz, leader_timeout_s=cfg.timeouts.leader_s,
+            neighbour_timeout_s=cfg.timeouts.neighbour_s)
+        v = np.array([6.0, 1.0, 0.0])
+        rho = make_reference(np.zeros(3), v, np.zeros(3), np.zeros(3), (20.0, 0.0, 0.0))
+        t = [100.0]
+
+        def step(core: FollowerCore = core, rho: np.ndarray = rho, v: np.ndarray = v,
+                 t: list[float] = t) -> object:
+            t[0] += 0.02
+            lead = Heard(rho, t[0] - 0.01, 1)
+            nb = {0: Heard(rho + rng.normal(0.0, 0.01, REF_DIM), t[0] - 0.01, 1)}
+            own = OwnState(t=t[0], position_m=np.array([-20.0, -20.0, 50.0]),
+                           velocity_m_s=v + rng.normal(0.0, 0.1, 3))
+            return core.step(own, lead, nb)
+
+        out[mode] = median_seconds(step, repeats=repeats, warmup=20) * 1e6
+    return out
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process (Linux /proc), s."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_rss_mb(pid: int) -> float:
+    """Peak resident set (VmHWM) of a process, MB."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmHWM for process {pid}")
+
+
+def _free_port(kind: int) -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
+                  warmup_s: float = 3.0, seed: int = 0) -> dict[str, object]:
+    """Run one ``swarm-agent run`` follower (module comment above) and measure it."""
+    import math
+    import os
+    import selectors
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+
+    import pymap3d
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from agent import wire
+    from agent.bus import BusConfig, SwarmBus
+
+    swarm = f"bench{os.getpid()}"
+    rng = np.random.default_rng(seed)
+    mission = bench_mission(swarm)
+    slot_unit = np.array(shape_offsets("diamond", 4)[0])
+    d = 20.0
+    v_lead = np.array([4.0, 0.0, 0.0])
+    r0 = np.array([0.0, 0.0, 50.0])
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.setblocking(False)
+    mport = sock.getsockname()[1]
+    zport = _free_port(socket.SOCK_STREAM)
+    ep = f"tcp/127.0.0.1:{zport}"
+    enc = mav.MAVLink(None, srcSystem=2, srcComponent=1)
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    with tempfile.TemporaryDirectory() as tmp, \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus:
+        cfg_path = Path(tmp) / "mission.json"
+        cfg_path.write_text(json.dumps(mission))
+        log = log_path or Path(tmp) / "agent.log"
+        with log.open("wb") as out:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "agent", "run", "--id", "1", "--mavlink",
+                 f"udpout:127.0.0.1:{mport}", "--config", str(cfg_path), "--zenoh-connect",
+                 ep], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        sel = selectors.DefaultSelector()
+        sel.register(sock, selectors.EVENT_READ)
+        try:
+            peer = None
+            t_start = time.monotonic()
+            t_unix0 = time.time()
+            next_pos = next_hb = next_rho = t_start
+            seq = 0
+            samples: list[tuple[float, int]] = []  # (sent, sign)
+            arrivals: list[tuple[float, float]] = []  # (arrived, af_z up)
+            measure_from: float | None = None
+            end: float | None = None
+            cpu0 = 0.0
+            while True:
+                now = time.monotonic()
+                if proc.poll() is not None:
+                    raise RuntimeError(f"the agent exited with {proc.returncode}: "
+                                       f"{log.read_text()[-2000:]}")
+                if now - t_start > 60.0 and measure_from is None:
+                    raise RuntimeError("the agent streamed no setpoints within 60 s: "
+                                       f"{log.read_text()[-2000:]}")
+                if end is not None and now >= end:
+                    break
+                t_rel = time.time() - t_unix0
+                lead = r0 + v_lead * t_rel
+                if peer is not None and now >= next_hb:
+                    sock.sendto(enc.heartbeat_encode(
+                        mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4,
+                        mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_SAFETY_ARMED,
+                        6 << 16, mav.MAV_STATE_ACTIVE).pack(enc), peer)
+                    next_hb += 1.0
+                if peer is not None and now >= next_pos:
+                    r = lead + d * slot_unit
+                    lat, lon, alt = pymap3d.enu2geodetic(r[0], r[1], r[2], *BENCH_HOME)
+                    sock.sendto(enc.global_position_int_encode(
+                        int((time.time() - t_unix0) * 1000) & 0xFFFFFFFF,
+                        int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                        int(round(r[2] * 1000)), int(round(v_lead[1] * 100)),
+                        int(round(v_lead[0] * 100)), int(round(-v_lead[2] * 100)),
+                        int(round(math.degrees(math.atan2(v_lead[0], v_lead[1])) * 100)) % 36000
+                        ).pack(enc), peer)
+                    next_pos += 0.02
+                if now >= next_rho:
+                    sign = 1 if seq % 2 == 0 else -1
+                    a_l = np.array([0.0, 0.0, sign * AGENT_ACCEL_M_S2])
+                    rho = make_reference(lead, v_lead, a_l, np.zeros(3), (d, 0.0, 0.0))
+                    msg = wire.LeaderReference.from_array(
+                        rho, vehicle_id=0, source="leader", time_s=time.time(), seq=seq,
+                        plan_id=1)
+                    sent = time.monotonic()
+                    bus.publish_rho(msg)
+                    if measure_from is not None and sent >= measure_from:
+                        samples.append((sent, sign))
+                    seq += 1
+                    # a random phase against the agent's loop (a periodic stream would
+                    # measure one fixed phase offset): 1 / AGENT_RHO_HZ +- 50 %
+                    next_rho += rng.uniform(0.5, 1.5) / AGENT_RHO_HZ
+                timeout = max(0.0, min(next_pos, next_hb, next_rho) - time.monotonic())
+                for _key, _ev in sel.select(timeout if peer is not None else min(timeout, 0.05)):
+                    while True:
+                        try:
+                            data, addr = sock.recvfrom(65536)
+                        except BlockingIOError:
+                            break
+                        got = time.monotonic()
+                        peer = addr
+                        for m in parser.parse_buffer(data) or []:
+                            if m.get_type() != "SET_POSITION_TARGET_LOCAL_NED":
+                                continue
+                            if measure_from is None:
+                                measure_from = got + warmup_s
+                                end = measure_from + seconds
+                            if got >= measure_from:
+                                if not arrivals:
+                                    cpu0 = _proc_cpu_s(proc.pid)
+                                arrivals.append((got, -float(m.afz)))
+            cpu1 = _proc_cpu_s(proc.pid)
+            rss = _proc_rss_mb(proc.pid)
+            log_text = log.read_text() if log.exists() else ""
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(timeout=5)
+            sel.close()
+            sock.close()
+    if len(arrivals) < 3:
+        raise RuntimeError(f"only {len(arrivals)} setpoints measured: {log_text[-2000:]}")
+    times = np.array([a[0] for a in arrivals])
+    signs = np.sign([a[1] for a in arrivals])
+    lat = []
+    for k, (sent, sign) in enumerate(samples[:-2]):
+        # a setpoint of sample k's sign before sample k + 2 (the next of the same sign) was
+        # sent can only come from sample k; none there: k was superseded before any
+        # setpoint used it (counted as unmatched)
+        idx = np.flatnonzero((times > sent) & (times < samples[k + 2][0]) & (signs == sign))
+        if idx.size:
+            lat.append(times[idx[0]] - sent)
+    if not lat:
+        raise RuntimeError("no setpoint could be matched to a rho sample")
+    lat_ms = np.array(lat) * 1e3
+    gaps = np.diff(times)
+    span = times[-1] - times[0]
+    per_s = [np.count_nonzero((times >= t0) & (times < t0 + 1.0))
+             for t0 in np.arange(times[0], times[-1] - 1.0 + 1e-9, 1.0)] or [len(times) / span]
+    nominal = 1.0 / 20.0
+    return {
+        "latency_ms": {"median": float(np.median(lat_ms)),
+                       "p99": float(np.percentile(lat_ms, 99)),
+                       "min": float(lat_ms.min()), "samples": int(lat_ms.size),
+                       "unmatched": int(max(len(samples) - 2, 0) - lat_ms.size)},
+        "setpoint_rate_hz": {"min": float(min(per_s)),
+                             "mean": float((len(times) - 1) / span)},
+        "setpoint_jitter_ms": {"std": float(np.std(gaps) * 1e3),
+                               "p99_abs": float(np.percentile(np.abs(gaps - nominal), 99) * 1e3),
+                               "max_gap": float(gaps.max() * 1e3)},
+        "rss_mb": rss,
+        "cpu_percent": float(100.0 * (cpu1 - cpu0) / span),
+        "seconds": float(span),
+    }
+
+
+def agent_figures(seconds: float = 10.0, *, repeats: int = 2000,
+                  log_path: Path | None = None) -> dict[str, object]:
+    """``swarm-agent bench``'s figures: the measured agent process (:func:`agent_latency`)
+    and one follower's own control step (:func:`follower_step_us`)."""
+    figures = agent_latency(seconds, log_path=log_path)
+    steps = follower_step_us(repeats=repeats)
+    figures["step_us"] = {"median": steps["distributed"], "median_paper": steps["paper"],
+                          "median_distributed": steps["distributed"]}
+    figures["targets"] = {"latency_ms_median": 2.0, "latency_ms_p99": 10.0, "rss_mb": 100.0}
+    return figures
+
+
+def print_agent(fig: dict[str, object]) -> None:
+    """Print the agent figures, each against its target where it has one."""
+    lat = fig["latency_ms"]
+    rate = fig["setpoint_rate_hz"]
+    jit = fig["setpoint_jitter_ms"]
+    step = fig["step_us"]
+    assert isinstance(lat, dict) and isinstance(rate, dict) and isinstance(jit, dict)
+    assert isinstance(step, dict)
+    print(f"latency rho -> setpoint   median {lat['median']:.2f} ms (target <= 2), "
+          f"p99 {lat['p99']:.2f} ms (target <= 10), min {lat['min']:.2f} ms, "
+          f"{lat['samples']} samples")
+    print(f"setpoint rate             min {rate['min']:.1f} Hz, mean {rate['mean']:.2f} Hz; "
+          f"jitter std {jit['std']:.2f} ms, p99 |dt - 50 ms| {jit['p99_abs']:.2f} ms, "
+          f"max gap {jit['max_gap']:.1f} ms")
+    print(f"agent process             RSS {fig['rss_mb']:.1f} MB (target <= 100), "
+          f"CPU {fig['cpu_percent']:.1f} %")
+    print(f"one follower's step       median {step['median']:.1f} us (distributed), "
+          f"{step['median_paper']:.1f} us (paper)")
+
+
+def emit_all(rows: Sequence[dict[str, float | int | str]], fig: dict[str, object] | None,
+             json_path: str | None) -> None:
+    """Print the control table and the agent figures; write both as one JSON object."""
+    print_rows(rows)
+    if fig is not None:
+        print_agent(fig)
+    if json_path:
+        doc: dict[str, object] = {"control": list(rows)}
+        if fig is not None:
+            doc.update(fig)
+        Path(json_path).write_text(json.dumps(doc, indent=2))
+        print(f"wrote {json_path}")

@@ -4,7 +4,9 @@ Subcommands so far:
 
 - ``swarm-agent topology FILE``: validate a topology file (JSON ``{"A": [[...]], "K": [...]}``)
   and print who hears whom; exit 2 with the reason when it is not usable;
-- ``swarm-agent bench``: cost of the control step (law + conversion) per follower count;
+- ``swarm-agent bench [--agent-seconds S]``: cost of the control step (law + conversion) per
+  follower count, then a real agent process measured (:func:`agent.bench.agent_figures`:
+  rho -> setpoint latency, setpoint rate and jitter, RSS, CPU, one follower's step);
 - ``swarm-agent check-config FILE``: validate a mission config (TOML or JSON,
   :mod:`agent.config`) and summarise it; exit 2 with the key path and the reason when it is
   not usable;
@@ -184,6 +186,23 @@ def _identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _agent_bench(args: argparse.Namespace) -> int:
+    from agent import bench
+
+    if not (args.agent_seconds == 0 or 1.0 <= args.agent_seconds <= 3600):
+        print(f"swarm-agent bench: --agent-seconds {args.agent_seconds:g}: 0 or 1-3600",
+              file=sys.stderr)
+        return 2
+    rows = bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
+    try:
+        fig = bench.agent_figures(args.agent_seconds) if args.agent_seconds else None
+    except RuntimeError as exc:
+        print(f"swarm-agent bench: {exc}", file=sys.stderr)
+        return 1
+    bench.emit_all(rows, fig, args.json)
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from agent import bench
 
@@ -197,7 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("topology", help="validate a topology file and show who hears whom")
     p.add_argument("file", help="JSON file with keys A (N x N) and K (N or N x N)")
     p.set_defaults(func=_topology)
-    add_bench_arguments(sub.add_parser("bench", help="cost of the control step"))
+    p = sub.add_parser("bench", help="cost of the control step; latency, setpoint rate, "
+                       "CPU and RSS of a real agent process")
+    add_bench_arguments(p)
+    p.add_argument("--agent-seconds", type=float, default=10.0,
+                   help="how long the agent process is measured, s (0: control table only)")
+    p.set_defaults(func=_agent_bench)
     p = sub.add_parser("check-config", help="validate a mission config file (TOML or JSON)")
     p.add_argument("file", help="mission config, .toml or .json (see examples/paper_swarm.toml)")
     p.set_defaults(func=_check_config)

@@ -152,6 +152,8 @@ class Runtime:
         self.plan_id = 0
         self.last_heartbeat_sent = -math.inf
         self.last_setpoint = -math.inf
+        self.next_setpoint = -math.inf
+        """When the next setpoint is due (:meth:`_setpoint_due`)."""
         self.last_state = -math.inf
         self.last_try = -math.inf
         self.pending: PendingCommand | None = None
@@ -409,7 +411,7 @@ class Runtime:
             return
         if fl.needs_setpoint_before_guided:
             # PX4: OFFBOARD needs a setpoint younger than COM_OF_LOSS_T (one is enough)
-            if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+            if self._setpoint_due(now):
                 self._emit(now, own)
             if self.setpoints_in_phase < 1:
                 return
@@ -452,7 +454,7 @@ class Runtime:
             self._enter("loiter", now)
             self._loiter(now, own)
             return
-        if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+        if self._setpoint_due(now):
             self._emit(now, own)
         for problem in self.sink.problems(now):
             self.event("command_refused", problem, "warning")
@@ -491,7 +493,7 @@ class Runtime:
             self._enter("loiter", now)
             self._loiter(now, own)
             return
-        if now - self.last_setpoint >= 1.0 / self.cfg.rates.setpoint_hz - 0.25 * self.dt:
+        if self._setpoint_due(now):
             self._emit(now, own)
         ack = max(self.cfg.timeouts.ack_s, 1.0)
         if now - self.phase_since >= ack and now - self.last_try >= ack:
@@ -506,9 +508,20 @@ class Runtime:
             self.sink.prepare(self.link, now)
             self._enter("fly", now)
 
+    def _setpoint_due(self, now: float) -> bool:
+        """Setpoints at ``rates.setpoint_hz`` on average even when its period is not a
+        multiple of the control period (20 Hz on a 50 Hz loop: 2 and 3 periods in turn;
+        waiting a whole period each time would give 16.7 Hz): a schedule advanced by one
+        setpoint period per setpoint, sent from half a control period before it is due.
+        After a gap (a stall, a phase without streaming) it restarts from now: no burst."""
+        return now >= self.next_setpoint - 0.5 * self.dt
+
     def _emit(self, now: float, own: OwnState) -> None:
         if self.cmd is None:
             return
+        period = 1.0 / self.cfg.rates.setpoint_hz
+        self.next_setpoint = self.next_setpoint + period if \
+            now - self.next_setpoint < period else now + period
         te = self.link.telemetry
         wind = 0.0
         if te.airspeed_m_s is not None and te.groundspeed_m_s is not None:

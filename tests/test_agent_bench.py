@@ -1,0 +1,44 @@
+"""``swarm-agent bench --json``: one brief run of the real agent process (a follower between
+a Zenoh peer and a scripted PX4 on loopback UDP); the JSON's keys and plausibility only —
+nothing is timed here (the figures are the README's, measured by the benchmark)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.sim_fixtures import REPO
+
+
+def test_agent_bench_json_has_the_issue_keys_with_plausible_values(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "agent", "bench", "--sizes", "5", "--repeats", "20",
+         "--agent-seconds", "2", "--json", str(out)], cwd=REPO, capture_output=True,
+        text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    for key, sub in (("latency_ms", ("median", "p99")), ("setpoint_rate_hz", ("min", "mean")),
+                     ("setpoint_jitter_ms", ("std", "p99_abs")), ("step_us", ("median",))):
+        for s in sub:
+            assert math.isfinite(doc[key][s]) and doc[key][s] >= 0.0, (key, s, doc[key])
+    lat = doc["latency_ms"]
+    # latencies are positive and ordered; at 10 samples/s for 2 s there are samples
+    assert 0.0 < lat["min"] <= lat["median"] <= lat["p99"] and lat["samples"] >= 5
+    # the stream exists: setpoints at a positive rate, no more than the loop's 50 Hz (the
+    # per-second minimum counts whole setpoints, so it may exceed the mean by one)
+    rate = doc["setpoint_rate_hz"]
+    assert 0.0 < rate["min"] <= 50.0 and 0.0 < rate["mean"] <= 50.0
+    assert math.isfinite(doc["rss_mb"]) and doc["rss_mb"] > 1.0
+    assert math.isfinite(doc["cpu_percent"]) and doc["cpu_percent"] >= 0.0
+    assert doc["step_us"]["median"] > 0.0
+    assert doc["control"] and doc["control"][0]["followers"] == 5
+
+
+def test_agent_bench_rejects_a_bad_duration() -> None:
+    proc = subprocess.run([sys.executable, "-m", "agent", "bench", "--agent-seconds", "-3"],
+                          cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--agent-seconds" in proc.stderr
