@@ -18,9 +18,10 @@ against the measured one, each recorded segment simulated from its measured star
       gamma^c = clip(asin(clip(k (h^c - h), -w, w) / v), -gamma_max, gamma_max)
       gamma'  = c2 (gamma^c - gamma),   h' = v sin gamma                    (3, altitude loop)
 
-  with c2 and the altitude gain k fitted and the climb limit w = the largest climb rate
-  seen (it is reached when the climb saturates; :attr:`ClimbFit.saturated` says if it
-  did); gamma_max likewise the largest |gamma| seen.
+  with c2 and the altitude gain k fitted; the climb limit w is the largest climb rate seen
+  and gamma_max the largest |gamma| seen, used when the fit with them beats the fit
+  without limits (the climb saturated: :attr:`ClimbFit.saturated`); otherwise the loop is
+  fitted unclipped and w, gamma_max are only lower bounds.
 
 The search is a log-spaced grid over the parameters evaluated for all candidates at once,
 then two finer grids around the best; no scipy. Angles are radians, times seconds.
@@ -249,29 +250,39 @@ def fit_climb(t: FloatArray, h: FloatArray, gamma: FloatArray, v: FloatArray,
         raise FitError("the vehicle never climbed")
     vscale = float(np.mean(v))
 
-    def cost(c2: FloatArray, k: FloatArray) -> FloatArray:
-        hs, gs = simulate_climb(t, h_cmd, v, float(h[0]), float(gamma[0]), c2, k, w, gmax)
+    def cost(c2: FloatArray, k: FloatArray, w_: float, g_: float) -> FloatArray:
+        hs, gs = simulate_climb(t, h_cmd, v, float(h[0]), float(gamma[0]), c2, k, w_, g_)
         return np.asarray(((hs - h) ** 2).sum(axis=1) +
                           ((vscale * (gs - gamma)) ** 2).sum(axis=1), dtype=np.float64)
 
-    lo = (math.log(c_range[0]), math.log(k_range[0]))
-    hi = (math.log(c_range[1]), math.log(k_range[1]))
-    spans = (hi[0] - lo[0], hi[1] - lo[1])
-    centre = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]))
-    best = (math.exp(centre[0]), math.exp(centre[1]))
-    for _ in range(4):
-        cs = np.exp(np.linspace(centre[0] - spans[0] / 2, centre[0] + spans[0] / 2, 25))
-        ks = np.exp(np.linspace(centre[1] - spans[1] / 2, centre[1] + spans[1] / 2, 25))
-        C, K = np.meshgrid(cs, ks)
-        s = cost(C.ravel(), K.ravel())
-        i = int(np.argmin(s))
-        best = (float(C.ravel()[i]), float(K.ravel()[i]))
-        spans = (spans[0] / 6.0, spans[1] / 6.0)
-        centre = (math.log(best[0]), math.log(best[1]))
-    hs, gs = simulate_climb(t, h_cmd, v, float(h[0]), float(gamma[0]), np.array([best[0]]),
-                            np.array([best[1]]), w, gmax)
-    saturated = bool(best[1] * float(np.max(np.abs(h_cmd - h))) > 1.15 * w)
-    return ClimbFit(c2_per_s=best[0], altitude_gain_per_s=best[1], climb_rate_max_m_s=w,
+    def search(w_: float, g_: float) -> tuple[float, float, float]:
+        lo = (math.log(c_range[0]), math.log(k_range[0]))
+        hi = (math.log(c_range[1]), math.log(k_range[1]))
+        spans = (hi[0] - lo[0], hi[1] - lo[1])
+        centre = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]))
+        best, s_best = (math.exp(centre[0]), math.exp(centre[1])), math.inf
+        for _ in range(4):
+            cs = np.exp(np.linspace(centre[0] - spans[0] / 2, centre[0] + spans[0] / 2, 25))
+            ks = np.exp(np.linspace(centre[1] - spans[1] / 2, centre[1] + spans[1] / 2, 25))
+            C, K = np.meshgrid(cs, ks)
+            s = cost(C.ravel(), K.ravel(), w_, g_)
+            i = int(np.argmin(s))
+            best, s_best = (float(C.ravel()[i]), float(K.ravel()[i])), float(s[i])
+            spans = (spans[0] / 6.0, spans[1] / 6.0)
+            centre = (math.log(best[0]), math.log(best[1]))
+        return best[0], best[1], s_best
+
+    # with the limits seen, and without limits (a loop that never saturated must not be
+    # clipped at the largest climb it happened to reach)
+    limited = search(w, gmax)
+    free = search(math.inf, 0.5 * math.pi - 1e-3)
+    demand = limited[1] * float(np.max(np.abs(h_cmd - h)))
+    saturated = bool(limited[2] < 0.95 * free[2] and demand > 1.15 * w)
+    c2, k, _ = limited if saturated else free
+    w_fit, g_fit = (w, gmax) if saturated else (math.inf, 0.5 * math.pi - 1e-3)
+    hs, gs = simulate_climb(t, h_cmd, v, float(h[0]), float(gamma[0]), np.array([c2]),
+                            np.array([k]), w_fit, g_fit)
+    return ClimbFit(c2_per_s=c2, altitude_gain_per_s=k, climb_rate_max_m_s=w,
                     gamma_max_rad=gmax, saturated=saturated,
                     rms_m=float(np.sqrt(np.mean((hs[0] - h) ** 2))),
                     rms_gamma_rad=float(np.sqrt(np.mean((gs[0] - gamma) ** 2))),

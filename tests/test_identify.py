@@ -211,3 +211,48 @@ def test_arduplane_personality_recovers_what_it_can(tmp_path: Path) -> None:
     # said so instead of invented
     assert "turn_rate_max_deg_s" in res["not_identified"]
     _parses_back(tmp_path, stdout, res["airframe"])
+
+
+def test_analyse_says_what_it_did_not_identify(tmp_path: Path) -> None:
+    """A synthetic record (no sockets): speed and course lags without saturation, an
+    altitude loop that never saturates. The limits are reported as not identified and
+    the prior's values kept; the block parses back."""
+    from agent.config import AIRFRAME_PRESETS
+    from agent.identify import Record, analyse
+
+    rng = np.random.default_rng(11)
+    t = np.arange(0.0, 132.0, 0.02)
+    win = {"speed": (0.0, 44.0), "course": (44.0, 88.0), "climb": (88.0, 132.0)}
+    tt = t % 44.0
+    u_v = np.where(t < 44.0, steps(tt, 22.0, 3.0), 22.0)
+    u_chi = np.where((t >= 44.0) & (t < 88.0), steps(tt, 0.0, math.radians(5.0)), 0.0)
+    v = euler_lag(t, u_v, 1.8, math.inf, 22.0, sub=20) + rng.normal(0, 0.03, t.size)
+    chi = euler_lag(t, u_chi, 0.8, math.inf, 0.0, sub=20)
+    u_alt = np.where(t >= 88.0, steps(tt, 100.0, 2.0), 100.0)
+    h = np.empty(t.size)
+    g = np.empty(t.size)
+    hh, gg = 100.0, 0.0
+    for i in range(t.size):  # k (h^c - h) <= 1 m/s: never near the climb limit
+        h[i], g[i] = hh, gg
+        dt = 0.02 / 20
+        for _ in range(20):
+            gc = math.asin(0.5 * (u_alt[i] - hh) / 22.0)
+            hh += dt * 22.0 * math.sin(gg)
+            gg += dt * 2.5 * (gc - gg)
+    vel = np.stack([v * np.cos(g) * np.cos(chi), v * np.cos(g) * np.sin(chi),
+                    v * np.sin(g)], axis=1)
+    pos = np.stack([np.zeros(t.size), np.zeros(t.size), h], axis=1)
+    rec = Record(output="px4-plane", t=t, position=pos, velocity=vel, u_speed=u_v, u_chi=u_chi,
+                 u_alt=u_alt, u_gamma=np.zeros(t.size), windows=win,
+                 trim=(22.0, 0.0, 100.0), band=(15.0, 30.0), cruise_m_s=22.0)
+    prior = AIRFRAME_PRESETS["px4-sih-plane"]
+    res = analyse(rec, prior)
+    assert res.identified["c1_per_s"] == pytest.approx(1.8, rel=0.05)
+    assert res.identified["c3_per_s"] == pytest.approx(0.8, rel=0.05)
+    assert res.identified["c2_per_s"] == pytest.approx(2.5, rel=0.10)
+    for key in ("turn_rate_max_deg_s", "climb_rate_max_m_s", "gamma_max_deg"):
+        assert key in res.not_identified
+        assert res.airframe[key] == pytest.approx(getattr(prior, key))
+    assert (res.airframe["v_min_m_s"], res.airframe["v_max_m_s"]) == (15.0, 30.0)
+    _parses_back(tmp_path, res.to_toml(), res.airframe)
+    json.dumps(res.to_json())  # JSON-able: no inf / NaN
