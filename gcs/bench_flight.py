@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.cliargs import non_negative_int, positive_int
+from gcs.formation_run import positive_seconds
 from gcs.plan_cli import ALGORITHMS, ENVS
 
 SCHEMA = "swarmlink.bench-flight/1"
@@ -26,12 +27,12 @@ MODES = ("paper", "distributed")
 
 
 def fly_one(env: str, seed: int, modes: tuple[str, ...], algorithm: str,
-            dynamic: bool) -> list[dict[str, Any]]:
+            dynamic: bool, block_every_s: float | None = None) -> list[dict[str, Any]]:
     """The reports of one scene flown in each mode."""
     from gcs.formation_run import fly_missions, mission_config
     from gcs.mission_flight import mission_report
 
-    cfg = mission_config(algorithm=algorithm, dynamic=dynamic)
+    cfg = mission_config(algorithm=algorithm, dynamic=dynamic, block_every_s=block_every_s)
     t0 = time.perf_counter()
     _, logs = fly_missions(env, seed, list(modes), cfg)
     wall = (time.perf_counter() - t0) / max(len(logs), 1)
@@ -65,10 +66,14 @@ def summarize(reports: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def format_table(cells: dict[str, dict[str, dict[str, Any]]], dynamic: bool) -> str:
+def format_table(cells: dict[str, dict[str, dict[str, Any]]], dynamic: bool,
+                 block_every_s: float | None = None) -> str:
     head = ("| env | mode | success | min leader clearance m | min follower clearance m | "
             "min separation m | spacing error RMS m (mean) | max m | replans mean / max |")
-    lines = [f"scenes: {'dynamic' if dynamic else 'static'}", head,
+    kind = "dynamic" if dynamic else "static"
+    if block_every_s is not None:
+        kind += f", a sphere onto the path every {block_every_s:g} s"
+    lines = [f"scenes: {kind}", head,
              "|" + "---|" * 9]
     for env, by_mode in cells.items():
         for mode, c in by_mode.items():
@@ -84,6 +89,9 @@ def format_table(cells: dict[str, dict[str, dict[str, Any]]], dynamic: bool) -> 
 
 
 def bench_flight_main(args: argparse.Namespace) -> int:
+    if args.block_every is not None and not args.dynamic:
+        print("swarm-gcs bench flight: --block-every needs --dynamic", file=sys.stderr)
+        return 2
     envs: list[str] = args.envs
     modes = tuple(args.modes)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -100,27 +108,29 @@ def bench_flight_main(args: argparse.Namespace) -> int:
     if args.jobs > 1:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             futs = [(env, seed, pool.submit(fly_one, env, seed, modes, args.algorithm,
-                                            args.dynamic)) for env, seed in jobs]
+                                            args.dynamic, args.block_every))
+                    for env, seed in jobs]
             for env, seed, fut in futs:
                 rs = fut.result()
                 reports += rs
                 progress(env, seed, rs)
     else:
         for env, seed in jobs:
-            rs = fly_one(env, seed, modes, args.algorithm, args.dynamic)
+            rs = fly_one(env, seed, modes, args.algorithm, args.dynamic, args.block_every)
             reports += rs
             progress(env, seed, rs)
     cells = {env: {mode: summarize([r for r in reports if r["env"] == env
                                     and r["mode"] == mode]) for mode in modes}
              for env in envs}
-    table = format_table(cells, args.dynamic)
+    table = format_table(cells, args.dynamic, args.block_every)
     print(table)
     failures = [r for r in reports if not r["success"]]
     for r in failures:
         print(f"failed: {r['env']} seed {r['seed']} {r['mode']}: " + "; ".join(r["failures"]))
     print(f"{len(reports)} flights in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if args.json is not None:
-        doc = {"schema": SCHEMA, "dynamic": args.dynamic, "algorithm": args.algorithm,
+        doc = {"schema": SCHEMA, "dynamic": args.dynamic, "block_every_s": args.block_every,
+               "algorithm": args.algorithm,
                "seeds": list(seeds), "table": cells, "flights": reports}
         from gcs.record import write_json
 
@@ -144,6 +154,8 @@ def register_bench_flight(bench_subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     p.add_argument("--algorithm", choices=ALGORITHMS, default="improved")
     p.add_argument("--dynamic", action="store_true", help="obstacles change in flight")
+    p.add_argument("--block-every", type=positive_seconds, default=None, metavar="S",
+                   help="with --dynamic (stress): every S s a sphere is put onto the path")
     p.add_argument("--jobs", type=_jobs, default=1, help="worker processes (default 1)")
     p.add_argument("--json", metavar="FILE", default=None)
     p.set_defaults(func=bench_flight_main)

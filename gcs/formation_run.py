@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 import time
 from dataclasses import replace
@@ -151,9 +152,22 @@ def _fmt(value: object, spec: str) -> str:
     return "n/a" if value is None else format(value, spec)
 
 
-def mission_config(*, algorithm: str, dynamic: bool) -> MissionConfig:
-    """The offline mission's configuration (table 1 exactly; planner from the airframe)."""
-    return MissionConfig(algorithm=algorithm, dynamic=dynamic)
+def mission_config(*, algorithm: str, dynamic: bool,
+                   block_every_s: float | None = None) -> MissionConfig:
+    """The offline mission's configuration (table 1 exactly; planner from the airframe);
+    ``block_every_s``: the path-blocking stress option (MissionConfig.block_every_s)."""
+    return MissionConfig(algorithm=algorithm, dynamic=dynamic, block_every_s=block_every_s)
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text} must be finite and > 0")
+    return v
 
 
 _WARM = [False]
@@ -216,7 +230,8 @@ def write_mission(out: Path, log: MissionLog, cfg: MissionConfig, *, env: str, s
 
 def mission_command(args: argparse.Namespace, modes: list[str]) -> int:
     out = Path(args.out)
-    cfg = mission_config(algorithm=args.algorithm, dynamic=args.dynamic)
+    cfg = mission_config(algorithm=args.algorithm, dynamic=args.dynamic,
+                         block_every_s=args.block_every)
     print(f"planning and flying {args.env} seed {args.seed} ({', '.join(modes)}) ...",
           file=sys.stderr, flush=True)
     try:
@@ -241,10 +256,14 @@ def mission_command(args: argparse.Namespace, modes: list[str]) -> int:
 
 def command(args: argparse.Namespace) -> int:
     modes = ["paper", "distributed"] if args.mode == "both" else [args.mode]
+    if args.block_every is not None and not args.dynamic:
+        print("swarm-gcs formation: --block-every needs --dynamic", file=sys.stderr)
+        return 2
     if args.env is not None:
         return mission_command(args, modes)
-    if args.dynamic or args.algorithm != "improved":
-        print("swarm-gcs formation: --dynamic and --algorithm need --env", file=sys.stderr)
+    if args.dynamic or args.algorithm != "improved" or args.block_every is not None:
+        print("swarm-gcs formation: --dynamic, --block-every and --algorithm need --env",
+              file=sys.stderr)
         return 2
     out = Path(args.out)
     report = run(out, modes, args.seed)
@@ -280,5 +299,10 @@ def register(sub: Any) -> None:
     p.add_argument("--algorithm", choices=ALGORITHMS, default="improved", help="with --env")
     p.add_argument(
         "--dynamic", action="store_true", help="with --env: obstacles change in flight (SPEC §5)"
+    )
+    p.add_argument(
+        "--block-every", type=positive_seconds, default=None, metavar="S",
+        help="with --dynamic (stress): every S s of flight a sphere is put onto the path "
+        "beyond the keep-out, forcing a replan",
     )
     p.set_defaults(func=command)

@@ -68,7 +68,7 @@ from gcs.planning import (
     replan,
     safety_radii,
 )
-from gcs.scene import Scene, SceneError
+from gcs.scene import Scene, SceneConfig, SceneError
 from gcs.scene import step as scene_step
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import Fleet
@@ -84,6 +84,8 @@ __all__ = [
     "MissionLog",
     "ObstacleEvent",
     "PlanRecord",
+    "BLOCK_SPAN_M",
+    "block_path",
     "FOLLOWER_SLOT_ERROR_M",
     "LEAD_IN_LATENCY_S",
     "default_plan_fn",
@@ -122,6 +124,14 @@ class MissionConfig:
     end) over this horizon at cruise speed, s. 10 s = 1000 m at 100 m/s: the time to
     replan (``planning_latency_s``) and turn away at R_t = 400 m (a 90 degree turn is
     628 m of arc), so no sphere appears inside the swarm's reaction distance."""
+    block_every_s: float | None = None
+    """Stress option (needs ``dynamic``), s; None: off. Every this many seconds of flight
+    one sphere (drawn from its own stream of the seeded rng) is re-placed with its centre ON
+    the plan the leader will fly, between ``keep_out_ahead_s`` at cruise and
+    :data:`BLOCK_SPAN_M` further along it, keeping ``keep_out_m`` from every vehicle and the
+    plan's next ``keep_out_ahead_s`` (:func:`block_path`); so every such change blocks the
+    path and forces a replan from the leader's state. Skipped (with a note) when the rest
+    of the plan is shorter or no such point is clear. Published as an obstacle event."""
     time_limit_s: float = 150.0
     """The flight ends unsuccessfully at this time, s."""
     leader_clearance_m: float = 50.0
@@ -167,6 +177,12 @@ class MissionConfig:
             raise ValueError("MissionConfig.loiter_radius_m must be None or finite > 0")
         if self.replan_attempts < 1:
             raise ValueError("MissionConfig.replan_attempts must be >= 1")
+        if self.block_every_s is not None:
+            if not (math.isfinite(self.block_every_s) and self.block_every_s > 0):
+                raise ValueError(f"MissionConfig.block_every_s={self.block_every_s} must be "
+                                 "None or finite and > 0")
+            if not self.dynamic:
+                raise ValueError("MissionConfig.block_every_s needs dynamic=True")
 
 
 LEAD_IN_LATENCY_S = 1.0
@@ -529,6 +545,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     plan_fn = plan_fn or default_plan_fn
     plan_rng = np.random.default_rng([seed, 2])
     change_rng = np.random.default_rng([seed, 1])
+    block_rng = np.random.default_rng([seed, 3])
     n = sc.topology.size
     slots = shape_offsets(sc.shape, n)
     fleet_all = Fleet.uniform(n + 1, sc.airframe)
@@ -669,6 +686,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     iu = np.triu_indices(n + 1, 1)
     refreshes = 0
     next_tick = cfg.change_period_s
+    next_block = cfg.block_every_s
     changed_since: float | None = None
     reached: float | None = None
     t = 0.0
@@ -733,6 +751,27 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
                     events.append(ObstacleEvent(t, int(i), (float(c[0]), float(c[1]),
                                                             float(c[2])),
                                                 float(o.sphere_radii[i])))
+                changed_since = t
+        if next_block is not None and t >= next_block - 1e-9:
+            next_block += cfg.block_every_s or 0.0
+            # Onto the plan the leader will fly: the pending one (from where it was
+            # asked), else the current one from the leader's progress.
+            poly, s0 = ((_poly(pending.path), 0.0) if pending is not None
+                        else (gstate.path, gstate.progress_m))
+            got = block_path(scene, poly, s0, cfg.keep_out_ahead_s * speed,
+                             np.vstack([x[:, :3], plan_ahead()]), cfg.keep_out_m,
+                             SceneConfig().keep_out_m, block_rng)
+            if got is None:
+                notes.append(f"t={t:.2f} s: no block: the plan beyond the keep-out is "
+                             "too short or nowhere clear of the swarm")
+            else:
+                i, c = got
+                o = scene.obstacles
+                centers = np.array(o.sphere_centers)
+                centers[i] = c
+                scene = replace(scene, obstacles=replace(o, sphere_centers=centers))
+                events.append(ObstacleEvent(t, i, (float(c[0]), float(c[1]), float(c[2])),
+                                            float(o.sphere_radii[i])))
                 changed_since = t
         if changed_since is not None and pending is None:
             # Re-check the plan being flown against the obstacles now (also right after a
@@ -854,6 +893,43 @@ KEEP_OUT_STEP_M = 25.0
 between two points is at most 300 - (300 - sqrt(300^2 - 12.5^2)) = 299.7 m away."""
 
 
+BLOCK_SPAN_M = 1500.0
+"""Length of the stretch of plan (beyond the keep-out) where ``block_every_s`` puts a
+sphere, m: 15 s at cruise, the next few legs."""
+BLOCK_DRAWS = 64
+"""Draws of a point on that stretch before a block is skipped."""
+
+
+def block_path(scene: Scene, poly: guidance.Polyline, s0: float, reach_m: float,
+               keep: FloatArray, keep_out_m: float, goal_keep_out_m: float,
+               rng: np.random.Generator) -> tuple[int, FloatArray] | None:
+    """A sphere re-placed onto a plan (the ``block_every_s`` stress): (index, new centre),
+    or None if none fits.
+
+    The sphere i ~ U{0..n-1} keeps its radius r; its centre c = poly(s), s ~ U[s0 + reach,
+    min(s0 + reach + BLOCK_SPAN_M, length)], redrawn (up to :data:`BLOCK_DRAWS`) until
+    |p - c| - r >= keep_out_m for every keep-out point p (the vehicles and the plan's next
+    reach) and |goal - c| - r >= goal_keep_out_m (the target stays uncovered, as
+    :func:`gcs.scene.step` keeps it). None when the scene has no sphere or the plan beyond
+    s0 + reach is shorter than r (nothing to block)."""
+    o = scene.obstacles
+    if o.n_spheres == 0:
+        return None
+    i = int(rng.integers(o.n_spheres))
+    r = float(o.sphere_radii[i])
+    lo = s0 + reach_m
+    hi = min(lo + BLOCK_SPAN_M, poly.length)
+    if hi - lo < r:
+        return None
+    for _ in range(BLOCK_DRAWS):
+        c = np.asarray(poly.point_at(float(rng.uniform(lo, hi))), dtype=np.float64)
+        ok_keep = keep.size == 0 or bool(np.all(np.linalg.norm(keep - c, axis=1) - r
+                                                >= keep_out_m))
+        if ok_keep and float(np.linalg.norm(scene.goal - c)) - r >= goal_keep_out_m:
+            return i, c
+    return None
+
+
 def _along(poly: guidance.Polyline, s0: float, reach_m: float) -> FloatArray:
     """Points of ``poly`` from arc length s0 over ``reach_m`` (straight on along the last
     segment past its end), every :data:`KEEP_OUT_STEP_M`."""
@@ -900,6 +976,7 @@ def mission_report(log: MissionLog, config: MissionConfig, *, env: str,
         "mode": log.mode,
         "algorithm": config.algorithm,
         "dynamic": config.dynamic,
+        "block_every_s": config.block_every_s,
         "flight_time_s": float(log.reached_t if log.reached_t is not None else f.t[-1]),
         "reached_target": log.reached_t is not None,
         "replans": [
