@@ -19,6 +19,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/swarm-gcs formation --out $(OUT)/formation --mode both
+	$(BIN)/swarm-gcs formation --env complex --seed 0 --dynamic --mode both --out $(OUT)/mission
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
