@@ -53,13 +53,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from agent import estimator, formation, guidance
+from agent import formation, guidance
 from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, shape_offsets
-from agent.law import MODES, local_law, paper_law
+from agent.law import MODES
 from agent.roles import leader_reference
-from agent.track import hold_gain, track_command
+from agent.track import hold_gain
 from gcs.clearance import point_clearance, segment_clearance
-from gcs.offline import FlightLog, OfflineScenario, leader_frame
+from gcs.offline import FlightLog, FlightRecorder, OfflineScenario, follower_step
 from gcs.planning import (
     PlannerParams,
     PlanningInputError,
@@ -679,10 +679,8 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     est[:, 3:6] = dynamics.velocity(x[1:])
     est[:, 12] = d_goal
 
-    rec_t, rec_x, rec_vc = [], [], []
-    rec_err, rec_trk, rec_sp, rec_dt, rec_dr = [], [], [], [], []
+    rec = FlightRecorder(slots)
     rec_id, rec_clear, rec_sep = [], [], []
-    sat = np.zeros(3, dtype=np.int64)
     iu = np.triu_indices(n + 1, 1)
     refreshes = 0
     next_tick = cfg.change_period_s
@@ -826,32 +824,14 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         spacing = profile.evaluate(t)
         rho = leader_reference(x[0], vc_lead, vc_lead_rate, fleet_lead, spacing, hold_s)
 
-        # Followers: consensus law (13) and track conversion (21).
-        r_f, v_f = x[1:, :3], dynamics.velocity(x[1:])
-        if mode == "paper":
-            out = paper_law(r_f, v_f, rho, slots, sc.topology, sc.gains)
-        else:
-            est = estimator.correct(est, est, sc.topology.A, sc.topology.K, rho, sc.estimator, dt)
-            out = local_law(r_f, v_f, est, slots, sc.gains)
-            est = estimator.predict(est, dt)
-        cmd = track_command(x[1:, 3:], out.u, fleet_f, sc.guard, gain=gain)
-        sat += cmd.saturated.sum(axis=0)
-        vc = np.vstack((vc_lead[None, :], cmd.vc))
-
-        # Record, clearance against the obstacles in force now (the ground included).
-        rel = r_f - x[0, :3]
-        R = leader_frame(x[0])
+        # Followers: consensus law (13) and track conversion (21); record, clearance
+        # against the obstacles in force now (the ground included).
+        fs = follower_step(x[1:], rho, est, mode, sc, slots, fleet_f, gain)
+        est = fs.est
+        vc = rec.add(t, x, vc_lead, fs, spacing[0], d_goal, spacing[0])
         pos = x[:, :3]
         clear = np.minimum(point_clearance(pos, scene.obstacles), pos[:, 2])
         dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-        rec_t.append(t)
-        rec_x.append(x.copy())
-        rec_vc.append(vc)
-        rec_err.append(np.linalg.norm(rel - spacing[0] * (slots @ R.T), axis=1))
-        rec_trk.append(np.linalg.norm(rel - out.offsets.delta, axis=1))
-        rec_sp.append(np.linalg.norm(rel, axis=1))
-        rec_dt.append(d_goal)
-        rec_dr.append(spacing[0])
         rec_id.append(cur.plan_id)
         rec_clear.append(clear)
         rec_sep.append(float(dist[iu].min()))
@@ -863,20 +843,7 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
             x = dynamics.step(x, vc, fleet_all, h)
         t = round(t + dt, 9)
 
-    flight = FlightLog(
-        mode=mode,
-        t=np.array(rec_t),
-        x=np.array(rec_x),
-        vc=np.array(rec_vc),
-        spacing_error=np.array(rec_err),
-        tracking_error=np.array(rec_trk),
-        spacing=np.array(rec_sp),
-        d_target=np.array(rec_dt),
-        d_ref=np.array(rec_dr),
-        slots=slots,
-        saturation={"speed": int(sat[0]), "gamma": int(sat[1]), "course": int(sat[2])},
-        spacing_changes=tuple(changes),
-    )
+    flight = rec.log(mode, changes)
     return MissionLog(mode=mode, flight=flight, scene0=scene0, scene=scene, plans=tuple(plans),
                       events=tuple(events), plan_id=np.array(rec_id, dtype=np.int64),
                       clearance=np.array(rec_clear), separation=np.array(rec_sep),

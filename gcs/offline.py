@@ -149,6 +149,92 @@ class FlightLog:
     """Times at which the leader asked for a new d_FR, s (the first is 0)."""
 
 
+@dataclass(frozen=True)
+class FollowerStep:
+    """One control step of the N followers (every follower agent's job, all rows at once)."""
+
+    vc: FloatArray
+    """(N, 3) track commands [v_g^c, gamma^c, chi^c] (21), saturated."""
+    delta: FloatArray
+    """(N, 3) the smoothed slot offsets the law tracks (its ``offsets.delta``), m."""
+    saturated: npt.NDArray[np.bool_]
+    """(N, 3) saturation flags per channel (speed, gamma, course)."""
+    est: FloatArray
+    """(N, REF_DIM) the estimator's state for the next step (unchanged in paper mode)."""
+
+
+def follower_step(x_f: FloatArray, rho: FloatArray, est: FloatArray, mode: str,
+                  sc: OfflineScenario, slots: FloatArray, fleet_f: Fleet,
+                  gain: FloatArray) -> FollowerStep:
+    """The followers' step shared by :func:`fly` and :func:`gcs.mission_flight.fly_mission`:
+    consensus law (13) from the leader's reference ``rho`` (paper mode: exact; distributed:
+    estimator correct (14), local law, estimator predict over dt_control), then the track
+    conversion (21) with saturation. ``x_f`` (N, 6) follower states."""
+    r_f, v_f = x_f[:, :3], dynamics.velocity(x_f)
+    if mode == "paper":
+        out = paper_law(r_f, v_f, rho, slots, sc.topology, sc.gains)
+    else:
+        dt = sc.dt_control
+        est = estimator.correct(est, est, sc.topology.A, sc.topology.K, rho, sc.estimator, dt)
+        out = local_law(r_f, v_f, est, slots, sc.gains)
+        est = estimator.predict(est, dt)
+    cmd = track_command(x_f[:, 3:], out.u, fleet_f, sc.guard, gain=gain)
+    return FollowerStep(vc=cmd.vc, delta=out.offsets.delta, saturated=cmd.saturated, est=est)
+
+
+class FlightRecorder:
+    """The per-step record of a flight (both flight loops), turned into a :class:`FlightLog`.
+
+    Local mutable state of one flight loop; no I/O."""
+
+    def __init__(self, slots: FloatArray) -> None:
+        self.slots = slots
+        self.t: list[float] = []
+        self.x: list[FloatArray] = []
+        self.vc: list[FloatArray] = []
+        self.err: list[FloatArray] = []
+        self.trk: list[FloatArray] = []
+        self.sp: list[FloatArray] = []
+        self.d_target: list[float] = []
+        self.d_ref: list[float] = []
+        self.sat = np.zeros(3, dtype=np.int64)
+
+    def add(self, t: float, x: FloatArray, vc_lead: FloatArray, step: FollowerStep,
+            d_slot: float, d_target: float, d_ref: float) -> FloatArray:
+        """Record step t (states ``x`` before the step) and return the (1 + N, 3) commands.
+        Spacing error = distance to the slot at spacing ``d_slot`` in the leader's frame."""
+        self.sat += step.saturated.sum(axis=0)
+        vc = np.vstack((vc_lead[None, :], step.vc))
+        rel = x[1:, :3] - x[0, :3]
+        R = leader_frame(x[0])
+        self.t.append(t)
+        self.x.append(x.copy())
+        self.vc.append(vc)
+        self.err.append(np.linalg.norm(rel - d_slot * (self.slots @ R.T), axis=1))
+        self.trk.append(np.linalg.norm(rel - step.delta, axis=1))
+        self.sp.append(np.linalg.norm(rel, axis=1))
+        self.d_target.append(d_target)
+        self.d_ref.append(d_ref)
+        return vc
+
+    def log(self, mode: str, changes: list[float]) -> FlightLog:
+        sat = self.sat
+        return FlightLog(
+            mode=mode,
+            t=np.array(self.t),
+            x=np.array(self.x),
+            vc=np.array(self.vc),
+            spacing_error=np.array(self.err),
+            tracking_error=np.array(self.trk),
+            spacing=np.array(self.sp),
+            d_target=np.array(self.d_target),
+            d_ref=np.array(self.d_ref),
+            slots=self.slots,
+            saturation={"speed": int(sat[0]), "gamma": int(sat[1]), "course": int(sat[2])},
+            spacing_changes=tuple(changes),
+        )
+
+
 def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
     """Fly the scenario in one law mode; deterministic."""
     if mode not in MODES:
@@ -176,9 +262,7 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
     est[:, 12] = d_goal
 
     t_end_limit = path.length / sc.guidance.cruise_speed_m_s * 3.0 + 60.0
-    rec_t, rec_x, rec_vc = [], [], []
-    rec_err, rec_trk, rec_sp, rec_dt, rec_dr = [], [], [], [], []
-    sat = np.zeros(3, dtype=np.int64)
+    rec = FlightRecorder(slots)
     t = 0.0
     t_finish: float | None = None
     while True:
@@ -194,29 +278,10 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
             x[0], vc_lead, vc_lead_rate, fleet_lead, spacing, dt if sc.hold_compensation else 0.0
         )
 
-        # Followers: consensus law (13) and track conversion (21).
-        r_f, v_f = x[1:, :3], dynamics.velocity(x[1:])
-        if mode == "paper":
-            out = paper_law(r_f, v_f, rho, slots, sc.topology, sc.gains)
-        else:
-            est = estimator.correct(est, est, sc.topology.A, sc.topology.K, rho, sc.estimator, dt)
-            out = local_law(r_f, v_f, est, slots, sc.gains)
-            est = estimator.predict(est, dt)
-        cmd = track_command(x[1:, 3:], out.u, fleet_f, sc.guard, gain=gain)
-        sat += cmd.saturated.sum(axis=0)
-
-        vc = np.vstack((vc_lead[None, :], cmd.vc))
-        # Record.
-        rel = r_f - x[0, :3]
-        R = leader_frame(x[0])
-        rec_t.append(t)
-        rec_x.append(x.copy())
-        rec_vc.append(vc)
-        rec_err.append(np.linalg.norm(rel - d_goal * (slots @ R.T), axis=1))
-        rec_trk.append(np.linalg.norm(rel - out.offsets.delta, axis=1))
-        rec_sp.append(np.linalg.norm(rel, axis=1))
-        rec_dt.append(d_goal)
-        rec_dr.append(spacing[0])
+        # Followers: consensus law (13) and track conversion (21); record.
+        fs = follower_step(x[1:], rho, est, mode, sc, slots, fleet_f, gain)
+        est = fs.est
+        vc = rec.add(t, x, vc_lead, fs, d_goal, d_goal, spacing[0])
 
         if t_finish is None and guidance.finished(gstate):
             t_finish = t
@@ -226,20 +291,7 @@ def fly(scenario: OfflineScenario, mode: str) -> FlightLog:
             x = dynamics.step(x, vc, fleet_all, h)
         t = round(t + dt, 9)
 
-    return FlightLog(
-        mode=mode,
-        t=np.array(rec_t),
-        x=np.array(rec_x),
-        vc=np.array(rec_vc),
-        spacing_error=np.array(rec_err),
-        tracking_error=np.array(rec_trk),
-        spacing=np.array(rec_sp),
-        d_target=np.array(rec_dt),
-        d_ref=np.array(rec_dr),
-        slots=slots,
-        saturation={"speed": int(sat[0]), "gamma": int(sat[1]), "course": int(sat[2])},
-        spacing_changes=tuple(changes),
-    )
+    return rec.log(mode, changes)
 
 
 def leader_frame(x0: FloatArray) -> FloatArray:
