@@ -72,6 +72,9 @@ def test_mission_formation_rejects_a_bad_env_seed_or_option(tmp_path: Path) -> N
         (["--env", "simple", "--seed", "x"], "invalid"),
         (["--env", "simple", "--algorithm", "astar"], "invalid choice"),
         (["--dynamic"], "need --env"),  # the scripted flight has no scene to change
+        (["--env", "simple", "--block-every", "8"], "needs --dynamic"),
+        (["--env", "simple", "--dynamic", "--block-every", "0"], "must be finite and > 0"),
+        (["--env", "simple", "--dynamic", "--block-every", "x"], "invalid number"),
     ):
         out = tmp_path / "x"
         res = run("gcs", "formation", "--out", str(out), *bad)
