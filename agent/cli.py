@@ -23,9 +23,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import re
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from agent.cliargs import positive_int, run
@@ -79,11 +83,23 @@ _MAVLINK_URL = re.compile(r"^((udpin|udpout|udp|udpbcast|tcp|tcpin):[^:\s]+:\d{1
                           r"|/dev/\S+(,\d+)?)$")
 
 
-def _run(args: argparse.Namespace) -> int:
-    import logging
-    import signal
-    import threading
+@contextmanager
+def _vehicle_session(log_level: str) -> Iterator[threading.Event]:
+    """Logging to stderr, and SIGINT / SIGTERM setting the returned stop event for the
+    duration (the commands that fly a vehicle stop it cleanly); handlers restored after."""
+    logging.basicConfig(level=log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
+
+def _run(args: argparse.Namespace) -> int:
     from agent.bus import BusConfig, BusError
     from agent.config import ZENOH_ENDPOINT, ConfigError, load_config
     from agent.runtime import RunOptions, run_agent
@@ -114,27 +130,15 @@ def _run(args: argparse.Namespace) -> int:
                                             connect=args.zenoh_connect)
     except BusError as exc:
         return bad(str(exc))
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"swarm-agent run: vehicle {vehicle.id} ({vehicle.role}, output {vehicle.output}) "
           f"on {args.mavlink}, swarm {cfg.swarm!r}", file=sys.stderr, flush=True)
-    try:
+    with _vehicle_session(args.log_level) as stop:
         return run_agent(cfg, RunOptions(vehicle_id=vehicle.id, takeoff_alt_m=args.takeoff),
                          mavlink_url=args.mavlink, bus_config=bus_config,
                          should_stop=stop.is_set)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _identify(args: argparse.Namespace) -> int:
-    import logging
-    import signal
-    import threading
-
     from agent.autopilot.link import LinkError
     from agent.config import ConfigError, load_config
     from agent.identify import IdentifyError, IdentifyOptions, analyse, dumps, fly, prior_airframe
@@ -164,22 +168,15 @@ def _identify(args: argparse.Namespace) -> int:
                               altitude_step_m=args.altitude_step, hold_s=args.hold)
     except ValueError as exc:
         return bad(str(exc))
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     prior = prior_airframe(args.output, airframe)
-    try:
-        record = fly(args.mavlink, sysid=sysid, output=args.output, prior=prior, opt=opt,
-                     should_stop=stop.is_set)
-        result = analyse(record, prior)
-    except (IdentifyError, LinkError, OSError) as exc:
-        print(f"swarm-agent identify: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    with _vehicle_session(args.log_level) as stop:
+        try:
+            record = fly(args.mavlink, sysid=sysid, output=args.output, prior=prior, opt=opt,
+                         should_stop=stop.is_set)
+            result = analyse(record, prior)
+        except (IdentifyError, LinkError, OSError) as exc:
+            print(f"swarm-agent identify: {exc}", file=sys.stderr)
+            return 1
     if args.json:
         Path(args.json).write_text(dumps(result) + "\n")
     print(result.to_toml(), end="")
