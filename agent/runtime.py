@@ -445,17 +445,10 @@ class Runtime:
                 self._enter("recover", now)
                 self._recover(now, own)
                 return
-            self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} by "
-                       "the autopilot or another client: not streaming until "
-                       f"{fl.guided_mode} is back", "warning")
-            self._enter("override", now)
+            self._overridden(now, "by the autopilot or another client")
             return
-        if self.policy.health == "loiter":
-            self._enter("loiter", now)
-            self._loiter(now, own)
+        if not self._stream_or_loiter(now, own):
             return
-        if self._setpoint_due(now):
-            self._emit(now, own)
         for problem in self.sink.problems(now):
             self.event("command_refused", problem, "warning")
 
@@ -484,22 +477,35 @@ class Runtime:
             self._emit(now, own)
             return
         if not fl.in_mode(te, self.failsafe_mode):
-            self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} during "
-                       f"the recovery from {self.failsafe_mode}: not streaming until "
-                       f"{fl.guided_mode} is back", "warning")
-            self._enter("override", now)
+            self._overridden(now, f"during the recovery from {self.failsafe_mode}")
             return
-        if self.policy.health == "loiter":
-            self._enter("loiter", now)
-            self._loiter(now, own)
+        if not self._stream_or_loiter(now, own):
             return
-        if self._setpoint_due(now):
-            self._emit(now, own)
         ack = max(self.cfg.timeouts.ack_s, 1.0)
         if now - self.phase_since >= ack and now - self.last_try >= ack:
             self.pending = fl.set_mode(self.link, fl.guided_mode, armed=te.armed,
                                        timeout_s=self.cfg.timeouts.ack_s)
             self.last_try = now
+
+    def _overridden(self, now: float, how: str) -> None:
+        """Someone else chose the mode: report it and stop streaming until the guided mode
+        is back (:meth:`_override`)."""
+        assert self.flavour is not None
+        fl, te = self.flavour, self.link.telemetry
+        self.event("override", f"mode changed to {fl.mode_name(te.custom_mode)} {how}: not "
+                   f"streaming until {fl.guided_mode} is back", "warning")
+        self._enter("override", now)
+
+    def _stream_or_loiter(self, now: float, own: OwnState) -> bool:
+        """Hand over to the autopilot's loiter when the degraded policy says so (False),
+        else send the setpoint when it is due (True)."""
+        if self.policy.health == "loiter":
+            self._enter("loiter", now)
+            self._loiter(now, own)
+            return False
+        if self._setpoint_due(now):
+            self._emit(now, own)
+        return True
 
     def _override(self, now: float, own: OwnState) -> None:
         assert self.flavour is not None
