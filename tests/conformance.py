@@ -173,7 +173,7 @@ class Target:
 
     def __init__(self, autopilot: str, *, kind: str = "sim", firmware: str = "4.7",
                  speedup: float | None = None, sim_args: tuple[str, ...] = (),
-                 vehicle: dict[str, Any] | None = None) -> None:
+                 vehicle: dict[str, Any] | None = None, sysid: int | None = None) -> None:
         if autopilot not in ENV_BINARY or kind not in ("sim", "real") or \
                 firmware not in ("4.6", "4.7"):
             raise ValueError(f"bad target {autopilot!r} {kind!r} {firmware!r}")
@@ -186,6 +186,8 @@ class Target:
         self.speedup = speedup
         self.sim_args = sim_args
         self.vehicle = dict(vehicle or {})
+        self.want_sysid = sysid
+        """A real ArduPilot SITL's MAV_SYSID (``--sysid``; PX4 SITL instance N is N + 1)."""
         self.personality: Personality = Px4() if autopilot == "px4" else ArduPlane()
         self.auto_heartbeat = True
         self.received: list[mav.MAVLink_message] = []
@@ -300,6 +302,8 @@ class Target:
                    "-w", "--home", ",".join(f"{v}" for v in HOME) + ",0"]
             if defaults:
                 cmd += ["--defaults", defaults]
+            if self.want_sysid is not None:
+                cmd += ["--sysid", str(self.want_sysid)]
         self.log_path = work / "sitl.log"
         log = self.log_path.open("w")
         self._stack.callback(log.close)
