@@ -6,7 +6,7 @@ the publishing. Zenoh's callbacks only hand validated samples to the bus's
 :class:`agent.bus.Inbox` (a latest-value slot per key under a lock), which the loop reads.
 
 Each control period (:meth:`Runtime.step`, at ``rates.control_hz``; time from an injected
-clock):
+clock), and for a follower also on the arrival of the input it steers by (below):
 
 1. poll the link (telemetry, acks), send our HEARTBEAT at 1 Hz (an onboard controller: it
    stops when the loop stops);
@@ -16,7 +16,7 @@ clock):
 4. the phase machine: ``connect`` (autopilot HEARTBEAT) -> ``setup`` (streams, a fresh
    position) -> ``takeoff`` (only with ``--takeoff``) -> ``wait`` (inputs fresh) ->
    ``engage`` (the guided mode: PX4 OFFBOARD after a setpoint, ArduPilot GUIDED, confirmed
-   from HEARTBEAT, retried) -> ``fly`` (setpoints at ``rates.setpoint_hz``) ->
+   from HEARTBEAT, retried) -> ``fly`` (setpoints: rule below) ->
    ``loiter`` (the degraded policy's second stage: the autopilot's own loiter, no
    streaming), ``recover`` (the autopilot's own setpoint-loss failsafe after the agent's
    own streaming gap: streaming again, the guided mode re-selected if the autopilot does
@@ -24,6 +24,21 @@ clock):
    stops streaming and waits until the guided mode is back);
 5. publish the vehicle's state (and the leader's rho, or the follower's estimate) at
    ``rates.state_hz``, and events on every transition.
+
+Setpoint rule (:meth:`Runtime._setpoint_due`, :func:`run_loop`): a follower's steering
+input is the leader's rho when it hears it, else its neighbours' estimates (the *trigger
+keys*). Zenoh's callback wakes the loop's wait (:class:`Wake`, the bus's ``notify`` hook:
+a :class:`threading.Event`, set and nothing else) when one of them arrives; the loop then
+steps at once (that step takes the place of the next periodic one: the period restarts
+from it), and a step that sees a newer input than the last setpoint carried sends a
+setpoint at once, unless the previous input-triggered setpoint left less than
+``1 / RunOptions.max_setpoint_hz`` ago (then it is sent when that has passed). The fixed
+rate stays a floor: a setpoint is also sent whenever ``1 / rates.setpoint_hz`` passed since
+the last one (the floor schedule restarts at each input-triggered setpoint). So the
+stream's gaps are at most ``1 / setpoint_hz`` (plus less than a control period) while it
+streams, input-triggered setpoints are at most ``max_setpoint_hz``, and a flood of
+arrivals cannot make more steps than ``max_setpoint_hz`` on top of the control rate. The
+leader has no trigger keys: it steps at the fixed rate.
 
 Safety: setpoints are computed each time from fresh telemetry; with the own position older
 than :attr:`RunOptions.own_stale_s` nothing is sent, and a stalled loop sends nothing at
@@ -37,6 +52,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -82,6 +98,18 @@ class RunOptions:
     """A control period that starts this late is reported as a loop stall, s."""
     safe_mode_timeout_s: float = 5.0
     """How long shutdown tries to confirm the safe mode, s."""
+    max_setpoint_hz: float = 50.0
+    """At most this many input-triggered setpoints (and steps on arrival) per second: an
+    arrival less than ``1 / max_setpoint_hz`` after the previous input-triggered setpoint
+    waits for it (module docstring). 50 Hz: the rate a leader publishes rho at by default
+    (``rates.state_hz``), so each of its samples is sent on at once."""
+
+    def __post_init__(self) -> None:
+        for name in ("startup_timeout_s", "own_stale_s", "stall_s", "safe_mode_timeout_s",
+                     "max_setpoint_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
 
 
 PHASES = ("connect", "setup", "takeoff", "wait", "engage", "fly", "loiter", "recover",
@@ -140,6 +168,12 @@ class Runtime:
         self.neighbour_rho_keys = [(j, bus.keys.rho(fid)) for j, fid in enumerate(self.follower_ids)
                                    if fid in self.hearing.rhos and fid != options.vehicle_id]
         """(row j of A, rho key) of the followers this vehicle hears."""
+        self.trigger_keys: tuple[str, ...] = () if self.follower is None else (
+            (self.leader_rho_key,) if self.leader_rho_key is not None
+            else tuple(key for _, key in self.neighbour_rho_keys))
+        """The inputs whose arrival makes a setpoint due (module docstring): the leader's
+        rho when this follower hears it, else its neighbours' estimates; none for the
+        leader."""
         self.phase = "connect"
         self.phase_since = clock()
         self.started = self.phase_since
@@ -153,7 +187,18 @@ class Runtime:
         self.last_heartbeat_sent = -math.inf
         self.last_setpoint = -math.inf
         self.next_setpoint = -math.inf
-        """When the next setpoint is due (:meth:`_setpoint_due`)."""
+        """When the next setpoint is due by the floor rate (:meth:`_setpoint_due`)."""
+        self.min_trigger_gap_s = 1.0 / options.max_setpoint_hz
+        self.last_triggered = -math.inf
+        """When the last input-triggered setpoint was sent."""
+        self.core_inputs: tuple[tuple[float, int], ...] | None = None
+        """(time_s, seq) of the trigger keys' samples the current command was computed
+        from (None: no command from them)."""
+        self.sent_inputs: tuple[tuple[float, int], ...] | None = None
+        """The same for the last setpoint sent."""
+        self.deferred_until: float | None = None
+        """A newer input waits for this time (``max_setpoint_hz``); set by the step."""
+        self.setpoints_triggered = 0
         self.last_state = -math.inf
         self.last_try = -math.inf
         self.pending: PendingCommand | None = None
@@ -229,16 +274,23 @@ class Runtime:
             return fresh, reason
         assert self.follower is not None
         inbox = self.bus.inbox
+        read = {key: inbox.latest(key) for key in
+                ([self.leader_rho_key] if self.leader_rho_key is not None else [])
+                + [key for _, key in self.neighbour_rho_keys]}
         leader = None if self.leader_rho_key is None else \
-            self._heard(inbox.latest(self.leader_rho_key), now)
+            self._heard(read[self.leader_rho_key], now)
         neighbours: dict[int, Heard] = {}
         for j, key in self.neighbour_rho_keys:
-            h = self._heard(inbox.latest(key), now)
+            h = self._heard(read[key], now)
             if h is not None:
                 neighbours[j] = h
         fresh, reason = self.follower.fresh(now, leader, neighbours)
         if fresh:
             fo = self.follower.step(own, leader, neighbours)
+            # the trigger-key samples this command comes from (one read: a sample arriving
+            # meanwhile is newer than these and triggers the next step's setpoint)
+            self.core_inputs = tuple((m.time_s, m.seq) for m in
+                                     (read[key] for key in self.trigger_keys) if m is not None)
             self.cmd, self.accel, self.plan_id = fo.cmd, fo.u, fo.plan_id
             self.rho_out = fo.estimate
             self.slot_error_m = fo.slot_error_m
@@ -269,8 +321,9 @@ class Runtime:
     # ------------------------------------------------------------------ one step
 
     def step(self) -> None:
-        """One control period."""
+        """One control period (or a step on an input's arrival: :func:`run_loop`)."""
         now = self.clock()
+        self.deferred_until = None
         self.link.poll()
         if now - self.last_heartbeat_sent >= 1.0:
             self.link.heartbeat()
@@ -411,8 +464,9 @@ class Runtime:
             return
         if fl.needs_setpoint_before_guided:
             # PX4: OFFBOARD needs a setpoint younger than COM_OF_LOSS_T (one is enough)
-            if self._setpoint_due(now):
-                self._emit(now, own)
+            due = self._setpoint_due(now)
+            if due:
+                self._emit(now, own, due)
             if self.setpoints_in_phase < 1:
                 return
         if now - self.last_try >= max(self.cfg.timeouts.ack_s, 1.0):
@@ -503,8 +557,9 @@ class Runtime:
             self._enter("loiter", now)
             self._loiter(now, own)
             return False
-        if self._setpoint_due(now):
-            self._emit(now, own)
+        due = self._setpoint_due(now)
+        if due:
+            self._emit(now, own, due)
         return True
 
     def _override(self, now: float, own: OwnState) -> None:
@@ -514,20 +569,46 @@ class Runtime:
             self.sink.prepare(self.link, now)
             self._enter("fly", now)
 
-    def _setpoint_due(self, now: float) -> bool:
-        """Setpoints at ``rates.setpoint_hz`` on average even when its period is not a
-        multiple of the control period (20 Hz on a 50 Hz loop: 2 and 3 periods in turn;
-        waiting a whole period each time would give 16.7 Hz): a schedule advanced by one
-        setpoint period per setpoint, sent from half a control period before it is due.
-        After a gap (a stall, a phase without streaming) it restarts from now: no burst."""
-        return now >= self.next_setpoint - 0.5 * self.dt
+    def _setpoint_due(self, now: float) -> str:
+        """Why a setpoint is due now: ``"input"``, ``"floor"`` or ``""`` (not due).
 
-    def _emit(self, now: float, own: OwnState) -> None:
+        ``input``: the command was computed from a newer trigger-key sample than the last
+        setpoint carried (:attr:`trigger_keys`), and the previous input-triggered setpoint
+        is at least ``1 / max_setpoint_hz`` old (else :attr:`deferred_until` says when).
+
+        ``floor``: setpoints at ``rates.setpoint_hz`` on average even when its period is
+        not a multiple of the control period (20 Hz on a 50 Hz loop: 2 and 3 periods in
+        turn; waiting a whole period each time would give 16.7 Hz): a schedule advanced by
+        one setpoint period per floor setpoint, sent from half a control period before it
+        is due, and restarted one period after each input-triggered setpoint. After a gap
+        (a stall, a phase without streaming) it restarts from now: no burst, never an old
+        setpoint re-sent (every setpoint is computed in the step that sends it)."""
+        if self.core_inputs is not None and self.core_inputs != self.sent_inputs:
+            if now - self.last_triggered >= self.min_trigger_gap_s - 1e-6:
+                return "input"
+            self.deferred_until = self.last_triggered + self.min_trigger_gap_s
+        return "floor" if now >= self.next_setpoint - 0.5 * self.dt else ""
+
+    def trigger_delay(self) -> float | None:
+        """Seconds until a newer input held back by ``max_setpoint_hz`` may be sent (the
+        loop steps then), or None when none is waiting."""
+        if self.deferred_until is None:
+            return None
+        return max(self.deferred_until - self.clock(), 0.0)
+
+    def _emit(self, now: float, own: OwnState, why: str = "floor") -> None:
         if self.cmd is None:
             return
         period = 1.0 / self.cfg.rates.setpoint_hz
-        self.next_setpoint = self.next_setpoint + period if \
-            now - self.next_setpoint < period else now + period
+        if why == "input":
+            self.next_setpoint = now + period
+            self.last_triggered = now
+            self.setpoints_triggered += 1
+        else:
+            self.next_setpoint = self.next_setpoint + period if \
+                now - self.next_setpoint < period else now + period
+        self.sent_inputs = self.core_inputs
+        self.deferred_until = None
         te = self.link.telemetry
         wind = 0.0
         if te.airspeed_m_s is not None and te.groundspeed_m_s is not None:
@@ -580,12 +661,18 @@ class Runtime:
     def shutdown(self, reason: str) -> bool:
         """Leave the vehicle safe: stop streaming, put it in its loiter mode if the agent
         had it in the guided mode (confirmed from HEARTBEAT, retried), undo the sink's
-        changes. Returns True when the vehicle is known to be safe (or was never ours)."""
+        changes. Returns True when the vehicle is known to be safe (or was never ours).
+        An error on the way (a sink's, the link's) is logged and the safe mode still tried:
+        this runs after fatal errors too."""
         fl = self.flavour
         if fl is None or self.phase in ("connect", "setup", "wait"):
             self.event("stopped", f"{reason}; the vehicle was not under agent control")
             return True
-        self.sink.finish(self.link, self.clock())
+        try:
+            self.sink.finish(self.link, self.clock())
+        except Exception as exc:
+            self.log.error("vehicle %d: the %s sink's changes not undone: %s", self.vehicle.id,
+                           self.sink.kind, describe_exception(exc))
         te = self.link.telemetry
         ours = self.phase in ("engage", "fly", "takeoff", "recover") or fl.in_guided(te)
         if not ours:
@@ -599,10 +686,14 @@ class Runtime:
                 self.event("stopped", f"{reason}; vehicle left in {fl.safe_mode}")
                 return True
             if time.monotonic() - last >= 0.5:
-                fl.set_mode(self.link, fl.safe_mode, armed=te.armed, timeout_s=1.0)
-                self.link.set_mode_message(fl.modes[fl.safe_mode])  # no ACK on 4.6+
-                self.link.heartbeat()
                 last = time.monotonic()
+                try:
+                    fl.set_mode(self.link, fl.safe_mode, armed=te.armed, timeout_s=1.0)
+                    self.link.set_mode_message(fl.modes[fl.safe_mode])  # no ACK on 4.6+
+                    self.link.heartbeat()
+                except Exception as exc:  # e.g. the socket: keep trying until the deadline
+                    self.log.error("vehicle %d: %s not sent: %s", self.vehicle.id,
+                                   fl.safe_mode, describe_exception(exc))
             time.sleep(0.02)
         self.event("stop_unsafe", f"{reason}; {fl.safe_mode} not confirmed within "
                    f"{self.opt.safe_mode_timeout_s:g} s (mode {fl.mode_name(te.custom_mode)})",
@@ -610,27 +701,83 @@ class Runtime:
         return False
 
 
+class Wake:
+    """Wakes the loop's wait when a trigger key's sample arrives (module docstring).
+
+    :meth:`notify` is the bus's ``notify`` hook: it runs on Zenoh's thread after the sample
+    is in the inbox, and only sets an event (never blocks, never touches the runtime).
+    :meth:`wait` is the loop's: it returns True when woken within ``timeout_s`` (and
+    clears the event before the step reads the inbox, so an arrival during the step wakes
+    the next wait)."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.keys: frozenset[str] = frozenset()
+        """The keys whose arrival wakes the loop (:attr:`Runtime.trigger_keys`)."""
+
+    def notify(self, key: str, _msg: object) -> None:
+        if key in self.keys:
+            self._event.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        if self._event.wait(timeout_s):
+            self._event.clear()
+            return True
+        return False
+
+
 def run_loop(rt: Runtime, *, should_stop: Callable[[], bool],
              monotonic: Callable[[], float] = time.monotonic,
-             sleep: Callable[[float], None] = time.sleep) -> None:
-    """Call :meth:`Runtime.step` at the control rate until ``should_stop()``.
+             sleep: Callable[[float], None] = time.sleep,
+             wait: Callable[[float], bool] | None = None) -> None:
+    """Call :meth:`Runtime.step` at the control rate until ``should_stop()``, and (with
+    ``wait``, e.g. :meth:`Wake.wait`) also when an input arrives.
+
+    Between steps the loop waits until the next period is due, or until ``wait`` reports
+    an arrival: it then steps at once if the previous step that served an arrival is at
+    least ``1 / max_setpoint_hz`` old (else then, or at the next period if that is
+    sooner), and that step takes the place of the periodic one (the period restarts from
+    it). So there are never more than max(control rate, ``max_setpoint_hz``) steps per
+    second, whatever arrives. A newer input the runtime held back
+    (:meth:`Runtime.trigger_delay`) gets a step when it may be sent.
 
     A period that starts more than ``stall_s`` late is reported (the setpoints simply were
     not sent meanwhile); the schedule then restarts from now, it never catches up in a burst.
     """
     period = rt.dt
+    gap = 1.0 / rt.opt.max_setpoint_hz
     nxt = monotonic()
+    woken = False
+    last_woken = -math.inf
     while not should_stop():
+        started = monotonic()
         rt.step()
-        nxt += period
+        if woken:
+            nxt, last_woken = started + period, started
+        else:
+            nxt += period
         now = monotonic()
         late = now - nxt
         if late > rt.opt.stall_s:
             rt.event("loop_stalled", f"control loop {late:.2f} s late: no setpoints were sent "
                      "meanwhile", "warning")
             nxt = now
-        elif late < 0:
-            sleep(-late)
+        woken = False
+        if wait is None:
+            if late < 0:
+                sleep(-late)
+            continue
+        delay = rt.trigger_delay()
+        at = None if delay is None else now + delay  # a step on arrival is due at `at`
+        while True:
+            now = monotonic()
+            if at is not None and now >= min(at, nxt):
+                woken = True  # (a periodic step before `at` serves the arrival too)
+                break
+            if now >= nxt or should_stop():
+                break
+            if wait(min(nxt, math.inf if at is None else at) - now) and at is None:
+                at = max(monotonic(), last_woken + gap)
 
 
 def describe_exception(exc: BaseException) -> str:
@@ -642,8 +789,9 @@ def run_agent(config: MissionConfig, options: RunOptions, *, mavlink_url: str,
               log: logging.Logger = LOG) -> int:
     """Open the bus and the link, run the loop, leave the vehicle safe. Exit code 0 when
     stopped on request, 1 on a runtime failure."""
+    wake = Wake()
     try:
-        bus = SwarmBus.open(bus_config, config.swarm, log=log)
+        bus = SwarmBus.open(bus_config, config.swarm, notify=wake.notify, log=log)
     except BusError as exc:
         log.error("%s", exc)
         return 1
@@ -659,19 +807,31 @@ def run_agent(config: MissionConfig, options: RunOptions, *, mavlink_url: str,
         except Exception as exc:
             log.error("%s", describe_exception(exc))
             return 1
-        rt = Runtime(config, options, link, bus, log=log)
+        try:
+            rt = Runtime(config, options, link, bus, log=log)
+        except Exception as exc:  # nothing was sent to the vehicle yet
+            log.error("vehicle %d: %s", options.vehicle_id, describe_exception(exc))
+            link.close()
+            return 1
+        wake.keys = frozenset(rt.trigger_keys)
         reason = "stopped on request"
         try:
-            run_loop(rt, should_stop=should_stop)
+            run_loop(rt, should_stop=should_stop, wait=wake.wait)
         except Exception as exc:  # fatal: leave the vehicle safe, then exit 1
             log.error("vehicle %d: fatal: %s", options.vehicle_id, describe_exception(exc))
             reason = f"fatal error: {describe_exception(exc)}"
             code = 1
         finally:
-            if not rt.shutdown(reason):
+            try:
+                safe = rt.shutdown(reason)
+            except Exception as exc:
+                log.critical("vehicle %d: shutdown failed: %s", options.vehicle_id,
+                             describe_exception(exc))
+                safe = False
+            if not safe:
                 code = 1
             link.close()
     return code
 
 
-__all__ = ["PHASES", "AgentError", "RunOptions", "Runtime", "run_agent", "run_loop"]
+__all__ = ["PHASES", "AgentError", "RunOptions", "Runtime", "Wake", "run_agent", "run_loop"]
