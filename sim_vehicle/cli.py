@@ -1,6 +1,8 @@
 """``swarm-sim``: N track-layer vehicles (eq. 1-3) that speak MAVLink like autopilots.
 
-    swarm-sim --vehicles N --mavlink URL [--personality {px4,ardupilot-plane}]
+    swarm-sim --vehicles N --mavlink URL
+              [--personality {px4,ardupilot-plane,ardupilot-copter,px4-copter}]
+              [--airframe PRESET]
               [--firmware VERSION] [--link {onboard,gcs}] [--init FILE|paper]
               [--home LAT,LON,ALT] [--speedup X] [--seed S] [--rate-hz R]
     swarm-sim bench [--vehicles 1,10,50,100,200] [--seconds S] [--realtime N] [--json FILE]
@@ -22,7 +24,7 @@ from types import FrameType
 from sim_vehicle.dynamics import AIRFRAME_PRESETS
 from sim_vehicle.endpoint import EndpointError, EndpointUrl
 from sim_vehicle.link import Home
-from sim_vehicle.personality import PERSONALITIES, SimError
+from sim_vehicle.personality import PERSONALITIES, SimError, personality
 from sim_vehicle.scenario import resolve_init
 from sim_vehicle.server import DEFAULT_HOME, Server, ServerConfig
 
@@ -52,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink", required=True, help="endpoint URL of vehicle 0")
     p.add_argument("--personality", choices=sorted(PERSONALITIES), default="px4")
     p.add_argument("--airframe", choices=sorted(AIRFRAME_PRESETS),
-                   help="airframe preset of vehicles the init names none for (default paper)")
+                   help="airframe preset of vehicles the init names none for (default: "
+                        "paper; ardupilot-copter: arducopter-sitl; px4-copter: px4-x500)")
     p.add_argument("--firmware", help="firmware whose behaviour to reproduce: PX4 1.14, "
                                       "1.15, 1.16 (default); ArduPlane 4.6, 4.7 (default)")
     p.add_argument("--link", choices=("onboard", "gcs"), default="onboard",
@@ -75,7 +78,10 @@ def run(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         url = EndpointUrl.parse(args.mavlink)
-        inits = resolve_init(args.init, args.vehicles, preset=args.airframe)
+        preset = args.airframe
+        if preset is None and args.init != "paper":
+            preset = personality(args.personality).default_airframe
+        inits = resolve_init(args.init, args.vehicles, preset=preset)
         config = ServerConfig(url=url, personality=args.personality, firmware=args.firmware,
                               link=args.link, home=args.home,
                               speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed)

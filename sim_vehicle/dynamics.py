@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from sim_vehicle.copter import CopterParams
+
 FloatArray = npt.NDArray[np.float64]
 
 STATE_DIM = 6
@@ -114,6 +116,9 @@ class AirframePreset:
     """Cruise (trim) airspeed, m/s."""
     doc: str
     """Which aircraft it stands for, and where its numbers come from."""
+    copter: CopterParams | None = None
+    """A multicopter's velocity-loop model (:mod:`sim_vehicle.copter`), for the copter
+    personalities; ``None`` for fixed-wing presets (the track model above)."""
 
 
 AIRFRAME_PRESETS: dict[str, AirframePreset] = {
@@ -140,6 +145,33 @@ AIRFRAME_PRESETS: dict[str, AirframePreset] = {
                                 chi_rate_max_rad_s=0.9),
         cruise_m_s=13.0,
         doc="the PX4 SIH fixed-wing (airframe sihsim_airplane) as 1.16.2 SITL flies it"),
+    "copter": AirframePreset(
+        # agent/config.py's "copter" airframe: speed band 1-12 m/s, cruise 8, velocity loop
+        # c = 2 1/s (tau 0.5 s: "velocity followed within about 2 s", AUTOPILOT_FACTS),
+        # climb 2.5 m/s (ArduCopter WPNAV_SPEED_UP 250 cm/s)
+        airframe=AirframeParams(v_min_m_s=0.5, v_max_m_s=12.0), cruise_m_s=8.0,
+        copter=CopterParams(tau_xy_s=0.5, tau_z_s=0.5, v_xy_max_m_s=12.0, v_up_max_m_s=2.5,
+                            v_down_max_m_s=2.5, a_xy_max_m_s2=5.0, a_z_max_m_s2=2.5),
+        doc="a generic multicopter matching the agent's copter airframe"),
+    "arducopter-sitl": AirframePreset(
+        # ArduCopter defaults (AC_WPNav / AC_PosControl): WPNAV_SPEED 1000 cm/s (cruise),
+        # WPNAV_SPEED_UP 250, WPNAV_SPEED_DN 150 cm/s, WPNAV_ACCEL 250 cm/s^2,
+        # WPNAV_ACCEL_Z 100 cm/s^2; velocity steps of 3-4 m/s followed within about 2 s on
+        # 4.7 SITL (AUTOPILOT_FACTS): 1.2-1.6 s at 2.5 m/s^2 plus tau 0.5 s
+        airframe=AirframeParams(v_min_m_s=0.5, v_max_m_s=15.0), cruise_m_s=10.0,
+        copter=CopterParams(tau_xy_s=0.5, tau_z_s=0.5, v_xy_max_m_s=15.0, v_up_max_m_s=2.5,
+                            v_down_max_m_s=1.5, a_xy_max_m_s2=2.5, a_z_max_m_s2=1.0),
+        doc="the ArduCopter SITL quad (--model +) with default parameters"),
+    "px4-x500": AirframePreset(
+        # PX4 multicopter defaults (mc_pos_control_params.c): MPC_XY_VEL_MAX 12,
+        # MPC_Z_VEL_MAX_UP 3, MPC_Z_VEL_MAX_DN 1.5 m/s, MPC_ACC_HOR_MAX 5, MPC_ACC_UP_MAX 4
+        # m/s^2, velocity P gains MPC_XY_VEL_P_ACC 1.8 (tau 0.56 s) and MPC_Z_VEL_P_ACC 4
+        # (tau 0.25 s), MPC_XY_P 0.95, MPC_XY_CRUISE 5 m/s
+        airframe=AirframeParams(v_min_m_s=0.5, v_max_m_s=12.0), cruise_m_s=5.0,
+        copter=CopterParams(tau_xy_s=1.0 / 1.8, tau_z_s=0.25, v_xy_max_m_s=12.0,
+                            v_up_max_m_s=3.0, v_down_max_m_s=1.5, a_xy_max_m_s2=5.0,
+                            a_z_max_m_s2=4.0, pos_gain_per_s=0.95),
+        doc="the PX4 x500 quad (gz_x500 / SIH quadx) with default parameters"),
 }
 """Airframe presets by name, for init files and ``swarm-sim --airframe``."""
 

@@ -87,12 +87,20 @@ class FleetView:
     """
 
     def __init__(self, *, time_s: float, unix_time_s: float, x: FloatArray, vc: FloatArray,
-                 fleet: Fleet, home: Home) -> None:
+                 fleet: Fleet, home: Home, attitude: FloatArray | None = None) -> None:
         self.time_s = time_s
         """Simulated time since boot, s."""
         self.unix_time_s = unix_time_s
         """Wall-clock epoch of the simulated instant, s."""
         self._x, self._vc, self._fleet, self._home = x, vc, fleet, home
+        self._attitude = attitude
+
+    @cached_property
+    def attitude(self) -> list[list[float]] | None:
+        """Multicopters: [roll, pitch, yaw, pitch_rate, yaw_rate] per vehicle (the tilt of
+        :func:`sim_vehicle.copter.attitude`, the yaw independent of the course); ``None``
+        for fixed-wing vehicles (attitude from the track state)."""
+        return None if self._attitude is None else self._attitude.tolist()  # type: ignore[no-any-return]
 
     @cached_property
     def x(self) -> list[list[float]]:
@@ -512,10 +520,11 @@ class VehicleLink:
         if frame not in self.pers.setpoint_local_frames:
             self.once("sp-frame", f"SET_POSITION_TARGET_LOCAL_NED frame {frame} "
                       f"dropped (as {self.pers.key} does)")
+            self.ap.setpoint_refused(now_s)
             return
         s = self._view.x[self.index] if self._view is not None else None
         body = frame in (Frame.BODY_NED, Frame.BODY_OFFSET_NED, Frame.BODY_FRD)
-        psi = (math.pi / 2 - s[5]) if (body and s is not None) else 0.0
+        psi = self._heading_rad() if (body and s is not None) else 0.0
 
         def vec(a: float, b: float, c: float) -> tuple[float, float, float]:
             if body:  # rotated by the yaw only: forward/right -> north/east
@@ -530,9 +539,10 @@ class VehicleLink:
         vel = None if mask & 0b111000 == 0b111000 else vec(msg.vx, msg.vy, msg.vz)
         acc = None if mask & 0b111000000 == 0b111000000 else vec(msg.afx, msg.afy, msg.afz)
         z_up = -float(msg.z) if math.isfinite(msg.z) else None
+        yaw = None if mask & 0x400 else float(msg.yaw) + (psi if body else 0.0)
         if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
                                          acceleration_enu_m_s2=acc, frame=frame,
-                                         type_mask=mask, z_up_m=z_up), now_s):
+                                         type_mask=mask, z_up_m=z_up, yaw_rad=yaw), now_s):
             self.once("sp-bad", f"setpoint ignored (non-finite or empty): {msg}")
 
     def _on_setpoint_global(self, msg: mav.MAVLink_message, now_s: float) -> None:
@@ -544,6 +554,7 @@ class VehicleLink:
         if frame not in self.pers.setpoint_global_frames:
             self.once("spg-frame", f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} "
                       f"dropped (as {self.pers.key} does)")
+            self.ap.setpoint_refused(now_s)
             return
         pos = None
         if not mask & 0b111:
@@ -560,9 +571,10 @@ class VehicleLink:
                 Frame.GLOBAL_RELATIVE_ALT, Frame.GLOBAL_RELATIVE_ALT_INT,
                 Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT) \
                 else float(msg.alt) - self.home.alt_m
+        yaw = None if mask & 0x400 else float(msg.yaw)
         if not self.ap.setpoint(Setpoint(position_enu_m=pos, velocity_enu_m_s=vel,
                                          acceleration_enu_m_s2=acc, frame=frame,
-                                         type_mask=mask, z_up_m=z_up), now_s):
+                                         type_mask=mask, z_up_m=z_up, yaw_rad=yaw), now_s):
             self.once("spg-bad", "global setpoint ignored (non-finite or empty)")
 
     def _on_attitude_target(self, msg: mav.MAVLink_message, now_s: float) -> None:
@@ -718,8 +730,23 @@ class VehicleLink:
             int(view.time_s * 1e6), 3, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 80, 120,
             int(math.hypot(v[0], v[1]) * 100), int(cog) % 36000, 12)
 
+    def _heading_rad(self) -> float:
+        """Where the nose points (MAVLink yaw): a multicopter's yaw, else the course."""
+        view, i = self._v()
+        att = view.attitude
+        if att is not None:
+            return att[i][2]
+        return math.remainder(math.pi / 2 - view.x[i][5], 2 * math.pi)
+
+    def _heading_cdeg(self) -> int:
+        return int((math.degrees(self._heading_rad()) % 360.0) * 100) % 36000
+
     def _attitude_angles(self) -> tuple[float, float, float, float, float]:
         view, i = self._v()
+        att = view.attitude
+        if att is not None:  # multicopter: tilt from the acceleration, its own yaw
+            a = att[i]
+            return a[0], a[1], a[2], a[3], a[4]
         x, r = view.x[i], view.rates[i]
         chi_dot = r[2] if self.ap.airborne else 0.0
         # coordinated turn: tan(phi) = v cos(gamma) psi_dot / g, psi_dot = -chi_dot
@@ -743,7 +770,7 @@ class VehicleLink:
         view, i = self._v()
         lat, lon, alt = view.geodetic[i]
         x, v = view.x[i], view.vel_enu[i]
-        hdg = int((math.degrees(math.pi / 2 - x[5]) % 360.0) * 100) % 36000
+        hdg = self._heading_cdeg()
         return mav.MAVLink_global_position_int_message(
             int(view.time_s * 1000) & 0xFFFFFFFF, int(lat * 1e7), int(lon * 1e7),
             int(alt * 1000), int(x[2] * 1000), int(v[1] * 100), int(v[0] * 100),
@@ -753,7 +780,7 @@ class VehicleLink:
         view, i = self._v()
         lat, lon, alt = view.geodetic[i]
         x, v = view.x[i], view.vel_enu[i]
-        hdg = int(math.degrees(math.pi / 2 - x[5]) % 360.0)
+        hdg = self._heading_cdeg() // 100
         # airspeed is v_g (no wind); groundspeed is the horizontal speed v_g cos(gamma),
         # the same as GPS_RAW_INT.vel
         return mav.MAVLink_vfr_hud_message(x[3], x[3] * math.cos(x[4]), hdg,

@@ -32,6 +32,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from enum import Enum, IntEnum
 
+from sim_vehicle.copter import CopterParams
 from sim_vehicle.dynamics import AirframeParams, wrap_angle
 
 # ---------------------------------------------------------------------------
@@ -116,6 +117,7 @@ class ParamType(IntEnum):
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_TYPE_FIXED_WING = 1
+MAV_TYPE_QUADROTOR = 2
 MAV_TYPE_GCS = 6
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_MODE_FLAG_AUTO_ENABLED = 4
@@ -135,6 +137,7 @@ HEADING_TYPE_DEFAULT = 2
 ``handle_command_int_guided_slew_commands``: ``GUIDED_HEADING_NONE``, ACCEPTED)."""
 DO_REPOSITION_FLAGS_CHANGE_MODE = 1
 POSITION_TARGET_TYPEMASK_Z_IGNORE = 4
+POSITION_TARGET_TYPEMASK_FORCE_SET = 512
 STANDARD_GRAVITY_M_S2 = 9.80665
 
 
@@ -205,6 +208,9 @@ class Setpoint:
     """The z / alt field as height above home whatever the type_mask says: ``-z`` of a
     local frame (not offset by the vehicle), a global frame's alt converted to above
     home. ArduPlane reads it (``None``: the position's up component)."""
+    yaw_rad: float | None = None
+    """Yaw target (MAVLink yaw: rad from north, clockwise), ``None`` when the type_mask
+    ignores it (bit 10); multicopters turn their nose to it."""
 
     @property
     def is_global(self) -> bool:
@@ -227,6 +233,16 @@ class TrackState:
     v_m_s: float
     gamma_rad: float
     chi_rad: float
+    yaw_rad: float | None = None
+    """A multicopter's yaw (MAVLink: rad from north, clockwise), independent of its course;
+    ``None`` for fixed-wing vehicles (their nose is on the course)."""
+
+    @property
+    def velocity_enu_m_s(self) -> tuple[float, float, float]:
+        """Eq. (2): v_g (cos gamma cos chi, cos gamma sin chi, sin gamma)."""
+        h = self.v_m_s * math.cos(self.gamma_rad)
+        return (h * math.cos(self.chi_rad), h * math.sin(self.chi_rad),
+                self.v_m_s * math.sin(self.gamma_rad))
 
 
 # ---------------------------------------------------------------------------
@@ -330,6 +346,12 @@ class Personality:
     """HEARTBEAT.autopilot."""
     vehicle_type: int = MAV_TYPE_FIXED_WING
     """HEARTBEAT.type."""
+    multicopter: bool = False
+    """The vehicle flies the multicopter model (:mod:`sim_vehicle.copter`: velocity
+    commands, hover, yaw) instead of the track model of eq. (1)-(3); the server steps it
+    so and the control step returns a copter command."""
+    default_airframe: str = "paper"
+    """The airframe preset of vehicles that name none."""
     firmwares: tuple[str, ...] = ()
     """Firmware versions whose behaviour is modelled (``major.minor``)."""
     default_firmware: str = ""
@@ -432,10 +454,44 @@ class Personality:
 
     # -- parameters ---------------------------------------------------------
 
-    def params(self, airframe: AirframeParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
-        """Every parameter of this personality with its default."""
+    def params(self, airframe: AirframeParams, cruise_m_s: float,
+               copter: CopterParams | None = None) -> tuple[ParamSpec, ...]:
+        """Every parameter of this personality with its default (``copter``: the
+        multicopter model of a copter personality's vehicle)."""
         shared = self._flight_params(airframe, cruise_m_s)
         return _sim_params(airframe) + shared + self._own_params()
+
+    def airframe_from_values(self, base: AirframeParams,
+                             values: Mapping[str, float]) -> AirframeParams:
+        """The track dynamics of the parameter values, clamped so any value keeps them
+        valid."""
+        v_min = _clamp(values[self.p_speed_min], 0.1, 1.0e4)
+        return replace(
+            base,
+            c1_per_s=_clamp(values["SIM_C1"], 0.01, 100.0),
+            c2_per_s=_clamp(values["SIM_C2"], 0.01, 100.0),
+            c3_per_s=_clamp(values["SIM_C3"], 0.01, 100.0),
+            v_min_m_s=v_min,
+            v_max_m_s=_clamp(values[self.p_speed_max], v_min + 0.1, 1.0e4 + 0.1),
+            gamma_max_rad=math.radians(_clamp(values["SIM_GAMMA_MAX"], 0.1, 89.0)),
+            chi_rate_max_rad_s=math.radians(_clamp(values["SIM_TURN_RATE"], 0.01, 3600.0)),
+        )
+
+    def copter_from_values(self, base: CopterParams | None,
+                           values: Mapping[str, float]) -> CopterParams | None:
+        """The multicopter model of the parameter values (``None``: not a multicopter)."""
+        return None
+
+    def control(self, ap: Autopilot, now_s: float, dt: float,
+                s: TrackState) -> tuple[float, ...]:
+        """The command of one control step after the failsafes ran: the track command
+        (v_g^c, gamma^c, chi^c) of the shared fixed-wing behaviours, or a multicopter's
+        (velocity, acceleration feed-forward, yaw) command."""
+        return ap.fly(now_s, dt, s)
+
+    def setpoint_refused(self, ap: Autopilot, now_s: float) -> None:
+        """A SET_POSITION_TARGET_* was refused (non-finite, out of range, a frame not
+        taken): nothing happens unless overridden (ArduCopter stops)."""
 
     def _flight_params(
         self, airframe: AirframeParams, cruise_m_s: float
@@ -1514,8 +1570,618 @@ class ArduPlane(Personality):
         return speed, gamma, chi
 
 
-PERSONALITIES: Mapping[str, Callable[..., Personality]] = {"px4": Px4,
-                                                           "ardupilot-plane": ArduPlane}
+# ---------------------------------------------------------------------------
+# Multicopters: ArduCopter GUIDED and PX4 multicopter OFFBOARD over sim_vehicle.copter
+
+
+Vec3 = tuple[float, float, float]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+COPTER_HOLD_SPEED_M_S = 5.0
+"""Fastest horizontal speed of a position hold (a LOITER / Hold point far away), m/s."""
+COPTER_LOOK_AHEAD_M_S = 1.0
+"""ArduCopter with the yaw ignored turns the nose along the velocity above this speed
+(WP_YAW_BEHAVIOR default 2, look ahead) and keeps it below, m/s."""
+
+
+@dataclass
+class CopterTarget:
+    """What a multicopter's guided mode flies, in G (reset on every mode change)."""
+
+    kind: str = "hold"
+    """``hold`` (the mode's hold point), ``takeoff`` (climb to it), ``pos`` (fly to a
+    position), ``vel`` (velocity + acceleration feed-forward), ``posvel`` (position +
+    velocity + acceleration)."""
+    pos: Vec3 | None = None
+    """Position target (``pos`` / ``posvel``), m."""
+    vel: Vec3 = _ZERO3
+    """Velocity target, m/s."""
+    acc: Vec3 = _ZERO3
+    """Acceleration feed-forward, m/s^2."""
+    yaw_rad: float | None = None
+    """Yaw target (MAVLink yaw), ``None``: the autopilot's default."""
+    time_s: float = -math.inf
+    """When the last setpoint arrived (ArduCopter's GUID_TIMEOUT)."""
+
+
+def _add(a: Vec3, b: Vec3, k: float = 1.0) -> Vec3:
+    return (a[0] + k * b[0], a[1] + k * b[1], a[2] + k * b[2])
+
+
+class _Multicopter(Personality):
+    """What both multicopter personalities share: the mode behaviours flown as velocity
+    commands of :mod:`sim_vehicle.copter` (hold a point with a position P loop, climb,
+    return, land vertically), the copter parameters, hover on the spot."""
+
+    multicopter = True
+    vehicle_type = MAV_TYPE_QUADROTOR
+
+    # -- parameters ---------------------------------------------------------
+
+    def params(self, airframe: AirframeParams, cruise_m_s: float,
+               copter: CopterParams | None = None) -> tuple[ParamSpec, ...]:
+        c = copter or CopterParams()
+        sim = (
+            ParamSpec(name="SIM_TAU_XY", default=c.tau_xy_s,
+                      doc="horizontal velocity time constant, s (used clamped to 0.01..100)"),
+            ParamSpec(name="SIM_TAU_Z", default=c.tau_z_s,
+                      doc="vertical velocity time constant, s (0.01..100)"),
+            ParamSpec(name="SIM_TAU_YAW", default=c.tau_yaw_s, doc="yaw time constant, s"),
+            ParamSpec(name="SIM_YAW_RATE", default=math.degrees(c.yaw_rate_max_rad_s),
+                      doc="largest yaw rate, deg/s"),
+            ParamSpec(name="SIM_ARM_DELAY", default=0.0,
+                      doc="arming is refused for this long after boot (as real EKFs settle), s"),
+        )
+        return sim + self._copter_params(c, cruise_m_s) + self._own_params()
+
+    def _copter_params(self, c: CopterParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
+        raise NotImplementedError
+
+    def airframe_from_values(self, base: AirframeParams,
+                             values: Mapping[str, float]) -> AirframeParams:
+        return base  # the track model is not flown
+
+    def _copter_common(self, values: Mapping[str, float], **limits: float) -> CopterParams:
+        lim = {k: _clamp(v, 0.01, 1.0e3) for k, v in limits.items()}
+        return CopterParams(
+            tau_xy_s=_clamp(values["SIM_TAU_XY"], 0.01, 100.0),
+            tau_z_s=_clamp(values["SIM_TAU_Z"], 0.01, 100.0),
+            tau_yaw_s=_clamp(values["SIM_TAU_YAW"], 0.01, 100.0),
+            yaw_rate_max_rad_s=math.radians(_clamp(values["SIM_YAW_RATE"], 0.1, 3600.0)),
+            **lim)
+
+    def horizontal_speed_m_s(self, ap: Autopilot) -> float:
+        """Speed of the autonomous modes (position targets, return), m/s."""
+        return self.auto_speed_m_s(ap)
+
+    def takeoff_speed_m_s(self, ap: Autopilot) -> float:
+        raise NotImplementedError
+
+    def land_speed_m_s(self, ap: Autopilot, u_m: float) -> float:
+        raise NotImplementedError
+
+    def rtl_altitude_m(self, ap: Autopilot) -> float:
+        raise NotImplementedError
+
+    # -- modes --------------------------------------------------------------
+
+    def on_enter(self, ap: Autopilot, mode: WireMode) -> None:
+        """A copter holds where it comes to a stop (the loiter's stopping point
+        ``p + v tau`` of a first-order velocity loop), facing where it faces; RTL climbs
+        over its entry point to the return altitude first."""
+        super().on_enter(ap, mode)
+        s = ap.state
+        cp = ap.copter or CopterParams()
+        v = s.velocity_enu_m_s
+        if ap.airborne:
+            ap.centre = (s.e_m + v[0] * cp.tau_xy_s, s.n_m + v[1] * cp.tau_xy_s)
+            ap.hold_alt = s.u_m + v[2] * cp.tau_z_s
+        ap.copter_target.yaw_rad = s.yaw_rad
+        if mode.behaviour is Behaviour.RTL:
+            ap.target = (0.0, 0.0, max(self.rtl_altitude_m(ap), s.u_m))
+
+    # -- the control step -----------------------------------------------------
+
+    def goto_velocity(self, ap: Autopilot, s: TrackState, target: Vec3,
+                      speed_m_s: float) -> Vec3:
+        """Position P loop: v^c = K_p (r^c - r), horizontally within ``speed_m_s``,
+        vertically within the climb / sink limits."""
+        cp = ap.copter or CopterParams()
+        k = cp.pos_gain_per_s
+        ve, vn = k * (target[0] - s.e_m), k * (target[1] - s.n_m)
+        h = math.hypot(ve, vn)
+        if h > speed_m_s:
+            ve, vn = ve * speed_m_s / h, vn * speed_m_s / h
+        vu = _clamp(k * (target[2] - s.u_m), -cp.v_down_max_m_s, cp.v_up_max_m_s)
+        return ve, vn, vu
+
+    def _yaw(self, ap: Autopilot, s: TrackState) -> float:
+        t = ap.copter_target
+        if t.yaw_rad is not None:
+            return t.yaw_rad
+        return s.yaw_rad if s.yaw_rad is not None else math.pi / 2 - s.chi_rad
+
+    def hold(self, ap: Autopilot, s: TrackState) -> tuple[float, ...]:
+        """Hold :attr:`Autopilot.centre` at :attr:`Autopilot.hold_alt`."""
+        v = self.goto_velocity(ap, s, (*ap.centre, ap.hold_alt),
+                               min(COPTER_HOLD_SPEED_M_S, self.horizontal_speed_m_s(ap)))
+        return (*v, *_ZERO3, self._yaw(ap, s))
+
+    def climb(self, ap: Autopilot, s: TrackState) -> tuple[float, ...]:
+        """Takeoff: straight up over the hold point at the takeoff speed."""
+        v = self.goto_velocity(ap, s, (*ap.centre, ap.hold_alt), COPTER_HOLD_SPEED_M_S)
+        return (v[0], v[1], min(self.takeoff_speed_m_s(ap), max(v[2], 0.2)), *_ZERO3,
+                self._yaw(ap, s))
+
+    def control(self, ap: Autopilot, now_s: float, dt: float,
+                s: TrackState) -> tuple[float, ...]:
+        """[v^c_e, v^c_n, v^c_u, a^ff_e, a^ff_n, a^ff_u, psi^c] of the mode's behaviour:
+        LOITER / Hold and the stick modes (sticks centred) hold the stopping point;
+        TAKEOFF climbs; RTL climbs to the return altitude, flies home and lands; LAND
+        descends vertically at the landing speed; the companion mode is the
+        personality's."""
+        yaw = self._yaw(ap, s)
+        if not ap.airborne:
+            return (*_ZERO3, *_ZERO3, yaw)
+        b = ap.mode.behaviour
+        if ap.unpowered:  # motors off in the air: falls (at the sink limit, not modelled)
+            return (0.0, 0.0, -1.0e3, *_ZERO3, yaw)
+        if b is Behaviour.LAND:
+            return self.descend(ap, s)
+        if b is Behaviour.TAKEOFF and not ap.takeoff_done:
+            if s.u_m >= ap.hold_alt - 0.2:
+                ap.takeoff_done = True
+                self.after_takeoff(ap, s)
+                return self.control(ap, now_s, dt, s)
+            return self.climb(ap, s)
+        if b is Behaviour.RTL:
+            return self.return_home(ap, s)
+        if b in (Behaviour.OFFBOARD, Behaviour.GUIDED):
+            return self.companion_control(ap, now_s, dt, s)
+        return self.hold(ap, s)
+
+    def descend(self, ap: Autopilot, s: TrackState) -> tuple[float, ...]:
+        v = self.goto_velocity(ap, s, (*ap.centre, s.u_m), COPTER_HOLD_SPEED_M_S)
+        return (v[0], v[1], -self.land_speed_m_s(ap, s.u_m), *_ZERO3, self._yaw(ap, s))
+
+    def return_home(self, ap: Autopilot, s: TrackState) -> tuple[float, ...]:
+        """Climb over the entry point to the return altitude, fly home at it, land."""
+        target = ap.target
+        if target is None:
+            return self.descend(ap, s)
+        if math.hypot(s.e_m, s.n_m) <= 1.0:
+            ap.target = None
+            ap.centre = (0.0, 0.0)
+            return self.descend(ap, s)
+        if s.u_m < target[2] - 1.0 and math.hypot(s.e_m - ap.centre[0],
+                                                  s.n_m - ap.centre[1]) < 2.0:
+            return (*self.goto_velocity(ap, s, (*ap.centre, target[2]), 1.0), *_ZERO3,
+                    self._yaw(ap, s))
+        ap.centre = (s.e_m, s.n_m)
+        v = self.goto_velocity(ap, s, target, self.horizontal_speed_m_s(ap))
+        return (*v, *_ZERO3, math.atan2(-s.e_m, -s.n_m))  # nose home
+
+    def takeoff_altitude_m(self, ap: Autopilot) -> float:
+        return ap.values[self.p_takeoff_alt]
+
+
+ARDUCOPTER_GUIDED_MODES = frozenset({"GUIDED"})
+ARDUCOPTER_NOT_ARMABLE = frozenset({"RTL", "LAND", "BRAKE", "AUTO", "CIRCLE"})
+"""Modes whose ``allows_arming`` is false (mode.h): arming there is refused."""
+ARDUCOPTER_USER_TAKEOFF = frozenset({"GUIDED", "LOITER", "ALT_HOLD", "POSHOLD"})
+"""Modes with ``has_user_takeoff``: NAV_TAKEOFF is taken there (armed, on the ground)."""
+
+
+class ArduCopter(_Multicopter, ArduPlane):
+    """ArduCopter 4.6 / 4.7 (``--model +`` SITL): GUIDED position / velocity /
+    acceleration targets from SET_POSITION_TARGET_* with GUID_TIMEOUT, NAV_TAKEOFF in
+    GUIDED after arming, LOITER / BRAKE / RTL / LAND, the GCS failsafe (FS_GCS_ENABLE),
+    auto-disarm on the ground (DISARM_DELAY). Wire behaviour as ArduPlane's (same
+    GCS_MAVLink library) except the streams: nothing until asked (SRx defaults 0)."""
+
+    key = "ardupilot-copter"
+    default_airframe = "arducopter-sitl"
+    modes = (
+        WireMode("STABILIZE", 0, Behaviour.CRUISE),
+        WireMode("ACRO", 1, Behaviour.CRUISE),
+        WireMode("ALT_HOLD", 2, Behaviour.CRUISE),
+        WireMode("GUIDED", 4, Behaviour.GUIDED),
+        WireMode("LOITER", 5, Behaviour.LOITER),
+        WireMode("RTL", 6, Behaviour.RTL),
+        WireMode("LAND", 9, Behaviour.LAND),
+        WireMode("POSHOLD", 16, Behaviour.CRUISE),
+        WireMode("BRAKE", 17, Behaviour.LOITER),
+    )
+    hold_mode = "LOITER"
+    rtl_mode = "RTL"
+    takeoff_mode = "GUIDED"
+    land_mode = "LAND"
+    guided_mode = "GUIDED"
+    p_cruise = "WPNAV_SPEED"
+    p_loiter_radius = "CIRCLE_RADIUS"
+    p_takeoff_alt = "PILOT_TKOFF_ALT"
+    p_rtl_alt = "RTL_ALT"
+    stream_rates_hz = {"onboard": {}, "gcs": {}}
+    """SRx_* defaults are 0 in ArduCopter's source: heartbeats only until asked
+    (AUTOPILOT_FACTS)."""
+    capabilities = ArduPlane.capabilities | CAP_SET_POSITION_TARGET_LOCAL_NED
+    """GCS_MAVLINK_Copter::capabilities adds SET_POSITION_TARGET_LOCAL_NED."""
+    setpoint_local_frames = frozenset({Frame.LOCAL_NED, Frame.LOCAL_OFFSET_NED,
+                                       Frame.BODY_NED, Frame.BODY_OFFSET_NED})
+
+    def heartbeat_base_mode(self, mode: WireMode, armed: bool) -> int:
+        # GCS_MAVLINK_Copter::base_mode: STABILIZE always, GUIDED_ENABLED in the
+        # navigating modes, MANUAL_INPUT always (stick mixing), never AUTO_ENABLED
+        flags = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+                 | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+        if mode.name in ("GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE"):
+            flags |= MAV_MODE_FLAG_GUIDED_ENABLED
+        return flags | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+    def _copter_params(self, c: CopterParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
+        i16, i8, i32 = ParamType.INT16, ParamType.INT8, ParamType.INT32
+        return (
+            ParamSpec(name="SIM_V_XY_MAX", default=c.v_xy_max_m_s,
+                      doc="largest horizontal speed of the airframe, m/s"),
+            ParamSpec(name="WPNAV_SPEED", default=cruise_m_s * 100.0,
+                      doc="horizontal speed of position targets and RTL, cm/s"),
+            ParamSpec(name="WPNAV_SPEED_UP", default=c.v_up_max_m_s * 100.0,
+                      doc="largest climb rate, cm/s"),
+            ParamSpec(name="WPNAV_SPEED_DN", default=c.v_down_max_m_s * 100.0,
+                      doc="largest sink rate, cm/s"),
+            ParamSpec(name="WPNAV_ACCEL", default=c.a_xy_max_m_s2 * 100.0,
+                      doc="horizontal acceleration limit, cm/s^2"),
+            ParamSpec(name="WPNAV_ACCEL_Z", default=c.a_z_max_m_s2 * 100.0,
+                      doc="vertical acceleration limit, cm/s^2"),
+            ParamSpec(name="PSC_POSXY_P", default=c.pos_gain_per_s,
+                      doc="position loop P gain, (m/s) / m"),
+            ParamSpec(name="GUID_TIMEOUT", default=3.0,
+                      doc="GUIDED velocity / acceleration targets are zeroed this long after "
+                          "the last one, s"),
+            ParamSpec(name="RTL_ALT", default=1500.0, mav_type=i32,
+                      doc="return altitude above home, cm"),
+            ParamSpec(name="LAND_SPEED", default=50.0, mav_type=i16,
+                      doc="final descent rate below 10 m, cm/s (WPNAV_SPEED_DN above)"),
+            ParamSpec(name="CIRCLE_RADIUS", default=1000.0, doc="CIRCLE radius, cm"),
+            ParamSpec(name="PILOT_TKOFF_ALT", default=0.0, doc="pilot takeoff altitude, cm"),
+            ParamSpec(name="DISARM_DELAY", default=10.0, mav_type=i8,
+                      doc="armed on the ground this long without taking off: disarm, s "
+                          "(0 off)"),
+        )
+
+    def _own_params(self) -> tuple[ParamSpec, ...]:
+        return (
+            ParamSpec(name="FS_GCS_ENABLE", default=0.0, mav_type=ParamType.INT8,
+                      doc="GCS failsafe: 0 off, 1 / 2 / 3 / 6 RTL, 4 / 5 LAND, 7 BRAKE "
+                          "(see ArduCopter.failsafes)"),
+            ParamSpec(name="FS_GCS_TIMEOUT", default=5.0,
+                      doc="GCS heartbeat-loss timeout, s"),
+            ParamSpec(name=self.gcs_sysid_param, default=255.0, mav_type=ParamType.INT16,
+                      doc="system id of the GCS whose heartbeats count"),
+        )
+
+    def copter_from_values(self, base: CopterParams | None,
+                           values: Mapping[str, float]) -> CopterParams | None:
+        return self._copter_common(
+            values, v_xy_max_m_s=values["SIM_V_XY_MAX"],
+            v_up_max_m_s=values["WPNAV_SPEED_UP"] / 100.0,
+            v_down_max_m_s=values["WPNAV_SPEED_DN"] / 100.0,
+            a_xy_max_m_s2=values["WPNAV_ACCEL"] / 100.0,
+            a_z_max_m_s2=values["WPNAV_ACCEL_Z"] / 100.0,
+            pos_gain_per_s=values["PSC_POSXY_P"])
+
+    def auto_speed_m_s(self, ap: Autopilot) -> float:
+        if ap.speed_override_m_s is not None:
+            return ap.speed_override_m_s
+        return _clamp(ap.values["WPNAV_SPEED"] / 100.0, 0.2, 1.0e3)
+
+    def takeoff_speed_m_s(self, ap: Autopilot) -> float:
+        return (ap.copter or CopterParams()).v_up_max_m_s
+
+    def land_speed_m_s(self, ap: Autopilot, u_m: float) -> float:
+        # LAND_SPEED below LAND_ALT_LOW (10 m), WPNAV_SPEED_DN above
+        if u_m > 10.0:
+            return (ap.copter or CopterParams()).v_down_max_m_s
+        return _clamp(ap.values["LAND_SPEED"] / 100.0, 0.1, 1.0e2)
+
+    def rtl_altitude_m(self, ap: Autopilot) -> float:
+        return ap.values["RTL_ALT"] / 100.0
+
+    # -- commands -------------------------------------------------------------
+
+    def command_handlers(self, ap: Autopilot) -> dict[int, Callable[[Command, float],
+                                                                      MavResult | None]]:
+        handlers = Personality.command_handlers(self, ap)
+
+        def mode_or_failed(name: str) -> Callable[[Command, float], MavResult]:
+            def handle(c: Command, t: float) -> MavResult:
+                r = ap.set_mode(self.mode_by_name(name), t)
+                return MavResult.ACCEPTED if r is MavResult.ACCEPTED else MavResult.FAILED
+            return handle
+
+        handlers[Cmd.NAV_LOITER_UNLIM] = mode_or_failed(self.hold_mode)
+        handlers[Cmd.NAV_RETURN_TO_LAUNCH] = mode_or_failed(self.rtl_mode)
+        handlers[Cmd.NAV_LAND] = mode_or_failed("LAND")
+        return handlers
+
+    def armable(self, ap: Autopilot, now_s: float) -> bool:
+        """``AP_Arming_Copter``: the mode must allow arming (not RTL, LAND, BRAKE, ...)."""
+        return ap.mode.name not in ARDUCOPTER_NOT_ARMABLE
+
+    def arm_disarm(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult | None:
+        if cmd.params[0] == 1.0 and not ap.armed and ap.mode.name in ARDUCOPTER_NOT_ARMABLE:
+            ap.say(f"Arm: Mode not armable ({ap.mode.name})", Severity.CRITICAL)
+            return MavResult.FAILED
+        result = super().arm_disarm(ap, cmd, now_s)
+        if ap.armed:
+            ap.armed_at_s = now_s
+        return result
+
+    def takeoff(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """``handle_MAV_CMD_NAV_TAKEOFF`` -> ``Mode::do_user_takeoff``: FAILED unless
+        armed, on the ground, in a mode with a user takeoff (GUIDED, LOITER, ...) and the
+        altitude (param7, m above home) above the vehicle; GUIDED then climbs to it at
+        WPNAV_SPEED_UP over the takeoff point and holds there (observed: GUIDED, arm,
+        NAV_TAKEOFF 10 m -> ACCEPTED)."""
+        alt = cmd.params[6]
+        if not (ap.armed and not ap.airborne and ap.mode.name in ARDUCOPTER_USER_TAKEOFF
+                and math.isfinite(alt) and ap.state.u_m < alt <= MAX_ALTITUDE_M):
+            return MavResult.FAILED
+        s = ap.state
+        ap.airborne = True
+        ap.takeoff_done = False
+        ap.centre = (s.e_m, s.n_m)
+        ap.hold_alt = alt
+        ap.copter_target = CopterTarget(kind="takeoff", yaw_rad=s.yaw_rad)
+        ap.say(f"Takeoff to {alt:.0f} m")
+        return MavResult.ACCEPTED
+
+    def change_speed(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """``do_change_speed``: param2 > 0 the horizontal speed of position targets and
+        RTL (types 0 / 1; climb / descent types are accepted, not modelled); else FAILED."""
+        speed = cmd.params[1]
+        if not (math.isfinite(speed) and speed > 0.0):
+            return MavResult.FAILED
+        kind = int(cmd.params[0]) if math.isfinite(cmd.params[0]) else 0
+        if kind in (SPEED_TYPE_AIRSPEED, SPEED_TYPE_GROUNDSPEED):
+            ap.speed_override_m_s = speed
+        return MavResult.ACCEPTED
+
+    def reposition(self, ap: Autopilot, cmd: Command, now_s: float) -> MavResult:
+        """DO_REPOSITION (COMMAND_INT): GUIDED to the point (the mode is changed with
+        param2 bit 0, else only in GUIDED; FAILED otherwise)."""
+        if not cmd.via_int:
+            return MavResult.UNSUPPORTED
+        target = cmd.target_enu_m
+        if target is None or not all(abs(c) <= MAX_POSITION_M for c in target
+                                     if not math.isnan(c)):
+            return MavResult.DENIED
+        flags = cmd.params[1]
+        change = math.isfinite(flags) and int(flags) & DO_REPOSITION_FLAGS_CHANGE_MODE
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            if not change or not ap.airborne:
+                return MavResult.FAILED
+            ap.enter(self.mode_by_name("GUIDED"), ap.state)
+        s = ap.state
+        pos = tuple(t if math.isfinite(t) else c for t, c in zip(target, (s.e_m, s.n_m, s.u_m),
+                                                                  strict=True))
+        ap.copter_target = CopterTarget(kind="pos", pos=pos,  # type: ignore[arg-type]
+                                        yaw_rad=ap.copter_target.yaw_rad, time_s=now_s)
+        return MavResult.ACCEPTED
+
+    # -- GUIDED setpoints -------------------------------------------------------
+
+    def stop(self, ap: Autopilot, now_s: float) -> None:
+        """``mode_guided.init(true)``: velocity control with zero targets (the vehicle
+        brakes and holds where it stops)."""
+        ap.copter_target = CopterTarget(kind="vel", yaw_rad=ap.copter_target.yaw_rad,
+                                        time_s=now_s)
+
+    def setpoint_refused(self, ap: Autopilot, now_s: float) -> None:
+        """A frame it does not take, a non-finite velocity (``sane_vel_or_acc_vector``):
+        "input is not valid so stop" (GCS_Mavlink.cpp) — in GUIDED only."""
+        if ap.mode.behaviour is Behaviour.GUIDED and ap.airborne:
+            self.stop(ap, now_s)
+
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> bool:
+        """``handle_message_set_position_target_local_ned`` / ``_global_int``: only in
+        GUIDED (else ignored); force set with acceleration -> stop; by the type_mask:
+        position + velocity (+ accel) -> posvel, velocity (+ accel) -> velocity,
+        acceleration only -> acceleration, position only -> position, nothing -> stop.
+        The yaw target is kept until another one comes."""
+        if ap.mode.behaviour is not Behaviour.GUIDED:
+            return True  # taken and ignored, as ArduCopter does outside GUIDED
+        ap.setpoint_time = now_s
+        mask = sp.type_mask or 0
+        pos, vel, acc = sp.position_enu_m, sp.velocity_enu_m_s, sp.acceleration_enu_m_s2
+        if mask & POSITION_TARGET_TYPEMASK_FORCE_SET and acc is not None:
+            self.stop(ap, now_s)
+            return True
+        old = ap.copter_target
+        yaw = sp.yaw_rad if sp.yaw_rad is not None else old.yaw_rad
+        if vel is not None:
+            kind = "vel" if pos is None else "posvel"
+        elif acc is not None and pos is None:
+            kind = "vel"  # set_accel: the velocity target integrates the acceleration
+            vel = old.vel if old.kind == "vel" else ap.state.velocity_enu_m_s
+        elif pos is not None and acc is None:
+            kind = "pos"
+        else:
+            self.stop(ap, now_s)
+            return True
+        ap.copter_target = CopterTarget(kind=kind, pos=pos, vel=vel or _ZERO3,
+                                        acc=acc or _ZERO3, yaw_rad=yaw, time_s=now_s)
+        return True
+
+    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
+                          s: TrackState) -> tuple[float, ...]:
+        """GUIDED (``ModeGuided::run``) by sub mode:
+
+        - velocity / posvel: after GUID_TIMEOUT without a setpoint the velocity and
+          acceleration targets are zeroed (``velaccel_control_run``: "set velocity to zero
+          and stop rotating if no updates received for 3 seconds"): the copter brakes and
+          hovers; the velocity target is advanced by the acceleration target each step
+          and a posvel position target by the velocity (``input_vel_accel_NE`` /
+          ``input_pos_vel_accel_NE`` update their arguments), the command is
+          v^c = v_t + K_p (r_t - r) with the acceleration feed-forward;
+        - position: flown at WPNAV_SPEED with the position P loop; no timeout;
+        - takeoff: climb at WPNAV_SPEED_UP, then hold;
+        - yaw: the yaw target, else along the velocity above 1 m/s (look ahead), else held.
+        """
+        t = ap.copter_target
+        if t.kind == "takeoff":
+            if s.u_m >= ap.hold_alt - 0.2:
+                ap.takeoff_done = True
+                t.kind = "hold"
+            else:
+                return self.climb(ap, s)
+        if t.kind == "hold":
+            return self.hold(ap, s)
+        if t.kind == "pos" and t.pos is not None:
+            v = self.goto_velocity(ap, s, t.pos, self.horizontal_speed_m_s(ap))
+            return (*v, *_ZERO3, self._yaw(ap, s))
+        if now_s - t.time_s > ap.values["GUID_TIMEOUT"]:
+            t.vel = t.acc = _ZERO3
+        if t.kind == "posvel" and t.pos is not None:
+            t.pos = _add(_add(t.pos, t.vel, dt), t.acc, 0.5 * dt * dt)
+        t.vel = _add(t.vel, t.acc, dt)
+        v = t.vel
+        if t.kind == "posvel" and t.pos is not None:
+            cp = ap.copter or CopterParams()
+            v = _add(v, (t.pos[0] - s.e_m, t.pos[1] - s.n_m, t.pos[2] - s.u_m),
+                     cp.pos_gain_per_s)
+        yaw = t.yaw_rad
+        if yaw is None:
+            yaw = math.atan2(v[0], v[1]) if math.hypot(v[0], v[1]) > COPTER_LOOK_AHEAD_M_S \
+                else self._yaw(ap, s)
+        return (*v, *t.acc, yaw)
+
+    def failsafes(self, ap: Autopilot, now_s: float, s: TrackState) -> None:
+        """Auto-disarm: armed on the ground for DISARM_DELAY without a takeoff
+        (``Copter::auto_disarm_check``). GCS failsafe (``failsafe_gcs_check``): with
+        FS_GCS_ENABLE != 0, once a GCS heartbeat has been seen, silence over
+        FS_GCS_TIMEOUT while flying: 1, 2, 3, 6 RTL; 4, 5 LAND; 7 BRAKE."""
+        delay = ap.values["DISARM_DELAY"]
+        if ap.armed and not ap.airborne and delay > 0 and now_s - ap.armed_at_s > delay:
+            ap.disarm()
+            ap.say("Disarming motors: auto disarm", Severity.INFO)
+        if ap.gcs_time is None or ap.link_failsafe or not ap.airborne:
+            return
+        act = int(ap.values["FS_GCS_ENABLE"])
+        if act == 0 or now_s - ap.gcs_time <= ap.values["FS_GCS_TIMEOUT"]:
+            return
+        ap.link_failsafe = True
+        name = {4: "LAND", 5: "LAND", 7: "BRAKE"}.get(act, "RTL")
+        if ap.mode.behaviour not in (Behaviour.RTL, Behaviour.LAND):
+            ap.enter(self.mode_by_name(name), s)
+        ap.say(f"GCS Failsafe: {ap.mode.name}", Severity.WARNING)
+
+
+class Px4Copter(_Multicopter, Px4):
+    """PX4 multicopter (1.14-1.16, x500): OFFBOARD with position / velocity /
+    acceleration setpoints in any combination (``MulticopterPositionControl``:
+    v^c = K_p (r_sp - r) + v_sp, plus the acceleration feed-forward; nothing is
+    extrapolated), the same OFFBOARD entry and loss rules as the fixed-wing personality
+    (COM_OF_LOSS_T, COM_OBL_RC_ACT: Position mode holds the point), AUTO.TAKEOFF to
+    MIS_TAKEOFF_ALT then AUTO.LOITER, RTL, LAND."""
+
+    key = "px4-copter"
+    default_airframe = "px4-x500"
+    modes = Px4.modes + (WireMode("AUTO.PRECLAND", _px4_custom(4, 9), Behaviour.LAND),)
+    p_cruise = "MPC_XY_CRUISE"
+    p_loiter_radius = "NAV_LOITER_RAD"
+    p_takeoff_alt = "MIS_TAKEOFF_ALT"
+    p_rtl_alt = "RTL_RETURN_ALT"
+
+    def _copter_params(self, c: CopterParams, cruise_m_s: float) -> tuple[ParamSpec, ...]:
+        return (
+            ParamSpec(name="MPC_XY_VEL_MAX", default=c.v_xy_max_m_s,
+                      doc="largest horizontal velocity, m/s"),
+            ParamSpec(name="MPC_Z_VEL_MAX_UP", default=c.v_up_max_m_s,
+                      doc="largest climb rate, m/s"),
+            ParamSpec(name="MPC_Z_VEL_MAX_DN", default=c.v_down_max_m_s,
+                      doc="largest sink rate, m/s"),
+            ParamSpec(name="MPC_ACC_HOR_MAX", default=c.a_xy_max_m_s2,
+                      doc="horizontal acceleration limit, m/s^2"),
+            ParamSpec(name="MPC_ACC_UP_MAX", default=c.a_z_max_m_s2,
+                      doc="vertical acceleration limit, m/s^2"),
+            ParamSpec(name="MPC_XY_P", default=c.pos_gain_per_s,
+                      doc="position loop P gain, (m/s) / m"),
+            ParamSpec(name="MPC_XY_CRUISE", default=cruise_m_s,
+                      doc="horizontal speed of the AUTO modes, m/s"),
+            ParamSpec(name="MPC_TKO_SPEED", default=1.5, doc="takeoff climb rate, m/s"),
+            ParamSpec(name="MPC_LAND_SPEED", default=0.7, doc="landing descent rate, m/s"),
+            ParamSpec(name="NAV_LOITER_RAD", default=80.0, doc="loiter radius, m"),
+            ParamSpec(name="MIS_TAKEOFF_ALT", default=2.5,
+                      doc="takeoff altitude above home when none is given, m"),
+            ParamSpec(name="RTL_RETURN_ALT", default=60.0, doc="return altitude above home, m"),
+        )
+
+    def copter_from_values(self, base: CopterParams | None,
+                           values: Mapping[str, float]) -> CopterParams | None:
+        return self._copter_common(
+            values, v_xy_max_m_s=values["MPC_XY_VEL_MAX"],
+            v_up_max_m_s=values["MPC_Z_VEL_MAX_UP"], v_down_max_m_s=values["MPC_Z_VEL_MAX_DN"],
+            a_xy_max_m_s2=values["MPC_ACC_HOR_MAX"], a_z_max_m_s2=values["MPC_ACC_UP_MAX"],
+            pos_gain_per_s=values["MPC_XY_P"])
+
+    def auto_speed_m_s(self, ap: Autopilot) -> float:
+        if ap.speed_override_m_s is not None:
+            return ap.speed_override_m_s
+        return _clamp(ap.values["MPC_XY_CRUISE"], 0.1, 1.0e3)
+
+    def takeoff_speed_m_s(self, ap: Autopilot) -> float:
+        return _clamp(ap.values["MPC_TKO_SPEED"], 0.1, 1.0e2)
+
+    def land_speed_m_s(self, ap: Autopilot, u_m: float) -> float:
+        return _clamp(ap.values["MPC_LAND_SPEED"], 0.1, 1.0e2)
+
+    def rtl_altitude_m(self, ap: Autopilot) -> float:
+        return ap.values["RTL_RETURN_ALT"]
+
+    def takeoff_altitude_m(self, ap: Autopilot) -> float:
+        return ap.values["MIS_TAKEOFF_ALT"]  # no fixed-wing 25 m minimum
+
+    def setpoint(self, ap: Autopilot, sp: Setpoint, now_s: float) -> bool:
+        """Any of position, velocity, acceleration is an offboard signal on a multicopter
+        (``offboard_control_mode``); flown only once in OFFBOARD (the trajectory setpoint
+        is published in OFFBOARD only); the loss failsafe clears itself on return."""
+        if sp.position_enu_m is None and sp.velocity_enu_m_s is None and \
+                sp.acceleration_enu_m_s2 is None:
+            return False
+        ap.setpoint_time = now_s
+        if ap.mode.behaviour is Behaviour.OFFBOARD:
+            ap.setpoint_flown = sp
+        elif ap.offboard_fallback and ap.airborne:
+            ap.say("Failsafe cleared, back to Offboard")
+            ap.offboard_fallback = False
+            ap.enter(self.mode_by_name("OFFBOARD"), ap.state)
+            ap.setpoint_flown = sp
+        if sp.yaw_rad is not None and ap.mode.behaviour is Behaviour.OFFBOARD:
+            ap.copter_target.yaw_rad = sp.yaw_rad
+        return True
+
+    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
+                          s: TrackState) -> tuple[float, ...]:
+        """OFFBOARD (``PositionControl``): position -> v^c = K_p (r_sp - r) (+ v_sp when
+        both are given), velocity only -> v^c = v_sp, acceleration only -> no velocity
+        correction (v^c = v), the acceleration as feed-forward; velocity limited by
+        MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_*. Before the first setpoint in OFFBOARD: hold."""
+        sp = ap.setpoint_flown
+        if sp is None:
+            return self.hold(ap, s)
+        pos, vel, acc = sp.position_enu_m, sp.velocity_enu_m_s, sp.acceleration_enu_m_s2
+        cp = ap.copter or CopterParams()
+        v: Vec3 = vel if vel is not None else _ZERO3
+        if pos is not None:
+            v = _add(v, (pos[0] - s.e_m, pos[1] - s.n_m, pos[2] - s.u_m), cp.pos_gain_per_s)
+        elif vel is None:
+            v = s.velocity_enu_m_s
+        return (*v, *(acc or _ZERO3), self._yaw(ap, s))
+
+
+PERSONALITIES: Mapping[str, Callable[..., Personality]] = {
+    "px4": Px4, "ardupilot-plane": ArduPlane, "ardupilot-copter": ArduCopter,
+    "px4-copter": Px4Copter}
 """Registry of personalities by CLI name."""
 
 
@@ -1620,6 +2286,8 @@ class VehicleConfig:
     firmware: str | None = None
     """Firmware version to model (PX4 ``1.14``/``1.15``/``1.16``, ArduPlane ``4.6``/``4.7``);
     ``None``: the personality's default (1.16 / 4.7)."""
+    copter: CopterParams | None = None
+    """Multicopter model at boot (copter personalities only; PARAM_SET may change it)."""
 
 
 @dataclass
@@ -1658,7 +2326,7 @@ class Autopilot:
             pers = type(pers)(config.firmware)
         self.personality = pers
         self.specs: dict[str, ParamSpec] = {
-            s.name: s for s in pers.params(config.airframe, config.cruise_m_s)}
+            s.name: s for s in pers.params(config.airframe, config.cruise_m_s, config.copter)}
         self.param_names: tuple[str, ...] = tuple(self.specs)
         self.values: dict[str, float] = {n: s.default for n, s in self.specs.items()}
         for name, value in config.param_overrides.items():
@@ -1669,6 +2337,12 @@ class Autopilot:
                 raise SimError(f"vehicle {config.sysid}: {name}={value} is not finite")
             self.values[name] = stored
         self.airframe = self._airframe_from_values(self.values)
+        self.copter = pers.copter_from_values(config.copter, self.values)
+        """The multicopter model of the current parameters (``None``: fixed-wing)."""
+        self.copter_target = CopterTarget()
+        """What a multicopter's guided mode flies (reset on every mode change)."""
+        self.armed_at_s = 0.0
+        """When the vehicle was last armed (ArduCopter's DISARM_DELAY)."""
         self.armed = airborne
         self.airborne = airborne
         self.mode = pers.mode_by_name(pers.hold_mode)
@@ -1714,18 +2388,7 @@ class Autopilot:
 
     def _airframe_from_values(self, values: Mapping[str, float]) -> AirframeParams:
         """The dynamics of the parameter values, clamped so any value keeps them valid."""
-        p = self.personality
-        v_min = _clamp(values[p.p_speed_min], 0.1, 1.0e4)
-        return replace(
-            self.config.airframe,
-            c1_per_s=_clamp(values["SIM_C1"], 0.01, 100.0),
-            c2_per_s=_clamp(values["SIM_C2"], 0.01, 100.0),
-            c3_per_s=_clamp(values["SIM_C3"], 0.01, 100.0),
-            v_min_m_s=v_min,
-            v_max_m_s=_clamp(values[p.p_speed_max], v_min + 0.1, 1.0e4 + 0.1),
-            gamma_max_rad=math.radians(_clamp(values["SIM_GAMMA_MAX"], 0.1, 89.0)),
-            chi_rate_max_rad_s=math.radians(_clamp(values["SIM_TURN_RATE"], 0.01, 3600.0)),
-        )
+        return self.personality.airframe_from_values(self.config.airframe, values)
 
     def set_param(self, name: str, value: float) -> bool:
         """PARAM_SET: store the value as the autopilot would (no range checks; ArduPilot
@@ -1739,6 +2402,7 @@ class Autopilot:
             return False
         self.values[name] = stored
         self.airframe = self._airframe_from_values(self.values)
+        self.copter = self.personality.copter_from_values(self.config.copter, self.values)
         return True
 
     @property
@@ -1797,6 +2461,7 @@ class Autopilot:
         where the mode was entered), altitude and course held."""
         self.mode = mode
         self.guided = _Guided()
+        self.copter_target = CopterTarget()
         self.target = None
         self.takeoff_done = False
         self.hold_alt = s.u_m
@@ -1829,6 +2494,7 @@ class Autopilot:
 
     def arm(self) -> None:
         self.armed = True
+        self.armed_at_s = self._last_now
         self.say("Armed")
         if self.mode.behaviour is Behaviour.TAKEOFF and not self.airborne:
             self.start_takeoff()
@@ -1912,12 +2578,21 @@ class Autopilot:
                            (sp.velocity_enu_m_s, MAX_SPEED_M_S),
                            (sp.acceleration_enu_m_s2, MAX_ACCEL_M_S2)):
             if vec is not None and not all(abs(c) <= limit for c in vec):  # NaN fails too
+                self.personality.setpoint_refused(self, now_s)
                 return False
         if sp.z_up_m is not None and not abs(sp.z_up_m) <= MAX_POSITION_M:
             sp = replace(sp, z_up_m=None)
-        if sp.position_enu_m is None and sp.velocity_enu_m_s is None and sp.z_up_m is None:
+        if sp.yaw_rad is not None and not math.isfinite(sp.yaw_rad):
+            sp = replace(sp, yaw_rad=None)  # a NaN yaw means "no yaw" (MAVLink)
+        if sp.position_enu_m is None and sp.velocity_enu_m_s is None and \
+                sp.z_up_m is None and sp.acceleration_enu_m_s2 is None:
+            self.personality.setpoint_refused(self, now_s)
             return False
         return self.personality.setpoint(self, sp, now_s)
+
+    def setpoint_refused(self, now_s: float) -> None:
+        """The adapter dropped a setpoint (a frame this autopilot does not take)."""
+        self.personality.setpoint_refused(self, now_s)
 
     def command(self, cmd: Command, now_s: float) -> MavResult | None:
         """COMMAND_LONG / COMMAND_INT addressed to this vehicle: the COMMAND_ACK result,
@@ -1944,8 +2619,9 @@ class Autopilot:
 
     # -- the control step ---------------------------------------------------
 
-    def control(self, now_s: float, s: TrackState) -> tuple[float, float, float]:
-        """Track command (v_g^c, gamma^c, chi^c) for the next dynamics step at ``now_s``."""
+    def control(self, now_s: float, s: TrackState) -> tuple[float, ...]:
+        """The command for the next dynamics step at ``now_s``: track (v_g^c, gamma^c,
+        chi^c), or a multicopter's [v^c (3), a^ff (3), psi^c] (the personality's)."""
         dt = max(0.0, now_s - self._last_now)
         if dt > 0.0:
             self._turn_rate = wrap_pi(s.chi_rad - self.state.chi_rad) / dt
@@ -1953,6 +2629,12 @@ class Autopilot:
         self.state = s
         p = self.personality
         p.failsafes(self, now_s, s)
+        return p.control(self, now_s, dt, s)
+
+    def fly(self, now_s: float, dt: float, s: TrackState) -> tuple[float, float, float]:
+        """Track command of the shared fixed-wing behaviours (loiter, cruise, return,
+        takeoff, land, glide) or the personality's companion mode."""
+        p = self.personality
         af = self.airframe
         if not self.airborne:
             self.last_command = (0.0, 0.0, s.chi_rad)

@@ -16,8 +16,9 @@ Every key of a vehicle but ``position_m`` is optional: ``airborne`` defaults to 
 ``preset`` (one of :data:`~sim_vehicle.dynamics.AIRFRAME_PRESETS`: ``paper``,
 ``arduplane-sitl``, ``px4-sih-plane``) to the command line's ``--airframe`` or ``paper``;
 ``cruise_m_s`` and the ``airframe`` fields default to the preset's, ``speed_m_s`` to the
-cruise speed, angles to 0, ``firmware`` to the command line's ``--firmware`` or the
-personality's default, ``params`` to none.
+cruise speed (0, hovering, for the multicopter presets ``copter``, ``arducopter-sitl``,
+``px4-x500``, which the copter personalities need), angles to 0, ``firmware`` to the
+command line's ``--firmware`` or the personality's default, ``params`` to none.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from sim_vehicle.copter import CopterParams
 from sim_vehicle.dynamics import AIRFRAME_PRESETS, PAPER_TABLE1, AirframeParams
 from sim_vehicle.personality import SimError
 
@@ -55,13 +57,20 @@ class VehicleInit:
     """Autopilot parameter boot values by name."""
     firmware: str | None = None
     """Firmware version the personality models (``None``: its default)."""
+    copter: CopterParams | None = None
+    """Multicopter model of a copter preset (the copter personalities fly it instead of
+    the track model; ``speed_m_s`` may then be 0: hovering)."""
 
     def __post_init__(self) -> None:
         values = [*self.position_enu_m, self.speed_m_s, self.gamma_rad, self.chi_rad,
                   self.cruise_m_s]
         if not all(math.isfinite(v) for v in values):
             raise SimError(f"initial state must be finite: {self}")
-        if self.airborne:
+        if self.copter is not None:
+            if not 0.0 <= self.speed_m_s <= self.copter.v_xy_max_m_s:
+                raise SimError(f"copter speed {self.speed_m_s} m/s outside "
+                               f"[0, {self.copter.v_xy_max_m_s}]")
+        elif self.airborne:
             af = self.airframe
             if not af.v_min_m_s <= self.speed_m_s <= af.v_max_m_s:
                 raise SimError(f"airborne speed {self.speed_m_s} m/s outside the speed band "
@@ -77,13 +86,13 @@ PAPER_TABLE_1: tuple[tuple[tuple[float, float, float], float, float, float], ...
 speed (m/s), gamma (rad), chi (rad)."""
 
 
-def _preset(name: str) -> tuple[AirframeParams, float]:
+def _preset(name: str) -> tuple[AirframeParams, float, CopterParams | None]:
     try:
         p = AIRFRAME_PRESETS[name]
     except KeyError:
         raise SimError(f"unknown airframe preset {name!r}; choose from "
                        f"{sorted(AIRFRAME_PRESETS)}") from None
-    return p.airframe, p.cruise_m_s
+    return p.airframe, p.cruise_m_s, p.copter
 
 
 def paper_init() -> list[VehicleInit]:
@@ -95,10 +104,10 @@ def paper_init() -> list[VehicleInit]:
 def parked_init(n: int, spacing_m: float = 30.0, preset: str = "paper") -> list[VehicleInit]:
     """``n`` vehicles of an airframe preset parked on the ground along +Y (north) from
     home, disarmed."""
-    airframe, cruise = _preset(preset)
+    airframe, cruise, copter = _preset(preset)
     return [VehicleInit(position_enu_m=(0.0, spacing_m * i, 0.0), speed_m_s=0.0,
                         chi_rad=math.pi / 2, airborne=False, airframe=airframe,
-                        cruise_m_s=cruise) for i in range(n)]
+                        cruise_m_s=cruise, copter=copter) for i in range(n)]
 
 
 _VEHICLE_KEYS = {"position_m", "speed_m_s", "gamma_rad", "chi_rad", "airborne", "cruise_m_s",
@@ -127,18 +136,20 @@ def _vehicle_from_json(i: int, raw: Any, preset: str = "paper") -> VehicleInit:
     firmware = raw.get("firmware")
     if not isinstance(name, str) or not (firmware is None or isinstance(firmware, str)):
         raise SimError(f"vehicle {i}: preset and firmware must be strings")
-    base, base_cruise = _preset(name)
+    base, base_cruise, copter = _preset(name)
     try:
         airframe = replace(base, **{k: float(v) for k, v in af_raw.items()})
         cruise = float(raw.get("cruise_m_s", base_cruise))
         airborne = bool(raw.get("airborne", True))
         return VehicleInit(
             position_enu_m=(float(pos[0]), float(pos[1]), float(pos[2])),
-            speed_m_s=float(raw.get("speed_m_s", cruise if airborne else 0.0)),
+            speed_m_s=float(raw.get("speed_m_s", cruise if airborne and copter is None
+                                    else 0.0)),
             gamma_rad=float(raw.get("gamma_rad", 0.0)),
             chi_rad=float(raw.get("chi_rad", 0.0)),
             airborne=airborne, cruise_m_s=cruise, airframe=airframe,
             params={k: float(v) for k, v in params.items()}, firmware=firmware,
+            copter=copter,
         )
     except (TypeError, ValueError) as exc:
         if isinstance(exc, SimError):

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim_vehicle import copter
 from sim_vehicle.dynamics import AirframeParams, Fleet, step
 from sim_vehicle.endpoint import Endpoint, EndpointUrl
 from sim_vehicle.link import FleetView, Home, VehicleLink
@@ -42,7 +43,7 @@ class ServerConfig:
     url: EndpointUrl
     """Endpoint of vehicle 0; vehicle i uses port + i and system id i + 1."""
     personality: str = "px4"
-    """``px4`` or ``ardupilot-plane``."""
+    """``px4``, ``ardupilot-plane``, ``ardupilot-copter`` or ``px4-copter``."""
     firmware: str | None = None
     """Firmware whose behaviour to reproduce (PX4 ``1.14``-``1.16``, ArduPlane ``4.6`` /
     ``4.7``; ``None``: the personality's default) where the init names none."""
@@ -81,24 +82,45 @@ class Server:
         self.time_s = 0.0
         self.ticks = 0
         self.overruns = 0
+        self.multicopter = personality(config.personality).multicopter
+        """The vehicles fly the multicopter model (:mod:`sim_vehicle.copter`)."""
+        for i, v in enumerate(inits):
+            if (v.copter is not None) != self.multicopter:
+                raise SimError(
+                    f"vehicle {i}: personality {config.personality} needs "
+                    f"{'a multicopter' if self.multicopter else 'a fixed-wing'} airframe "
+                    "preset (multicopters: copter, arducopter-sitl, px4-x500)")
         self.x = np.array([[*v.position_enu_m, v.speed_m_s, v.gamma_rad, v.chi_rad]
                            for v in inits], dtype=np.float64)
         self.vc = self.x[:, 3:].copy()
+        # copter state [r (3), v (3), psi]: velocity of eq. (2), nose on the course
+        self.xq = np.zeros((len(inits), copter.STATE_DIM))
+        self.xq[:, 0:3] = self.x[:, 0:3]
+        cg = np.cos(self.x[:, 4])
+        self.xq[:, 3:6] = np.stack((self.x[:, 3] * cg * np.cos(self.x[:, 5]),
+                                    self.x[:, 3] * cg * np.sin(self.x[:, 5]),
+                                    self.x[:, 3] * np.sin(self.x[:, 4])), axis=1)
+        self.xq[:, 6] = copter.wrap_pi(np.pi / 2 - self.x[:, 5])
+        self.uq = np.zeros((len(inits), copter.COMMAND_DIM))
+        self.uq[:, 6] = self.xq[:, 6]
         self.autopilots = [
             Autopilot(
                 VehicleConfig(sysid=i + 1, airframe=v.airframe, cruise_m_s=v.cruise_m_s,
                               home_alt_m=config.home.alt_m, param_overrides=v.params,
-                              firmware=v.firmware or config.firmware),
+                              firmware=v.firmware or config.firmware, copter=v.copter),
                 personality(config.personality),
                 TrackState(e_m=v.position_enu_m[0], n_m=v.position_enu_m[1],
                            u_m=v.position_enu_m[2], v_m_s=v.speed_m_s, gamma_rad=v.gamma_rad,
-                           chi_rad=v.chi_rad),
+                           chi_rad=v.chi_rad,
+                           yaw_rad=float(self.xq[i, 6]) if self.multicopter else None),
                 airborne=v.airborne,
             )
             for i, v in enumerate(inits)
         ]
         self._airframes: tuple[AirframeParams, ...] = tuple(a.airframe for a in self.autopilots)
         self.fleet = Fleet.of(self._airframes)
+        self._copters = tuple(a.copter or copter.CopterParams() for a in self.autopilots)
+        self.copter_fleet = copter.CopterFleet.of(self._copters)
         self.selector = selectors.DefaultSelector()
         self.endpoints: list[Endpoint] = []
         try:
@@ -125,11 +147,56 @@ class Server:
     # -- one dynamics step --------------------------------------------------
 
     def _view(self) -> FleetView:
+        attitude = copter.attitude(self.xq, self.uq, self.copter_fleet) \
+            if self.multicopter else None
         return FleetView(time_s=self.time_s, unix_time_s=self._wall_epoch + self.time_s,
-                         x=self.x, vc=self.vc, fleet=self.fleet, home=self.config.home)
+                         x=self.x, vc=self.vc, fleet=self.fleet, home=self.config.home,
+                         attitude=attitude)
 
     def tick(self) -> None:
         """Commands from every autopilot, one RK4 step of all vehicles, due telemetry."""
+        if self.multicopter:
+            self._step_copters()
+        else:
+            self._step_track()
+        self.time_s = (self.ticks + 1) * self.dt
+        self.ticks += 1
+        self.view = self._view()
+        for link in self.links:
+            link.set_view(self.view)
+            if link.next_due() <= self.time_s:
+                link.emit(self.view)
+            else:
+                link.flush()
+
+    def _step_copters(self) -> None:
+        """Multicopters: [v^c, a^ff, psi^c] from every autopilot, one RK4 step of
+        :func:`sim_vehicle.copter.step`; landed vehicles stand still, a descent through
+        u = 0 is a touchdown."""
+        now = self.time_s
+        rows, yaws = self.x.tolist(), self.xq[:, 6].tolist()
+        u = np.empty((len(rows), copter.COMMAND_DIM))
+        for i, (ap, r) in enumerate(zip(self.autopilots, rows, strict=True)):
+            u[i] = ap.control(now, TrackState(e_m=r[0], n_m=r[1], u_m=r[2], v_m_s=r[3],
+                                              gamma_rad=r[4], chi_rad=r[5], yaw_rad=yaws[i]))
+        params = tuple(a.copter or copter.CopterParams() for a in self.autopilots)
+        if params != self._copters:  # PARAM_SET changed a vehicle's limits
+            self._copters = params
+            self.copter_fleet = copter.CopterFleet.of(params)
+        xq = copter.step(self.xq, u, self.copter_fleet, self.dt)
+        for i, ap in enumerate(self.autopilots):
+            if not ap.airborne:
+                xq[i, 0:6] = self.xq[i, 0:6]
+                xq[i, 3:6] = 0.0
+            elif xq[i, 2] <= 0.0 and xq[i, 5] < 0.0:
+                ap.touchdown()
+                xq[i, 2] = 0.0
+                xq[i, 3:6] = 0.0
+        self.xq, self.uq = xq, u
+        self.x = copter.track_state(xq, self.x[:, 5])
+
+    def _step_track(self) -> None:
+        """Fixed-wing: track commands from every autopilot, one RK4 step of eq. (1)-(3)."""
         now = self.time_s
         rows = self.x.tolist()
         vc = np.empty((len(rows), 3))
@@ -150,15 +217,6 @@ class Server:
                 x_new[i, 2:5] = 0.0
         self.x = x_new
         self.vc = vc
-        self.time_s = (self.ticks + 1) * self.dt
-        self.ticks += 1
-        self.view = self._view()
-        for link in self.links:
-            link.set_view(self.view)
-            if link.next_due() <= self.time_s:
-                link.emit(self.view)
-            else:
-                link.flush()
 
     # -- the loop -----------------------------------------------------------
 

@@ -22,6 +22,7 @@ PURE_CORES = [
     "agent/roles.py",
     "agent/identify_fit.py",
     "sim_vehicle/dynamics.py",
+    "sim_vehicle/copter.py",
     "gcs/offline.py",
     "gcs/mission_flight.py",
     "gcs/scene.py",
