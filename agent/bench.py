@@ -135,6 +135,8 @@ def emit(rows: Sequence[dict[str, float | int | str]], json_path: str | None) ->
 #   latency_k = (arrival of the first SET_POSITION_TARGET_LOCAL_NED computed from rho
 #                sample k) - (the moment sample k was handed to Zenoh)
 #
+# The follower steps and sends on a sample's arrival (agent.runtime: the fixed 20 Hz is a
+# floor), so this is the pipeline: Zenoh delivery + the agent's step + the MAVLink send.
 # Which setpoint used which sample is read from the setpoint itself: the samples carry the
 # leader acceleration a_z = +A, -A, +A, ... and law (13)'s u (the setpoint's acceleration
 # feed-forward, af_z = -u_z in NED) follows a_L one to one while the follower sits on its
@@ -373,7 +375,6 @@ def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
     span = times[-1] - times[0]
     per_s = [np.count_nonzero((times >= t0) & (times < t0 + 1.0))
              for t0 in np.arange(times[0], times[-1] - 1.0 + 1e-9, 1.0)] or [len(times) / span]
-    nominal = 1.0 / 20.0
     return {
         "latency_ms": {"median": float(np.median(lat_ms)),
                        "p99": float(np.percentile(lat_ms, 99)),
@@ -381,9 +382,13 @@ def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
                        "unmatched": int(max(len(samples) - 2, 0) - lat_ms.size)},
         "setpoint_rate_hz": {"min": float(min(per_s)),
                              "mean": float((len(times) - 1) / span)},
+        # the stream mixes setpoints on arrival and the 20 Hz floor (agent.runtime): the
+        # gaps' spread, the longest (the floor: 1 / setpoint_hz + less than a control
+        # period) and the shortest (a floor setpoint just before a sample's)
         "setpoint_jitter_ms": {"std": float(np.std(gaps) * 1e3),
-                               "p99_abs": float(np.percentile(np.abs(gaps - nominal), 99) * 1e3),
-                               "max_gap": float(gaps.max() * 1e3)},
+                               "p99_gap": float(np.percentile(gaps, 99) * 1e3),
+                               "max_gap": float(gaps.max() * 1e3),
+                               "min_gap": float(gaps.min() * 1e3)},
         "rss_mb": rss,
         "cpu_percent": float(100.0 * (cpu1 - cpu0) / span),
         "seconds": float(span),
@@ -414,8 +419,8 @@ def print_agent(fig: dict[str, object]) -> None:
           f"p99 {lat['p99']:.2f} ms (target <= 10), min {lat['min']:.2f} ms, "
           f"{lat['samples']} samples")
     print(f"setpoint rate             min {rate['min']:.1f} Hz, mean {rate['mean']:.2f} Hz; "
-          f"jitter std {jit['std']:.2f} ms, p99 |dt - 50 ms| {jit['p99_abs']:.2f} ms, "
-          f"max gap {jit['max_gap']:.1f} ms")
+          f"gaps std {jit['std']:.2f} ms, p99 {jit['p99_gap']:.1f} ms, max "
+          f"{jit['max_gap']:.1f} ms, min {jit['min_gap']:.1f} ms")
     print(f"agent process             RSS {fig['rss_mb']:.1f} MB (target <= 100), "
           f"CPU {fig['cpu_percent']:.1f} %")
     print(f"one follower's step       median {step['median']:.1f} us (distributed), "

@@ -22,16 +22,20 @@ def test_agent_bench_json_has_the_issue_keys_with_plausible_values(tmp_path: Pat
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     for key, sub in (("latency_ms", ("median", "p99")), ("setpoint_rate_hz", ("min", "mean")),
-                     ("setpoint_jitter_ms", ("std", "p99_abs")), ("step_us", ("median",))):
+                     ("setpoint_jitter_ms", ("std", "p99_gap", "max_gap", "min_gap")),
+                     ("step_us", ("median",))):
         for s in sub:
             assert math.isfinite(doc[key][s]) and doc[key][s] >= 0.0, (key, s, doc[key])
     lat = doc["latency_ms"]
     # latencies are positive and ordered; at 10 samples/s for 2 s there are samples
     assert 0.0 < lat["min"] <= lat["median"] <= lat["p99"] and lat["samples"] >= 5
-    # the stream exists: setpoints at a positive rate, no more than the loop's 50 Hz (the
-    # per-second minimum counts whole setpoints, so it may exceed the mean by one)
+    # the stream exists: setpoints at a positive rate, at most one per step, so no more than
+    # max(the loop's 50 Hz, max_setpoint_hz 50 Hz) (the per-second minimum counts whole
+    # setpoints, so it may exceed the mean by one)
     rate = doc["setpoint_rate_hz"]
     assert 0.0 < rate["min"] <= 50.0 and 0.0 < rate["mean"] <= 50.0
+    jit = doc["setpoint_jitter_ms"]
+    assert jit["min_gap"] <= jit["p99_gap"] <= jit["max_gap"]
     assert math.isfinite(doc["rss_mb"]) and doc["rss_mb"] > 1.0
     assert math.isfinite(doc["cpu_percent"]) and doc["cpu_percent"] >= 0.0
     assert doc["step_us"]["median"] > 0.0
