@@ -178,6 +178,32 @@ def write_record(out: Path, *, report: dict[str, Any], scene: Scene,
     return [out / name for name in FILES]
 
 
+STATE_COLUMNS = (
+    "rx_s", "t", "vehicle", "vehicle_id", "time_s", "seq", "x", "y", "z", "vx", "vy", "vz",
+    "mode", "armed", "health", "link_quality", "latency_ms",
+)
+"""states.csv header (online record): every ``swarmlink.state/1`` as received: receive
+time (Unix s), mission time of its stamp, row (0 the leader), mission id, its stamp and
+seq, position and velocity (ENU m, m/s), mode, armed, health, link quality, latency ms."""
+
+ONLINE_FILES = ("states.csv", "events.jsonl")
+"""What ``swarm-gcs run`` writes besides :data:`FILES`."""
+
+
+def write_states(path: Path, rows: Iterable[Sequence[object]]) -> None:
+    """states.csv (:data:`STATE_COLUMNS`), one row per state received."""
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(STATE_COLUMNS)
+        for r in rows:
+            w.writerow([f"{q:.6f}" if isinstance(q, float) else q for q in r])
+
+
+def write_jsonl(path: Path, rows: Iterable[object]) -> None:
+    """One JSON document per line (NaN / inf as null)."""
+    _write_jsonl(path, rows)
+
+
 def read_jsonl(path: Path) -> list[Any]:
     """The rows of a .jsonl file."""
     return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
