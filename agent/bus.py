@@ -253,6 +253,9 @@ class KeyStats:
     """Refused (malformed, out of range, wrong schema, not matching its key)."""
     last_error: str = ""
     """Reason of the last refusal."""
+    future: int = 0
+    """Of the refused: samples stamped more than :attr:`SwarmBus.future_tolerance_s` ahead
+    of this bus's clock (the sender's clock is ahead of ours: NTP / chrony not running?)."""
 
 
 Notify = Callable[[str, Any], None]
@@ -302,11 +305,13 @@ class Inbox:
             self._notify(key, msg)
         return True
 
-    def reject(self, key: str, reason: str) -> None:
-        """Count a refused payload; log the reason the first time for this key."""
+    def reject(self, key: str, reason: str, *, future: bool = False) -> None:
+        """Count a refused payload (``future``: a sample stamped ahead of our clock); log
+        the reason the first time for this key."""
         with self._lock:
             st = self._stats.setdefault(key, KeyStats())
             st.rejected += 1
+            st.future += int(future)
             st.last_error = reason
             first = key not in self._warned
             self._warned.add(key)
@@ -329,7 +334,7 @@ class Inbox:
         """A copy of the counters of ``key``."""
         with self._lock:
             st = self._stats.get(key, KeyStats())
-            return KeyStats(st.accepted, st.older, st.rejected, st.last_error)
+            return KeyStats(st.accepted, st.older, st.rejected, st.last_error, st.future)
 
     def keys(self) -> list[str]:
         with self._lock:
@@ -399,8 +404,19 @@ class SwarmBus:
     """
 
     def __init__(self, session: zenoh.Session, swarm: str, *, notify: Notify | None = None,
-                 owns_session: bool = False, log: logging.Logger = LOG) -> None:
+                 owns_session: bool = False, log: logging.Logger = LOG,
+                 future_tolerance_s: float = 0.5,
+                 clock: Callable[[], float] = time.time) -> None:
+        if not (future_tolerance_s >= 0.0 and future_tolerance_s < float("inf")):
+            raise BusError(f"future_tolerance_s must be finite and >= 0, got "
+                           f"{future_tolerance_s}")
         self.keys = Keys(swarm)
+        self.future_tolerance_s = future_tolerance_s
+        """A state or rho stamped more than this ahead of :attr:`clock` is refused, s: its
+        age would read as zero for as long as it is the latest (it would never go stale),
+        and it would hide every correctly stamped sample after it as "older". Stamps are
+        Unix time compared across machines (companions synchronised by NTP / chrony)."""
+        self.clock = clock
         self.session = session
         self.inbox = Inbox(notify=notify, log=log)
         self._owns = owns_session
@@ -564,7 +580,8 @@ class SwarmBus:
         """Validate one payload received on ``key`` and offer it to the inbox.
 
         Refuses (counts, logs once per key, changes nothing) what does not decode as
-        ``expected``, and a vehicle message whose id is not the one in its key.
+        ``expected``, a vehicle message whose id is not the one in its key, and a state or
+        rho stamped more than :attr:`future_tolerance_s` in the future.
         """
         try:
             msg = wire.decode(data, expected)
@@ -576,6 +593,13 @@ class SwarmBus:
             self.inbox.reject(key, f"payload says vehicle {msg.vehicle_id} on the key of "
                                    f"vehicle {parsed[0]}")
             return False
+        if isinstance(msg, (wire.VehicleState, wire.LeaderReference)):
+            ahead = msg.time_s - self.clock()
+            if ahead > self.future_tolerance_s:
+                self.inbox.reject(key, f"stamped {ahead:.3f} s ahead of this clock (more than "
+                                       f"{self.future_tolerance_s:g} s: are the clocks "
+                                       "synchronised?)", future=True)
+                return False
         return self.inbox.offer(key, msg, data)
 
     def listen(self, who: Hearing) -> None:
