@@ -37,8 +37,9 @@ rate stays a floor: a setpoint is also sent whenever ``1 / rates.setpoint_hz`` p
 the last one (the floor schedule restarts at each input-triggered setpoint). So the
 stream's gaps are at most ``1 / setpoint_hz`` (plus less than a control period) while it
 streams, input-triggered setpoints are at most ``max_setpoint_hz``, and a flood of
-arrivals cannot make more steps than ``max_setpoint_hz`` on top of the control rate. The
-leader has no trigger keys: it steps at the fixed rate.
+arrivals cannot make more than max(``control_hz``, ``max_setpoint_hz``) steps per second
+(the periodic step serves the arrivals when it comes first). The leader has no trigger
+keys: it steps at the fixed rate.
 
 Safety: setpoints are computed each time from fresh telemetry; with the own position older
 than :attr:`RunOptions.own_stale_s` nothing is sent, and a stalled loop sends nothing at
