@@ -58,18 +58,16 @@ from agent.formation import REF_DIM, SpacingLimits, SpacingProfile, shape_offset
 from agent.law import MODES
 from agent.roles import leader_reference
 from agent.track import hold_gain
-from gcs.clearance import point_clearance, segment_clearance
+from gcs.clearance import point_clearance
 from gcs.offline import FlightLog, FlightRecorder, OfflineScenario, follower_step
 from gcs.planning import (
     PlannerParams,
     PlanningInputError,
     PlanResult,
-    blocked,
     replan,
     safety_radii,
 )
-from gcs.scene import Scene, SceneConfig, SceneError
-from gcs.scene import step as scene_step
+from gcs.scene import Scene
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import Fleet
 
@@ -539,13 +537,10 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
+    from gcs.supervisor import Observation, Supervisor  # it builds on this module
+
     cfg = config
     sc = cfg.vehicles
-    params = cfg.planner or mission_planner_params(sc)
-    plan_fn = plan_fn or default_plan_fn
-    plan_rng = np.random.default_rng([seed, 2])
-    change_rng = np.random.default_rng([seed, 1])
-    block_rng = np.random.default_rng([seed, 3])
     n = sc.topology.size
     slots = shape_offsets(sc.shape, n)
     fleet_all = Fleet.uniform(n + 1, sc.airframe)
@@ -556,120 +551,23 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     gain = hold_gain(fleet_f, dt if sc.hold_compensation else 0.0)
     hold_s = dt if sc.hold_compensation else 0.0
     speed = sc.guidance.cruise_speed_m_s
-    margin = _track_margin(params)
-    loiter_r = cfg.loiter_radius_m or 1.25 * guidance_turn_radius_m(sc.guidance)
-    climb_max = guidance_climb_max_rad(sc.guidance)
-    # The tightest fallback turn: 15 degree chords that obey the leg rule at R_t
-    # (chord 2 R sin 7.5 deg >= 2 R_t tan 7.5 deg, i.e. R >= R_t / cos 7.5 deg).
-    turn_r = 1.02 * guidance_turn_radius_m(sc.guidance) / math.cos(math.radians(7.5))
 
+    # The ground station's job (scene changes, re-checks, replans, fallbacks).
+    sup = Supervisor(scene, cfg, seed=seed, plan_fn=plan_fn, clock=clock, initial=initial,
+                     plan_first=plan_first)
     scene0 = scene
     x = sc.initial.astype(np.float64).copy()
-    plans: list[PlanRecord] = []
-    events: list[ObstacleEvent] = []
-    notes: list[str] = []
-    next_id = [1]
 
     def velocity0() -> FloatArray:
         v: FloatArray = dynamics.velocity(x[:1])[0]
         return v
 
-    def ask(t: float, reason: str) -> PlanRecord | None:
-        """Plan from the leader's state now, with the wider-search retries."""
-        res, total = plan_with_retries(scene, x[0, :3].copy(), velocity0(), cfg, params,
-                                       plan_rng, clock, plan_fn, t=t, reason=reason,
-                                       notes=notes)
-        if res is None:
-            return None
-        rec = PlanRecord(next_id[0], t, _after(t, cfg.planning_latency_s, dt), reason,
-                         res.path,
-                         segment_radii(res.path, scene, params), total, cfg.algorithm,
-                         res.status.value)
-        next_id[0] += 1
-        return rec
-
-    def fallback(t: float, reason: str) -> PlanRecord | None:
-        """Loiter on the clearer side, else hold course level; None: nothing is clear."""
-        pos, vel = x[0, :3].copy(), velocity0()
-        need = params.r_safe_m + margin
-        horiz = np.array([vel[0], vel[1], 0.0])
-        horiz /= max(float(np.linalg.norm(horiz)), 1e-9)
-        hold = np.vstack([pos, pos + HOLD_S * speed * horiz])
-        up = math.tan(0.9 * climb_max)
-        climb_hold = np.vstack([pos, pos + HOLD_S * speed * (horiz + np.array([0, 0, up]))
-                                / math.hypot(1.0, up)])
-        climb = 0.9 * climb_max
-        steep = 0.9 * sc.airframe.gamma_max_rad
-        candidates = [
-            ("loiter", loiter_path(pos, vel, 1.0, loiter_r)),
-            ("loiter", loiter_path(pos, vel, -1.0, loiter_r)),
-            ("climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5, climb_rad=climb)),
-            ("climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5, climb_rad=climb)),
-            ("climbing hold", climb_hold),
-            ("hold", hold),
-            # Beyond the guidance's bound: only when nothing above is clear.
-            ("steep climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5,
-                                                climb_rad=steep)),
-            ("steep climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5,
-                                                climb_rad=steep)),
-        ]
-        rank = {"loiter": 0, "climbing turn": 1, "climbing hold": 2, "hold": 3,
-                "steep climbing turn": 4}
-        best: tuple[float, str, FloatArray] | None = None
-        least_bad: tuple[float, str, FloatArray] | None = None
-        for kind, pts in candidates:
-            if np.any(pts < scene.bounds_min) or np.any(pts > scene.bounds_max):
-                continue
-            d = float(segment_clearance(pts[:-1], pts[1:], scene.obstacles,
-                                        cap_m=1e4, tol_m=params.clearance_tol_m).min())
-            d = min(d, float(pos[2]))
-            if least_bad is None or d > least_bad[0]:
-                least_bad = (d, kind, pts)
-            if d >= need and (best is None or rank[kind] < rank[best[1]]
-                              or (kind == best[1] and d > best[0])):
-                best = (d, kind, pts)
-        if best is None and least_bad is not None:
-            notes.append(f"t={t:.2f} s: {reason}: replan failed and no fallback keeps "
-                         f"{need:.1f} m; the clearest one, a {least_bad[1]}, keeps "
-                         f"{least_bad[0]:.1f} m")
-            best = least_bad
-        if best is None:
-            notes.append(f"t={t:.2f} s: {reason}: replan failed and no fallback stays in the "
-                         "box; flying on")
-            return None
-        _, kind, pts = best
-        rec = PlanRecord(next_id[0], t, _after(t, 0.0, dt), kind, pts,
-                         segment_radii(pts, scene, params), 0.0, "fallback", "ok")
-        next_id[0] += 1
-        notes.append(f"t={t:.2f} s: {reason}: replan failed, {kind} (plan {rec.plan_id})")
-        return rec
-
-    first = None
-    if initial is not None and initial.ok:
-        first = PlanRecord(1, 0.0, 0.0, "initial", initial.path,
-                           segment_radii(initial.path, scene, params), initial.time_s,
-                           cfg.algorithm, initial.status.value)
-        next_id[0] = 2
-    elif plan_first:
-        first = ask(0.0, "initial")
-        if first is not None:
-            first = replace(first, active_t=0.0)
-    retry_at: float | None = None
-    if first is None:
-        first = fallback(0.0, "initial")
-        retry_at = cfg.retry_period_s
-    if first is None:  # nothing to fly: straight ahead, recorded as a hold
-        ahead = x[0, :3] + velocity0() / max(float(np.linalg.norm(velocity0())), 1e-9) * 5e3
-        path0 = np.vstack([x[0, :3], ahead])
-        first = PlanRecord(next_id[0], 0.0, 0.0, "hold", path0,
-                           segment_radii(path0, scene, params), 0.0, "fallback", "ok")
-        next_id[0] += 1
-        retry_at = cfg.retry_period_s
-    plans.append(first)
+    first = sup.start(Observation(0.0, x[:, :3].copy(), velocity0(), None)).plan
+    assert first is not None  # start always decides a first plan
     cur = _Flying(first.path, first.safety_radii, _poly(first.path).cum, first.plan_id,
                   spacing_schedule(first.path, first.safety_radii, sc, slots))
     gstate = guidance.start(_poly(cur.path), x[0, :3], x[0, 3:], 0.0, plan_id=cur.plan_id)
-    pending: PlanRecord | None = None
+    published: PlanRecord | None = None  # a plan the leader flies from its active_t
 
     d_goal = cur.spacing(gstate.progress_m, speed)
     profile = SpacingProfile.constant(d_goal, 0.0)
@@ -682,137 +580,27 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
     rec = FlightRecorder(slots)
     rec_id, rec_clear, rec_sep = [], [], []
     iu = np.triu_indices(n + 1, 1)
-    refreshes = 0
-    next_tick = cfg.change_period_s
-    next_block = cfg.block_every_s
-    changed_since: float | None = None
     reached: float | None = None
     t = 0.0
-
-    def start_flying(rec: PlanRecord) -> None:
-        nonlocal gstate, cur
-        poly = _poly(rec.path)
-        cur = _Flying(rec.path, rec.safety_radii, poly.cum, rec.plan_id,
-                      spacing_schedule(rec.path, rec.safety_radii, sc, slots))
-        gstate = guidance.switch(gstate, poly, x[0, :3], rec.plan_id)
-
-    def far_ahead(rest: FloatArray, segment: int | None) -> bool:
-        """The blocked segment of ``rest`` starts more than :data:`HOLD_PLAN_M` ahead: keep
-        flying the plan (clear up to there) and retry, rather than a fallback manoeuvre."""
-        if segment is None:
-            return True
-        ahead = float(np.linalg.norm(np.diff(rest[: segment + 1], axis=0), axis=1).sum())
-        if ahead > HOLD_PLAN_M:
-            notes.append(f"t={t:.2f} s: blocked {ahead:.0f} m ahead: flying on, retrying")
-            return True
-        return False
-
-    def spacing_checked(t: float) -> float:
-        """The spacing in force, for the blocked check, less :data:`SPACING_TIE_M`."""
-        return max(float(profile.evaluate(t)[0]) - SPACING_TIE_M, 0.0)
-
-    def plan_ahead() -> FloatArray:
-        """The leader's positions over the next ``keep_out_ahead_s`` at cruise along the
-        plan it flies (from its polyline progress; straight on past the plan's end) and
-        along a plan about to become active, every :data:`KEEP_OUT_STEP_M`."""
-        reach = cfg.keep_out_ahead_s * speed
-        out = [_along(gstate.path, gstate.progress_m, reach)]
-        if pending is not None:
-            out.append(_along(_poly(pending.path), 0.0, reach))  # starts where it was asked
-        return np.vstack(out)
-
-    def remaining() -> tuple[FloatArray, int]:
-        """The rest of the current path from the leader's projection; its first index."""
-        i = gstate.path.segment_at(gstate.progress_m)
-        here = gstate.path.point_at(gstate.progress_m)
-        rest = np.vstack([here, cur.path[i + 1:]])
-        if np.linalg.norm(rest[1] - rest[0]) < 1.0:  # at a vertex
-            rest = rest[1:] if rest.shape[0] > 2 else rest
-        return rest, i
+    scene = sup.scene
 
     while t <= cfg.time_limit_s:
-        # Scene changes and the plan's re-check (the GCS's job).
-        if cfg.dynamic and t >= next_tick - 1e-9:
-            next_tick += cfg.change_period_s
-            keep = np.vstack([x[:, :3], plan_ahead()])
-            try:
-                res = scene_step(scene, change_rng, keep_out_points=keep,
-                                 keep_out_m=cfg.keep_out_m, sigma0=cfg.sigma0)
-            except SceneError as exc:
-                notes.append(f"t={t:.2f} s: no obstacle change: {exc}")
-                res = None
-            if res is not None and res.changed:
-                scene = res.scene
-                o = scene.obstacles
-                for i in res.moved_spheres:
-                    c = o.sphere_centers[i]
-                    events.append(ObstacleEvent(t, int(i), (float(c[0]), float(c[1]),
-                                                            float(c[2])),
-                                                float(o.sphere_radii[i])))
-                changed_since = t
-        if next_block is not None and t >= next_block - 1e-9:
-            next_block += cfg.block_every_s or 0.0
-            # Onto the plan the leader will fly: the pending one (from where it was
-            # asked), else the current one from the leader's progress.
-            poly, s0 = ((_poly(pending.path), 0.0) if pending is not None
-                        else (gstate.path, gstate.progress_m))
-            got = block_path(scene, poly, s0, cfg.keep_out_ahead_s * speed,
-                             np.vstack([x[:, :3], plan_ahead()]), cfg.keep_out_m,
-                             SceneConfig().keep_out_m, block_rng)
-            if got is None:
-                notes.append(f"t={t:.2f} s: no block: the plan beyond the keep-out is "
-                             "too short or nowhere clear of the swarm")
-            else:
-                i, c = got
-                o = scene.obstacles
-                centers = np.array(o.sphere_centers)
-                centers[i] = c
-                scene = replace(scene, obstacles=replace(o, sphere_centers=centers))
-                events.append(ObstacleEvent(t, i, (float(c[0]), float(c[1]), float(c[2])),
-                                            float(o.sphere_radii[i])))
-                changed_since = t
-        if changed_since is not None and pending is None:
-            # Re-check the plan being flown against the obstacles now (also right after a
-            # pending plan became active, if the scene changed while it was computed).
-            changed_since = None
-            rest, i0 = remaining()
-            rep = blocked(rest, scene, 0, spacing_checked(t), params=params)
-            if rep.blocked:
-                new = ask(t, "blocked")
-                if new is None:
-                    retry_at = t + cfg.retry_period_s
-                    new = None if far_ahead(rest, rep.segment) else fallback(t, "blocked")
-                if new is not None:
-                    plans.append(new)
-                    pending = new
-            else:
-                radii = segment_radii(cur.path, scene, params)
-                if not np.array_equal(radii[i0:], cur.radii[i0:]):
-                    cur.radii = np.concatenate([cur.radii[:i0], radii[i0:]])
-                    cur.spacing = spacing_schedule(cur.path, cur.radii, sc, slots)
-                    refreshes += 1
-        if retry_at is not None and pending is None and t >= retry_at - 1e-9:
-            new = ask(t, "retry")
-            if new is None:
-                retry_at = t + cfg.retry_period_s
-                left = gstate.path.length - gstate.progress_m
-                rest, _ = remaining()
-                rep = blocked(rest, scene, 0, spacing_checked(t), params=params)
-                runs_out = left < 2.0 * cfg.retry_period_s * speed
-                if (rep.blocked and not far_ahead(rest, rep.segment)) or runs_out:
-                    new = fallback(t, "retry")  # close to the blockage, or out of path
-                    if new is not None:
-                        plans.append(new)
-                        pending = new
-            else:
-                retry_at = None
-                plans.append(new)
-                pending = new
-        if pending is not None and t >= pending.active_t - 1e-9:
-            start_flying(pending)
-            if events and events[-1].t > pending.t:
-                changed_since = t
-            pending = None
+        # The GCS's job, from what it observes: the plan the leader flies and its progress.
+        dec = sup.step(Observation(t, x[:, :3].copy(), velocity0(), gstate.plan_id,
+                                   gstate.progress_m, float(profile.evaluate(t)[0])))
+        scene = dec.scene
+        if dec.radii is not None:  # the same plan, R refreshed: rebuild the schedule
+            cur.radii = dec.radii
+            cur.spacing = spacing_schedule(cur.path, cur.radii, sc, slots)
+        if dec.plan is not None:
+            published = dec.plan
+        if published is not None and t >= published.active_t - 1e-9:
+            poly = _poly(published.path)
+            cur = _Flying(published.path, published.safety_radii, poly.cum,
+                          published.plan_id,
+                          spacing_schedule(published.path, published.safety_radii, sc, slots))
+            gstate = guidance.switch(gstate, poly, x[0, :3], published.plan_id)
+            published = None
 
         # Leader: guidance and the look-ahead spacing schedule.
         vc_lead, vc_lead_rate, gstate = guidance.command(gstate, x[0, :3], t, sc.guidance)
@@ -842,12 +630,12 @@ def fly_mission(scene: Scene, config: MissionConfig, mode: str, *, seed: int,
         for _ in range(sc.substeps):
             x = dynamics.step(x, vc, fleet_all, h)
         t = round(t + dt, 9)
-
     flight = rec.log(mode, changes)
-    return MissionLog(mode=mode, flight=flight, scene0=scene0, scene=scene, plans=tuple(plans),
-                      events=tuple(events), plan_id=np.array(rec_id, dtype=np.int64),
+    return MissionLog(mode=mode, flight=flight, scene0=scene0, scene=sup.scene,
+                      plans=sup.plans, events=sup.events,
+                      plan_id=np.array(rec_id, dtype=np.int64),
                       clearance=np.array(rec_clear), separation=np.array(rec_sep),
-                      reached_t=reached, radii_refreshes=refreshes, notes=tuple(notes))
+                      reached_t=reached, radii_refreshes=sup.radii_refreshes, notes=sup.notes)
 
 
 SPACING_TIE_M = 1e-3

@@ -25,6 +25,7 @@ PURE_CORES = [
     "sim_vehicle/copter.py",
     "gcs/offline.py",
     "gcs/mission_flight.py",
+    "gcs/supervisor.py",
     "gcs/scene.py",
     "gcs/clearance.py",
     *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "gcs" / "planning").glob("*.py")),
