@@ -6,6 +6,8 @@
 - ``swarm-gcs bench control [--sizes ...] [--json FILE]``
 - ``swarm-gcs bench plan [--trials N] [--envs ...] [--algorithms ...] [--json FILE] [--plots DIR]``
 - ``swarm-gcs bench flight [--envs ...] [--seeds N] [--modes ...] [--dynamic] [--json FILE]``
+- ``swarm-gcs run --config FILE [--env ENV --seed N] [--zenoh-connect EP ...] [--out DIR]
+  [--timeout S] [--wait-agents S]``: the ground station over the swarm bus (gcs.runtime)
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = bench.add_parser("control", help="control law + conversion and dynamics step cost")
     add_bench_arguments(p)
     p.set_defaults(func=_bench_control)
+    from gcs import runtime
+
+    runtime.register(sub)
     return parser
 
 

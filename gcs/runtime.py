@@ -1,0 +1,737 @@
+"""``swarm-gcs run``: the ground station's mission runtime over the swarm bus (issue 10
+item 1). The adapter around the pure parts: the supervisor (:mod:`gcs.supervisor`, the
+environment and the plans), :mod:`gcs.mission_config` (what the agents' config means for
+the ground station, the messages it publishes), :mod:`gcs.telemetry` (what was received,
+the record) and :mod:`gcs.status` (the operator's screen).
+
+One thread: Zenoh's callbacks only validate and queue (``agent.bus.Inbox`` and a notify
+hook that appends (receive time, message) to a deque); the loop drains the queue every
+tick. The run:
+
+1. open a :class:`agent.bus.SwarmBus` (peer or client as the config's ``[bus]`` and the
+   command line say), listen to every vehicle's state and rho, the events and the mission
+   keys, announce ``alive/gcs``;
+2. wait for every vehicle's liveliness token (``--wait-agents``): missing -> exit 1 naming
+   them;
+3. ask the bus for the mission in force (the late-joiner query, answered by the leader
+   agent and any peer that holds them): a plan there means a mission in flight, which is
+   **picked up** (:meth:`gcs.supervisor.Supervisor.resume`: plan ids continue above the
+   highest seen, obstacles are the bus's); otherwise the mission starts on the seeded
+   scene (:func:`gcs.mission_config.mission_scene`);
+4. wait for the leader's state, then ``start()`` (the first plan from the leader's reported
+   position and velocity) and publish obstacles, formation (version above the leader's, see
+   :func:`gcs.mission_config.formation_version`) and plan, in that order;
+5. every tick (``tick_hz``): an :class:`gcs.supervisor.Observation` from the latest states
+   (not heard within ``stale_s``: NaN) and the leader's rho (its ``plan_id`` and
+   ``spacing_m``), ``step()``, publish what it decided (new obstacles, a new plan with its
+   formation, a plan re-published that the leader did not take), the status;
+6. end when the leader is in the target sphere, at ``--timeout`` s of mission time, or on
+   SIGINT / SIGTERM; publish the end plan (:func:`gcs.mission_config.end_plan`: a level
+   loiter circle from the leader's state, README "swarm-gcs run"), wait briefly for the
+   leader to report it, and write the record (:func:`write_mission_record`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+from agent import wire
+from agent.bus import BusConfig, BusError, SwarmBus, vehicle_ids
+from agent.config import MissionConfig as AgentMission
+from gcs import record as rec
+from gcs.mission_config import (
+    BusMission,
+    MissionConfigError,
+    derive_mission,
+    end_plan,
+    formation_message,
+    formation_version,
+    mission_scene,
+    obstacles_message,
+    scene_with_obstacles,
+    spacing_steps,
+)
+from gcs.mission_flight import MissionConfig, PlanRecord, mission_report
+from gcs.scene import Scene
+from gcs.status import Status, StatusView, snapshot
+from gcs.supervisor import Decision, Observation, Supervisor
+from gcs.telemetry import Telemetry, mission_log, spacing_error_stats
+
+LOG = logging.getLogger("swarmlink.gcs")
+
+EXIT_OK = 0
+"""The leader reached the target with every bound kept, or the operator stopped the run."""
+EXIT_FAILED = 1
+"""Vehicles missing, no leader state, the bus, or a mission that failed (timeout, bound)."""
+EXIT_BAD_INPUT = 2
+"""Bad config or arguments."""
+
+DEGRADED_KINDS = frozenset({
+    "degraded", "degraded_loiter", "recovered", "override", "own_failsafe", "link_lost",
+    "link_recovered", "telemetry_stale", "loop_stalled", "stop_unsafe", "plan_refused",
+    "command_refused",
+})
+"""Agent events that belong to the degraded policies and failsafes (README "Degraded
+policies and safety"): listed in the report's ``degraded_events``."""
+
+
+class GcsError(RuntimeError):
+    """The run cannot go on (exit code 1); the message says why."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """Options of ``swarm-gcs run`` beyond the mission config."""
+
+    out: Path
+    """Record folder."""
+    env: str = "complex"
+    """Scene family: simple, general, complex."""
+    seed: int = 0
+    """Scene seed (and the supervisor's: changes, planner, blocks)."""
+    algorithm: str = "improved"
+    """Planner."""
+    dynamic: bool = True
+    """Obstacles change in flight (SPEC §5)."""
+    block_every_s: float | None = None
+    """Stress: a sphere onto the path every this many s (MissionConfig.block_every_s)."""
+    timeout_s: float = 150.0
+    """Mission time limit, s (the offline flight's ``time_limit_s``)."""
+    wait_agents_s: float = 30.0
+    """How long to wait for every vehicle's liveliness token and the leader's state, s."""
+    tick_hz: float = 10.0
+    """Environment loop rate, Hz."""
+    stale_s: float = 1.0
+    """A vehicle whose last state arrived longer ago than this is "not heard", s."""
+    query_s: float = 2.0
+    """Timeout of the query for the mission in force, s."""
+    ack_timeout_s: float = 3.0
+    """A plan the leader has not reported this long after it should fly it is published
+    again, s."""
+    end_wait_s: float = 3.0
+    """How long to wait for the leader to report the end plan, s."""
+    plots: bool = True
+    """Write fig. 14-21."""
+    status: str = "auto"
+    """``auto`` (rich on a terminal, else a line), ``rich``, ``line``, ``none``."""
+
+    def __post_init__(self) -> None:
+        for name in ("timeout_s", "wait_agents_s", "tick_hz", "stale_s", "query_s",
+                     "ack_timeout_s", "end_wait_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v} must be finite and > 0")
+
+
+def _plan_record(msg: wire.Plan, t: float) -> PlanRecord:
+    """A plan found on the bus as the supervisor's record (asked for and active at t)."""
+    return PlanRecord(msg.plan_id, t, t, msg.reason or "resumed", msg.path_array(),
+                      np.array(msg.safety_radii_m, dtype=np.float64),
+                      float(msg.planning_time_s or 0.0), msg.algorithm, msg.status)
+
+
+def query_mission(bus: SwarmBus, timeout_s: float) -> BusMission:
+    """Ask every answerer for the current plan, formation and obstacles and wait for the
+    queries to finish (all answered, or ``timeout_s``): what is in force on the bus."""
+    keys = bus.keys
+    items = ((keys.plan, wire.Plan), (keys.formation, wire.Formation),
+             (keys.obstacles, wire.Obstacles))
+    pending = [(key, kind, bus.session.get(key, target=zenoh.QueryTarget.ALL,
+                                           consolidation=zenoh.ConsolidationMode.NONE,
+                                           timeout=timeout_s))
+               for key, kind in items]
+    for key, kind, replies in pending:
+        for reply in replies:
+            sample = reply.ok
+            if sample is not None:
+                bus.ingest(key, sample.payload.to_bytes(), kind)
+    inbox = bus.inbox
+    return BusMission(plan=inbox.latest(keys.plan), formation=inbox.latest(keys.formation),
+                      obstacles=inbox.latest(keys.obstacles))
+
+
+class GroundStation:
+    """One run of the ground station on an open bus (module docstring)."""
+
+    def __init__(self, config: AgentMission, opts: RunOptions, bus: SwarmBus, *,
+                 mission: MissionConfig, scene: Scene, rx: deque[tuple[float, Any]],
+                 clock: Callable[[], float] = time.time,
+                 perf: Callable[[], float] = time.perf_counter,
+                 view: StatusView | None = None, log: logging.Logger = LOG) -> None:
+        self.cfg = config
+        self.opt = opts
+        self.bus = bus
+        self.mission = mission
+        self.scene0 = scene
+        self.rx = rx
+        self.clock = clock
+        self.perf = perf
+        self.view = view
+        self.log = log
+        self.ids = [config.leader.id] + [v.id for v in config.followers]
+        self.tel = Telemetry(self.ids)
+        self.slots = np.array(config.slots, dtype=np.float64)
+        self.t0: float | None = None
+        self.sup: Supervisor | None = None
+        self.scenes: list[tuple[float, Scene]] = []
+        self.published: dict[int, wire.Plan] = {}
+        self.records: dict[int, PlanRecord] = {}
+        self.activated: dict[int, float] = {}
+        self.obstacles_version = 0
+        self.formation_held: int | None = None
+        self.event_seq = 0
+        self.vehicle_events: list[dict[str, Any]] = []
+        self.gcs_events: list[dict[str, Any]] = []
+        self.notes: list[str] = []
+        self.resumed_from: int | None = None
+        self.reached_t: float | None = None
+        self.end: dict[str, Any] = {}
+        self.present: frozenset[int] = frozenset()
+        self._spacing: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    # ------------------------------------------------------------------ helpers
+
+    def now_t(self) -> float:
+        """Mission time, s (0 before the start)."""
+        return 0.0 if self.t0 is None else self.clock() - self.t0
+
+    def drain(self) -> None:
+        """Hand the queued samples and events to the telemetry (the loop's thread)."""
+        while self.rx:
+            rx_s, msg = self.rx.popleft()
+            if isinstance(msg, wire.VehicleState):
+                self.tel.add_state(msg, rx_s)
+            elif isinstance(msg, wire.LeaderReference):
+                self.tel.add_rho(msg)
+                pid = msg.plan_id
+                if (msg.vehicle_id == self.tel.leader_id and msg.source == "leader"
+                        and pid not in self.activated and self.t0 is not None):
+                    self.activated[pid] = max(msg.time_s - self.t0, 0.0)
+        for ev in self.bus.inbox.take_events():
+            if ev.source == "gcs":
+                continue  # our own, recorded when sent
+            row = {"t": None if self.t0 is None else ev.time_s - self.t0,
+                   "time_s": ev.time_s, "source": ev.source, "kind": ev.kind,
+                   "severity": ev.severity, "text": ev.text, "vehicle_id": ev.vehicle_id}
+            self.vehicle_events.append(row)
+            if ev.kind in DEGRADED_KINDS:
+                self.log.warning("%s: %s: %s", ev.source, ev.kind, ev.text)
+        present = vehicle_ids(self.bus.present())
+        if self.t0 is not None:
+            for vid in sorted(self.present - present):
+                self.event("vehicle_lost", f"vehicle {vid}'s agent left the bus "
+                           "(liveliness token gone)", "warning", vehicle_id=vid)
+            for vid in sorted(present - self.present):
+                if vid in self.ids:
+                    self.event("vehicle_back", f"vehicle {vid}'s agent is on the bus again",
+                               vehicle_id=vid)
+        self.present = present
+
+    def event(self, kind: str, text: str, severity: str = "info", *,
+              vehicle_id: int | None = None) -> None:
+        """Publish and record one of the ground station's events."""
+        now = self.clock()
+        row = {"t": self.now_t(), "time_s": now, "source": "gcs", "kind": kind,
+               "severity": severity, "text": text, "vehicle_id": vehicle_id}
+        self.gcs_events.append(row)
+        getattr(self.log, "warning" if severity in ("warning", "error") else "info")(
+            "gcs: %s: %s", kind, text)
+        try:
+            self.bus.publish_event(wire.build(
+                wire.Event, source="gcs", time_s=now, seq=self.event_seq, kind=kind,
+                severity=severity, text=text[:500], vehicle_id=vehicle_id))
+            self.event_seq += 1
+        except (wire.WireError, BusError) as exc:
+            self.log.debug("event not published: %s", exc)
+
+    def observation(self) -> Observation:
+        """What the supervisor sees now (module docstring, step 5)."""
+        now = self.clock()
+        pos = np.full((len(self.ids), 3), np.nan)
+        for i, vid in enumerate(self.ids):
+            st, rx = self.tel.latest(vid), self.tel.last_rx(vid)
+            if st is not None and rx is not None and now - rx <= self.opt.stale_s:
+                pos[i] = st.position_enu_m
+        lead = self.tel.latest(self.ids[0])
+        if lead is None:
+            raise GcsError("no state from the leader")
+        rho = self.tel.leader_rho
+        return Observation(t=self.now_t(), positions=pos,
+                           leader_velocity=np.array(lead.velocity_enu_m_s),
+                           leader_plan_id=None if rho is None else rho.plan_id,
+                           spacing_m=None if rho is None else rho.spacing_m)
+
+    def publish_obstacles(self, scene: Scene) -> None:
+        msg = obstacles_message(scene, version=self.obstacles_version, time_s=self.now_t())
+        self.bus.publish_obstacles(msg)
+        self.obstacles_version += 1
+
+    def publish_plan(self, p: PlanRecord, *, again: bool = False) -> None:
+        """The formation for the plan (its version above any held), then the plan."""
+        msg = rec.plan_message(p)
+        held = self.bus.inbox.latest(self.bus.keys.formation)
+        top = max(v for v in (self.formation_held, None if held is None else held.version,
+                              -1) if v is not None)
+        if not again:
+            version = formation_version(p.plan_id, top if top >= 0 else None)
+            self.bus.publish_formation(formation_message(self.cfg, msg, version=version,
+                                                         time_s=self.now_t()))
+            self.formation_held = version
+        self.bus.publish_plan(msg)
+        self.published[p.plan_id] = msg
+        self.records[p.plan_id] = p
+        self.event("plan_republished" if again else "plan_published",
+                   f"plan {p.plan_id} ({p.reason}, {p.algorithm}): {len(p.path)} points, "
+                   f"{float(np.linalg.norm(np.diff(p.path, axis=0), axis=1).sum()):.0f} m")
+
+    # ------------------------------------------------------------------ phases
+
+    def wait_agents(self, should_stop: Callable[[], bool]) -> bool:
+        """Every vehicle's token, then the leader's state, within ``wait_agents_s``; False
+        when stopped meanwhile. Raises :class:`GcsError` naming who is missing."""
+        deadline = time.monotonic() + self.opt.wait_agents_s
+        want = set(self.ids)
+        while True:
+            self.drain()
+            missing = sorted(want - self.present)
+            other = "gcs" in self.bus.present()  # not announced yet: someone else's
+            if not missing and not other:
+                break
+            if should_stop():
+                return False
+            if time.monotonic() >= deadline:
+                if not missing:
+                    raise GcsError("another ground station is on the bus (its liveliness "
+                                   f"token alive/gcs stayed for {self.opt.wait_agents_s:g} s)")
+                roles = {v.id: v.role for v in self.cfg.vehicles}
+                names = ", ".join(f"id {i} ({roles[i]})" for i in missing)
+                here = ", ".join(str(i) for i in sorted(self.present & want)) or "none"
+                raise GcsError(f"missing vehicle(s) {names}: no agent's liveliness token "
+                               f"within {self.opt.wait_agents_s:g} s (present: {here})")
+            time.sleep(0.05)
+        lead = self.ids[0]
+        while self.tel.latest(lead) is None:
+            if should_stop():
+                return False
+            if time.monotonic() >= deadline:
+                raise GcsError(f"no state from the leader (id {lead}) within "
+                               f"{self.opt.wait_agents_s:g} s (its agent is on the bus)")
+            time.sleep(0.02)
+            self.drain()
+        return True
+
+    def begin(self, found: BusMission) -> Decision:
+        """Start the mission, or pick up the one in flight (``found``)."""
+        self.t0 = self.clock()
+        scene = self.scene0
+        if found.obstacles is not None:
+            scene = scene_with_obstacles(scene, found.obstacles)
+            self.scene0 = scene
+        self.obstacles_version = found.next_obstacles_version()
+        self.formation_held = found.formation_version
+        self.scenes = [(0.0, scene)]
+        self.sup = Supervisor(scene, self.mission, seed=self.opt.seed, clock=self.perf,
+                              first_plan_id=found.next_plan_id,
+                              ack_timeout_s=self.opt.ack_timeout_s)
+        obs = self.observation()
+        if found.plan is not None and found.plan.algorithm == "fallback":
+            # a manoeuvre (a fallback, or the end circle a ground station left the swarm
+            # on), not a path to the target: plan from the leader's state, above its id
+            plan = _plan_record(found.plan, 0.0)
+            self.resumed_from = plan.plan_id
+            self.published[plan.plan_id] = found.plan
+            self.records[plan.plan_id] = plan
+            if found.obstacles is None:
+                self.publish_obstacles(scene)
+            self.event("mission_resumed", f"plan {plan.plan_id} on the bus is a manoeuvre "
+                       f"({plan.reason}), not a path to the target: planning from the "
+                       f"leader's state, plan ids from {found.next_plan_id}")
+            d = self.sup.start(obs)
+            self.apply(d)
+            return d
+        if found.plan is not None:
+            plan = _plan_record(found.plan, 0.0)
+            self.resumed_from = plan.plan_id
+            self.published[plan.plan_id] = found.plan
+            self.records[plan.plan_id] = plan
+            if found.obstacles is None:
+                self.publish_obstacles(scene)
+            d = self.sup.resume(obs, plan)
+            self.event("mission_resumed", f"picked up plan {plan.plan_id} from the bus; "
+                       f"plan ids continue from {self.sup.next_plan_id}")
+            return d
+        self.publish_obstacles(scene)
+        d = self.sup.start(obs)
+        self.event("mission_start", f"{self.opt.env} seed {self.opt.seed}, "
+                   f"{len(self.ids)} vehicles")
+        self.apply(d)
+        return d
+
+    def apply(self, d: Decision) -> None:
+        """Publish what a decision says."""
+        if d.obstacle_events:
+            t = self.now_t()
+            self.scenes.append((t, d.scene))
+            self.publish_obstacles(d.scene)
+            moved = ", ".join(str(e.index) for e in d.obstacle_events)
+            self.event("obstacles_changed", f"sphere(s) {moved} re-placed")
+        for plan, again in ((d.plan, False), (d.republish, True)):
+            if plan is None:
+                continue
+            try:
+                self.publish_plan(plan, again=again)
+            except (BusError, wire.WireError) as exc:
+                self.notes.append(f"t={self.now_t():.2f} s: plan {plan.plan_id} not "
+                                  f"published: {exc}")
+                self.event("plan_not_published", f"plan {plan.plan_id}: {exc}", "error")
+        for note in d.notes:
+            self.log.info("supervisor: %s", note)
+        if d.radii is not None:
+            self.notes.append(f"t={self.now_t():.2f} s: safety radii of the current plan "
+                              "refreshed by the supervisor; the leader keeps the R of the "
+                              "plan it was sent (a refresh needs a new plan id)")
+
+    def tick(self) -> str | None:
+        """One environment step; the end reason when the mission ends."""
+        assert self.sup is not None
+        self.drain()
+        d = self.sup.step(self.observation())
+        self.apply(d)
+        if d.reached:
+            self.reached_t = self.now_t()
+            return "reached"
+        if self.now_t() >= self.opt.timeout_s:
+            return "timeout"
+        return None
+
+    def status(self, phase: str) -> Status:
+        self.drain()
+        now = self.clock()
+        sup = self.sup
+        rho = self.tel.leader_rho
+        recent = [f"{e['t'] or 0.0:6.1f} s {e['source']}: {e['kind']} {e['text']}"
+                  for e in sorted(self.vehicle_events[-6:] + self.gcs_events[-6:],
+                                  key=lambda e: e["time_s"])][-6:]
+        return snapshot(
+            t=self.now_t(), now_s=now, ids=self.ids,
+            states=[self.tel.latest(v) for v in self.ids],
+            rx_s=[self.tel.last_rx(v) for v in self.ids], stale_s=self.opt.stale_s, rho=rho,
+            slots=self.slots, scene=self.scene0 if sup is None else sup.scene,
+            plan_id=None if rho is None else rho.plan_id,
+            pending_plan_id=None if sup is None or sup.pending is None else sup.pending.plan_id,
+            replans=max(len(self.published) - 1, 0),
+            obstacle_changes=0 if sup is None else len(sup.events), events=recent, phase=phase)
+
+    def show(self, phase: str, *, force: bool = False) -> None:
+        if self.view is not None:
+            self.view.update(self.status(phase), force=force)
+
+    def finish(self, reason: str) -> None:
+        """Leave the swarm on the end plan (:func:`gcs.mission_config.end_plan`) and wait
+        up to ``end_wait_s`` for the leader to report it."""
+        assert self.sup is not None
+        self.drain()
+        lead = self.tel.latest(self.ids[0])
+        assert lead is not None
+        scene = self.sup.scene
+        e = end_plan(scene, np.array(lead.position_enu_m), np.array(lead.velocity_enu_m_s),
+                     self.mission)
+        t = self.now_t()
+        pid = max(self.sup.next_plan_id, max(self.published, default=0) + 1)
+        p = PlanRecord(pid, t, math.nan, "end loiter", e.path, e.safety_radii, 0.0,
+                       "fallback", "ok")
+        self.end = {"reason": reason, "t": t, "plan_id": pid, "clearance_m": e.clearance_m,
+                    "inside_box": e.inside_box, "side": "left" if e.side > 0 else "right",
+                    "taken": False, "taken_after_s": None}
+        try:
+            self.publish_plan(p)
+        except (BusError, wire.WireError) as exc:
+            self.notes.append(f"t={t:.2f} s: end plan not published: {exc}")
+            self.event("mission_end", f"{reason}; the end plan could not be published: {exc}",
+                       "error")
+            return
+        deadline = time.monotonic() + self.opt.end_wait_s
+        while time.monotonic() < deadline:
+            self.drain()
+            rho = self.tel.leader_rho
+            if rho is not None and rho.plan_id >= pid:
+                self.end["taken"] = True
+                self.end["taken_after_s"] = self.now_t() - t
+                break
+            time.sleep(0.02)
+        self.event("mission_end", f"{reason}; the swarm is left on plan {pid}, a level "
+                   f"loiter circle ({e.clearance_m:.0f} m clear"
+                   f"{'' if e.inside_box else ', partly outside the box'}), "
+                   + ("taken by the leader" if self.end["taken"] else
+                      f"not reported by the leader within {self.opt.end_wait_s:g} s"),
+                   "info" if self.end["taken"] else "warning")
+
+    # ------------------------------------------------------------------ record
+
+    def spacing_level(self, plan_id: int, s: float) -> float:
+        if plan_id not in self._spacing:
+            self._spacing[plan_id] = spacing_steps(self.cfg, self.published[plan_id])
+        starts, levels = self._spacing[plan_id]
+        return float(levels[int(np.searchsorted(starts, s, side="right"))])
+
+    def plans_flown(self) -> list[PlanRecord]:
+        """Every plan published (and the one picked up), ``active_t`` when the leader first
+        reported it (NaN: never)."""
+        return [replace(p, active_t=self.activated.get(pid, math.nan))
+                for pid, p in sorted(self.records.items())]
+
+    def write_record(self) -> dict[str, Any]:
+        """The mission record into ``opts.out`` (README "swarm-gcs run")."""
+        assert self.sup is not None and self.t0 is not None
+        self.drain()
+        out = self.opt.out
+        out.mkdir(parents=True, exist_ok=True)
+        plans = self.plans_flown()
+        log = mission_log(self.tel, t0=self.t0, mode=self.cfg.law_mode, slots=self.slots,
+                          scenes=self.scenes, plans=plans, events=self.sup.events,
+                          notes=[*self.sup.notes, *self.notes],
+                          radii_refreshes=self.sup.radii_refreshes, reached_t=self.reached_t,
+                          spacing_level=self.spacing_level)
+        if log.flight.t.size:
+            report = mission_report(log, self.mission, env=self.opt.env, seed=self.opt.seed)
+            report.update(spacing_error_stats(log, self.mission.join_up_s))
+        else:
+            report = {"success": False, "failures": ["no leader state received during the "
+                                                     "mission"], "env": self.opt.env,
+                      "seed": self.opt.seed, "mode": self.cfg.law_mode,
+                      "reached_target": False, "notes": list(log.notes)}
+        if self.end.get("reason") == "signal" and "failures" in report:
+            report["failures"] = [*report["failures"], "stopped by the operator"]
+            report["success"] = False
+        report.update({
+            "source": "swarm-gcs run",
+            "swarm": self.cfg.swarm,
+            "vehicle_ids": self.ids,
+            "resumed_from_plan_id": self.resumed_from,
+            "state_latency_ms": self.tel.state_latency_ms(),
+            "setpoint_rate_min_hz": None,
+            "setpoint_rate_note": "not reported by the agents: swarmlink.state/1 has no "
+                                  "setpoint-rate field",
+            "link": self.tel.link_stats(),
+            "bus_rejected": {k: self.bus.inbox.stats(k).rejected for k in self.bus.inbox.keys()
+                             if self.bus.inbox.stats(k).rejected},
+            "degraded_events": [e for e in self.vehicle_events if e["kind"] in DEGRADED_KINDS],
+            "vehicle_events": self.vehicle_events,
+            "gcs_events": self.gcs_events,
+            "end": self.end,
+        })
+        plot_files: list[Path] = []
+        if self.opt.plots and log.flight.t.size > 1:
+            from gcs.mission_plots import plot_mission
+
+            try:
+                plot_files = plot_mission(log, self.mission, out)
+            except Exception as exc:  # the record matters more than a figure
+                self.log.error("plots failed: %s", exc)
+                report["notes"] = [*report.get("notes", []), f"plots failed: {exc!r}"]
+        report["files"] = [*rec.FILES, *rec.ONLINE_FILES, *(p.name for p in plot_files)]
+        f = log.flight
+        rec.write_record(out, report=report, scene=log.scene0, events=log.events,
+                         plans=plans, trajectory=rec.Trajectory(f.t, f.x, f.vc,
+                                                                f.spacing_error))
+        rec.write_states(out / "states.csv", self.tel.state_rows(self.t0))
+        rec.write_jsonl(out / "events.jsonl",
+                        sorted(self.vehicle_events + self.gcs_events, key=lambda e: e["time_s"]))
+        return report
+
+
+# ---------------------------------------------------------------------------- the run
+
+
+def _receiver(rx: deque[tuple[float, Any]], clock: Callable[[], float]
+              ) -> Callable[[str, Any], None]:
+    """The bus's notify hook (Zenoh's thread): queue states and rhos with their receive
+    time; never blocks (a deque's append is atomic)."""
+    def notify(_key: str, msg: Any) -> None:
+        if isinstance(msg, wire.VehicleState | wire.LeaderReference):
+            rx.append((clock(), msg))
+    return notify
+
+
+def run_gcs(config: AgentMission, opts: RunOptions, *, bus_config: BusConfig,
+            should_stop: Callable[[], bool], clock: Callable[[], float] = time.time,
+            stream: IO[str] | None = None, log: logging.Logger = LOG) -> int:
+    """The whole run (module docstring); returns the exit code."""
+    err = stream or sys.stderr
+    try:
+        mission = derive_mission(config, algorithm=opts.algorithm, dynamic=opts.dynamic,
+                                 block_every_s=opts.block_every_s, time_limit_s=opts.timeout_s)
+        scene = mission_scene(opts.env, opts.seed, mission)
+    except (MissionConfigError, ValueError) as exc:
+        print(f"swarm-gcs run: {exc}", file=err)
+        return EXIT_BAD_INPUT
+    from gcs.formation_run import warm_up_planner
+
+    warm_up_planner()
+    rx: deque[tuple[float, Any]] = deque()
+    try:
+        bus = SwarmBus.open(bus_config, config.swarm, notify=_receiver(rx, clock), log=log)
+    except BusError as exc:
+        print(f"swarm-gcs run: {exc}", file=err)
+        return EXIT_FAILED
+    view = StatusView(opts.status, stream=err)
+    with bus:
+        bus.listen_all_vehicles()
+        bus.listen_events()
+        bus.listen_mission(query_timeout_s=opts.query_s)
+        bus.watch_presence()
+        gs = GroundStation(config, opts, bus, mission=mission, scene=scene, rx=rx,
+                           clock=clock, view=view, log=log)
+        try:
+            print(f"swarm-gcs run: swarm {config.swarm!r}, {opts.env} seed {opts.seed}: "
+                  f"waiting for {len(gs.ids)} agents (up to {opts.wait_agents_s:g} s)",
+                  file=err, flush=True)
+            if not gs.wait_agents(should_stop):
+                print("swarm-gcs run: stopped before the mission started", file=err)
+                return EXIT_OK
+            bus.announce("gcs")
+            found = query_mission(bus, opts.query_s)
+        except GcsError as exc:
+            print(f"swarm-gcs run: {exc}", file=err)
+            return EXIT_FAILED
+        with view:
+            try:
+                gs.begin(found)
+            except (GcsError, BusError, wire.WireError, ValueError) as exc:
+                print(f"swarm-gcs run: the mission could not start: {exc}", file=err)
+                return EXIT_FAILED
+            reason = "signal"
+            period = 1.0 / opts.tick_hz
+            nxt = time.monotonic()
+            while not should_stop():
+                try:
+                    end = gs.tick()
+                except Exception as exc:  # leave the swarm safe and write the record
+                    log.exception("ground station loop failed")
+                    gs.notes.append(f"t={gs.now_t():.2f} s: loop failed: {exc!r}")
+                    end = "error"
+                gs.show("flying")
+                if end is not None:
+                    reason = end
+                    break
+                nxt += period
+                late = nxt - time.monotonic()
+                if late > 0:
+                    time.sleep(late)
+                else:
+                    nxt = time.monotonic()
+            gs.finish(reason)
+            gs.show("ending", force=True)
+        report = gs.write_record()
+    c = report.get("min_obstacle_clearance_m") or {}
+    print(f"swarm-gcs run: {reason}: success {report['success']}, flight "
+          f"{report.get('flight_time_s', float('nan')):.1f} s, plans {len(gs.published)}, "
+          f"obstacle changes {report.get('obstacle_changes', 0)}, clearance leader "
+          f"{c.get('leader', float('nan')):.1f} m / followers "
+          f"{c.get('followers', float('nan')):.1f} m, min separation "
+          f"{report.get('min_separation_m') or float('nan'):.1f} m, state latency median "
+          f"{report['state_latency_ms']['median'] or float('nan'):.1f} ms"
+          + "".join(f"\n    {why}" for why in report.get("failures", [])), file=err)
+    print(f"wrote {opts.out / 'report.json'} and the record beside it", file=err, flush=True)
+    if reason == "signal":
+        return EXIT_OK
+    return EXIT_OK if report["success"] else EXIT_FAILED
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """SIGINT / SIGTERM set the returned event for the duration (handlers restored after)."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def command(args: argparse.Namespace) -> int:
+    from agent.config import ZENOH_ENDPOINT, ConfigError, load_config
+
+    def bad(message: str) -> int:
+        print(f"swarm-gcs run: {message}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    try:
+        cfg = load_config(args.config)
+    except ConfigError as exc:
+        return bad(f"{args.config}: {exc}")
+    for ep in (args.zenoh_connect or []) + (args.zenoh_listen or []):
+        if not ZENOH_ENDPOINT.match(ep):
+            return bad(f"{ep!r} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")
+    if args.block_every is not None and args.static:
+        return bad("--block-every needs the dynamic scene (drop --static)")
+    try:
+        bus_config = BusConfig.from_section(cfg.bus, listen=args.zenoh_listen,
+                                            connect=args.zenoh_connect)
+        opts = RunOptions(out=Path(args.out), env=args.env, seed=args.seed,
+                          algorithm=args.algorithm, dynamic=not args.static,
+                          block_every_s=args.block_every, timeout_s=args.timeout,
+                          wait_agents_s=args.wait_agents, plots=not args.no_plots,
+                          status=args.status)
+    except (BusError, ValueError) as exc:
+        return bad(str(exc))
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    with stop_on_signals() as stop:
+        return run_gcs(cfg, opts, bus_config=bus_config, should_stop=stop.is_set)
+
+
+def register(sub: Any) -> None:
+    """``swarm-gcs run`` (README "swarm-gcs run")."""
+    from agent.cliargs import non_negative_int
+    from gcs.formation_run import positive_seconds
+    from gcs.plan_cli import ALGORITHMS, ENVS
+
+    p = sub.add_parser("run", help="the ground station: plan, publish and supervise the "
+                                   "mission over the swarm bus, write the record")
+    p.add_argument("--config", required=True, metavar="FILE", help="the agents' mission config")
+    p.add_argument("--env", choices=ENVS, default="complex", help="scene (default complex)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="scene seed")
+    p.add_argument("--algorithm", choices=ALGORITHMS, default="improved")
+    p.add_argument("--static", action="store_true", help="no obstacle changes in flight")
+    p.add_argument("--block-every", type=positive_seconds, default=None, metavar="S",
+                   help="stress: every S s a sphere is put onto the path, forcing a replan")
+    p.add_argument("--zenoh-connect", action="append", metavar="EP",
+                   help="Zenoh endpoint to connect to (repeatable; replaces the config's)")
+    p.add_argument("--zenoh-listen", action="append", metavar="EP",
+                   help="Zenoh endpoint to listen on (repeatable; replaces the config's)")
+    p.add_argument("--out", default="out/run", metavar="DIR", help="record folder")
+    p.add_argument("--timeout", type=positive_seconds, default=150.0, metavar="S",
+                   help="mission time limit, s (default 150)")
+    p.add_argument("--wait-agents", type=positive_seconds, default=30.0, metavar="S",
+                   help="wait this long for every agent and the leader's state (default 30)")
+    p.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto",
+                   help="live status: rich on a terminal, else a line every 5 s")
+    p.add_argument("--no-plots", action="store_true", help="skip fig. 14-21")
+    p.add_argument("--log-level", default="warning",
+                   choices=("debug", "info", "warning", "error"))
+    p.set_defaults(func=command)
+
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "GcsError", "GroundStation",
+           "RunOptions", "command", "query_mission", "register", "run_gcs", "stop_on_signals"]
