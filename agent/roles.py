@@ -404,10 +404,17 @@ class FollowerCore:
                                               max(t - self.estimate_t, 0.0))[0]
         self.estimate = estimator.correct(self.estimate[None, :], heard, a_row,
                                           self.topology.K[self.i:self.i + 1], lead,
-                                          self.est_gains, max(t - self.estimate_t, self.dt)
-                                          )[0]
+                                          self.est_gains,
+                                          max(t - self.estimate_t, MIN_CORRECTION_DT_S))[0]
         self.estimate_t = t
         return self.estimate.copy()
+
+
+MIN_CORRECTION_DT_S = 1e-6
+"""Floor of the time a correction integrates, s (the estimator needs dt > 0). The agent
+steps a follower on every arrival as well as periodically, so the time since the last
+correction can be far below the control period: beta = kappa dt must use the time that
+really passed, not the period (which made two close steps correct twice as hard)."""
 
 
 __all__ = [

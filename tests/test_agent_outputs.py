@@ -294,3 +294,26 @@ def test_altitude_targets_come_from_the_role_when_given() -> None:
     assert sp.position_enu_m[2] == pytest.approx(45.0)
     with pytest.raises(ValueError):
         outputs.altitude_change(math.nan, 0.0, 100.0, 3.0)
+
+
+def test_follower_estimate_corrects_by_the_time_that_passed_not_the_period() -> None:
+    """A step on arrival 1 ms after the last one integrates 1 ms of consensus, beta =
+    kappa * 1 ms, not a whole control period (the agent steps on every arrival)."""
+    af = AIRFRAME_PRESETS["paper-100"].to_params()
+    topo = Topology.of([[0, 0], [1, 0]], [1, 0])
+    slots = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    gains = EstimatorGains()
+    f1 = FollowerCore(index=1, law_mode="distributed", topology=topo, slots=slots,
+                      gains=LawGains(), estimator_gains=gains, airframe=af, dt_control_s=0.02,
+                      leader_timeout_s=1.0, neighbour_timeout_s=1.0)
+
+    def rho_at(north_m: float) -> np.ndarray:
+        return make_reference(np.array([0.0, north_m, 100]), np.zeros(3), np.zeros(3),
+                              np.zeros(3), (50.0, 0.0, 0.0))
+
+    f1.step(_own(1.0, [-10, -40, 95], [95, 3, 0]), None, {0: Heard(rho_at(0.0), 1.0, 1)})
+    out = f1.step(_own(1.001, [-10, -40, 95], [95, 3, 0]), None,
+                  {0: Heard(rho_at(10.0), 1.001, 1)})
+    assert out.estimate is not None
+    moved = float(out.estimate[1])  # the estimate's north position, pulled towards 10 m
+    assert moved == pytest.approx(gains.kappa_per_s * 0.001 * 10.0, rel=1e-6)
