@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     formation_run.register(sub)
     plan_cli.register_plan(sub)
+    from gcs import router
+
+    router.register(sub)
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
     plan_cli.register_bench_plan(bench)
     bench_flight.register_bench_flight(bench)

@@ -1,0 +1,324 @@
+"""The loopback launcher (``gcs/launcher.py``): ports, mission generation, and teardown that
+leaves no process behind — checked by pid — on a normal end, on a failure, on SIGINT of the
+launcher, and for processes that ignore SIGINT or SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.config import ConfigError, parse_config
+from gcs import launcher as lch
+from gcs.launcher import Deadlines, LaunchError, ProcessSet, group_members, pid_alive
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ----------------------------------------------------------------------------- ports
+
+
+def test_free_port_block_is_bindable_and_differs_between_draws() -> None:
+    base = lch.free_port_block(6)
+    socks = []
+    try:
+        for i in range(6):  # every port of the block binds (TCP, loopback)
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", base + i))
+    finally:
+        for s in socks:
+            s.close()
+    assert lch.PORT_RANGE[0] <= base < lch.PORT_RANGE[1] - 6
+    draws = {lch.free_port_block(3) for _ in range(8)}
+    assert len(draws) > 1  # random bases: parallel runs do not all pick the same block
+    with pytest.raises(ValueError):
+        lch.free_port_block(0)
+
+
+def test_tcp_open_sees_a_listener() -> None:
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    port = srv.getsockname()[1]
+    try:
+        assert lch.tcp_open(port)
+    finally:
+        srv.close()
+    assert not lch.tcp_open(port)
+
+
+# ---------------------------------------------------------------- mission generation
+
+
+def test_paper_swarm_mission_is_fig7_diamond_and_validates() -> None:
+    cfg = parse_config(lch.mission_dict(n_followers=4, swarm="t", law_mode="paper"))
+    assert cfg.formation.shape == "diamond"
+    assert cfg.topology_section.A == [[0, 0, 0, 1], [1, 0, 0, 1], [1, 0, 0, 1], [0, 1, 1, 0]]
+    assert cfg.topology_section.K == [1, 0, 0, 0]
+    assert [(v.id, v.sysid, v.role) for v in cfg.vehicles] == \
+        [(0, 1, "leader")] + [(i, i + 1, "follower") for i in range(1, 5)]
+
+
+@pytest.mark.parametrize("n", [5, 19, 49])
+def test_larger_swarms_fly_a_wedge_with_the_leader_reaching_everyone(n: int) -> None:
+    cfg = parse_config(lch.mission_dict(n_followers=n, swarm="big", output="velocity",
+                                      airframe="copter"))
+    assert cfg.formation.shape == "wedge" and len(cfg.slots) == n
+    assert all(k == 1.0 for k in cfg.topology_section.K)  # every follower hears the leader
+    a = np.array(cfg.topology_section.A)
+    assert (a == a.T).all() and a.sum() == 2 * (n - 1)  # a chain of neighbours
+    line = parse_config(lch.mission_dict(n_followers=n, swarm="big", shape="line"))
+    assert line.formation.shape == "line"
+
+
+def test_mission_generation_refuses_bad_input() -> None:
+    with pytest.raises(ValueError):
+        lch.mission_dict(n_followers=0, swarm="t")
+    with pytest.raises(ConfigError) as exc:  # the square needs 4 followers
+        lch.mission_dict(n_followers=5, swarm="t", shape="square")
+    assert "formation" in exc.value.path or "shape" in str(exc.value)
+    with pytest.raises(ConfigError):
+        lch.mission_dict(n_followers=4, swarm="bad name")
+
+
+def test_sim_init_puts_followers_on_their_slots_in_the_leaders_frame() -> None:
+    cfg = parse_config(lch.mission_dict(n_followers=4, swarm="t", airframe="arduplane-sitl"))
+    chi = math.radians(30.0)
+    init = lch.sim_init(cfg, leader_enu_m=[10.0, 20.0, 100.0], chi_rad=chi, d_fr_m=40.0)
+    vs = init["vehicles"]
+    assert len(vs) == 5 and vs[0]["position_m"] == [10.0, 20.0, 100.0]
+    fwd = np.array([math.cos(chi), math.sin(chi), 0.0])
+    right = np.array([math.sin(chi), -math.cos(chi), 0.0])
+    for v, slot in zip(vs[1:], cfg.slots, strict=True):
+        rel = np.array(v["position_m"]) - [10.0, 20.0, 100.0]
+        # O_r is (forward, right, down): the slot's components along those axes, x 40 m
+        assert rel @ fwd == pytest.approx(40.0 * slot[0], abs=1e-9)
+        assert rel @ right == pytest.approx(40.0 * slot[1], abs=1e-9)
+        assert rel[2] == pytest.approx(-40.0 * slot[2], abs=1e-9)
+        assert v["chi_rad"] == chi and v["speed_m_s"] == 24.0
+        assert v["preset"] == "arduplane-sitl" and v["cruise_m_s"] == 24.0
+        # the simulated airframe is the agent's model of it
+        assert v["airframe"]["c3_per_s"] == 0.5
+        assert v["airframe"]["chi_rate_max_rad_s"] == pytest.approx(math.radians(11.0))
+    rng = np.random.default_rng(3)
+    jit = lch.sim_init(cfg, leader_enu_m=[0.0, 0.0, 100.0], chi_rad=0.0, d_fr_m=40.0, rng=rng,
+                     position_jitter_m=5.0, speed_jitter_m_s=1.0)
+    base = lch.sim_init(cfg, leader_enu_m=[0.0, 0.0, 100.0], chi_rad=0.0, d_fr_m=40.0)
+    for a, b in zip(jit["vehicles"][1:], base["vehicles"][1:], strict=True):
+        d = np.array(a["position_m"]) - b["position_m"]
+        assert 0 < np.abs(d).max() <= 5.0 and abs(a["speed_m_s"] - b["speed_m_s"]) <= 1.0
+    assert jit["vehicles"][0] == base["vehicles"][0]  # the leader is never perturbed
+    with pytest.raises(ValueError):
+        lch.sim_init(cfg, leader_enu_m=[0.0, 0.0, 100.0], chi_rad=0.0, d_fr_m=40.0,
+                   position_jitter_m=1.0)  # jitter without a seeded generator
+
+
+def test_schedule_level_follows_the_leaders_progress() -> None:
+    assert lch.schedule_level((50.0, 25.0, 50.0), (100.0, 300.0), 0.0) == 50.0
+    assert lch.schedule_level((50.0, 25.0, 50.0), (100.0, 300.0), 100.0) == 25.0
+    assert lch.schedule_level((50.0, 25.0, 50.0), (100.0, 300.0), 299.0) == 25.0
+    assert lch.schedule_level((50.0, 25.0, 50.0), (100.0, 300.0), 301.0) == 50.0
+    assert lch.schedule_level((60.0,), (), 1e6) == 60.0
+
+
+# --------------------------------------------------------------------------- teardown
+
+
+def _py(code: str) -> list[str]:
+    return [sys.executable, "-c", textwrap.dedent(code)]
+
+
+IGNORES_SIGINT = """
+    import signal, time
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print("ready", flush=True)
+    time.sleep(600)
+"""
+IGNORES_BOTH = """
+    import signal, time
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    print("ready", flush=True)
+    time.sleep(600)
+"""
+FORKS_A_CHILD = """
+    import subprocess, sys, time
+    child = subprocess.Popen([sys.executable, "-c",
+        "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(600)"])
+    print("ready", child.pid, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_teardown_escalates_sigint_sigterm_sigkill_and_leaves_no_process(
+        tmp_path: Path) -> None:
+    fast = Deadlines(sigint_s=0.5, sigterm_s=0.5, sigkill_s=2.0)
+    with ProcessSet(tmp_path, deadlines=fast) as ps:
+        polite = ps.start("polite", [sys.executable, "-c", "import time; time.sleep(600)"])
+        stubborn = ps.start("stubborn", _py(IGNORES_SIGINT))
+        deaf = ps.start("deaf", _py(IGNORES_BOTH))
+        parent = ps.start("parent", _py(FORKS_A_CHILD))
+        for p in (polite, stubborn, deaf, parent):
+            lch.wait_until(lambda p=p: p.name == "polite" or lch.log_has(p, "ready"), 10.0,
+                         what=p.name, watch=[p])
+        child = int(parent.log_path.read_text().split()[1])
+        pids = ps.pids()
+        assert {polite.pid, stubborn.pid, deaf.pid, parent.pid, child} <= set(pids)
+    assert lch.missing_after_teardown(pids) == []
+    assert all(group_members(p.pid) == [] for p in ps.procs)
+    assert polite.stopped_by == "SIGINT" and polite.exit_code == -signal.SIGINT
+    assert stubborn.stopped_by == "SIGTERM" and stubborn.exit_code == -signal.SIGTERM
+    assert deaf.stopped_by == "SIGKILL" and deaf.exit_code == -signal.SIGKILL
+    assert not pid_alive(child)  # the grandchild went with its process group
+    assert ps.closed
+    with pytest.raises(LaunchError):
+        ps.start("late", [sys.executable, "-c", "pass"])
+
+
+def test_an_exception_inside_the_set_still_tears_everything_down(tmp_path: Path) -> None:
+    pids: list[int] = []
+    with pytest.raises(RuntimeError, match="on purpose"), ProcessSet(tmp_path) as ps:
+        ps.start("a", [sys.executable, "-c", "import time; time.sleep(600)"])
+        ps.start("b", [sys.executable, "-c", "import time; time.sleep(600)"])
+        pids = ps.pids()
+        assert len(pids) == 2
+        raise RuntimeError("on purpose")
+    assert lch.missing_after_teardown(pids) == []
+
+
+def test_wait_until_names_a_process_that_died_and_quotes_its_log(tmp_path: Path) -> None:
+    with ProcessSet(tmp_path) as ps:
+        p = ps.start("dies", _py("""
+            import sys
+            print("something went wrong here", flush=True)
+            sys.exit(3)
+        """))
+        with pytest.raises(LaunchError, match="dies exited with code 3") as exc:
+            lch.wait_until(lambda: False, 10.0, what="never", watch=[p])
+        assert "something went wrong here" in str(exc.value)
+        with pytest.raises(LaunchError, match="timed out after 0.2 s waiting for x"):
+            lch.wait_until(lambda: False, 0.2, what="x")
+
+
+# ------------------------------------------------------ a real swarm, torn down by pid
+
+
+def _swarm_script(tmp_path: Path, *, fail: bool) -> Path:
+    """A launcher process: simulator + 1 + 1 agents (ArduPlane personality), then either a
+    failure on purpose (an exception) or waiting to be interrupted; prints the pids."""
+    script = tmp_path / "launch.py"
+    script.write_text(textwrap.dedent(f"""
+        import json, sys, time
+        from pathlib import Path
+        sys.path.insert(0, {str(REPO)!r})
+        from gcs import launcher as lch
+        out = Path({str(tmp_path / "run")!r})
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = lch.write_mission(out / "mission.json", lch.mission_dict(
+            n_followers=1, swarm="td{os.getpid()}", output="ardupilot-plane",
+            airframe="arduplane-sitl", formation={{"shape": "wedge"}},
+            topology={{"A": [[0]], "K": [1]}}))
+        init = lch.sim_init(cfg, leader_enu_m=[0, 0, 100], chi_rad=0.0, d_fr_m=50.0)
+        spec = lch.SwarmSpec(config=cfg, config_path=out / "mission.json", init=init,
+                           personality="ardupilot-plane")
+        with lch.launch_swarm(spec, out) as sw:
+            print("PIDS", json.dumps(sw.procs.pids()), flush=True)
+            if {fail!r}:
+                raise RuntimeError("failing on purpose")
+            time.sleep(600)
+    """))
+    return script
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["sigint", "failure"])
+def test_a_swarm_launch_interrupted_or_failing_leaves_no_process(tmp_path: Path,
+                                                                how: str) -> None:
+    script = _swarm_script(tmp_path, fail=how == "failure")
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    pids: list[int] = []
+    try:
+        assert proc.stdout is not None
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end:
+            line = proc.stdout.readline()
+            if line.startswith("PIDS"):
+                pids = json.loads(line.split(" ", 1)[1])
+                break
+            if not line and proc.poll() is not None:
+                break
+        assert len(pids) >= 3, (proc.stderr.read() if proc.poll() is not None else "")
+        assert all(pid_alive(p) for p in pids)
+        if how == "sigint":
+            time.sleep(1.0)
+            proc.send_signal(signal.SIGINT)  # Ctrl-C of the launcher
+        rc = proc.wait(timeout=40)
+        err = proc.stderr.read() if proc.stderr else ""
+        if how == "sigint":
+            assert rc != 0 and "KeyboardInterrupt" in err
+        else:
+            assert rc == 1 and "failing on purpose" in err
+        assert lch.missing_after_teardown(pids) == [], err[-2000:]
+        # the agents stopped cleanly (SIGINT: exit 0, the plane left in LOITER)
+        logs = (tmp_path / "run")
+        for i in (0, 1):
+            text = (logs / f"agent{i}.log").read_text()
+            assert "left in" in text or "stopped" in text, text[-1500:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        for p in pids:
+            if pid_alive(p):
+                os.kill(p, signal.SIGKILL)
+
+
+# ----------------------------------------------------------------------------- router
+
+
+def test_swarm_gcs_router_forwards_between_clients_and_stops_on_sigint(
+        tmp_path: Path) -> None:
+    from agent import wire
+    from agent.bus import BusConfig, SwarmBus
+
+    port = lch.free_port_block(1)
+    ep = f"tcp/127.0.0.1:{port}"
+    with ProcessSet(tmp_path) as ps:
+        router = ps.start("router", lch.python_cmd("gcs", "router", "--listen", ep))
+        lch.wait_until(lambda: lch.log_has(router, "swarm-gcs router: listening on " + ep),
+                       20.0, what="the router's ready line", watch=[router])
+        assert lch.tcp_open(port)
+        client = BusConfig(mode="client", listen=(), connect=(ep,))
+        with SwarmBus.open(client, "rt") as a, SwarmBus.open(client, "rt") as b:
+            b.listen_all_vehicles()
+            b.watch_presence()
+            a.announce(7)
+            assert b.wait_presence(lambda names: "7" in names, timeout=5.0)
+            st = wire.build(wire.VehicleState, vehicle_id=7, time_s=time.time(), seq=0,
+                            position_enu_m=[1.0, 2.0, 3.0], velocity_enu_m_s=[0.0, 0.0, 0.0],
+                            acceleration_enu_m_s2=[0.0, 0.0, 0.0], v_g_m_s=0.0,
+                            gamma_rad=0.0, chi_rad=0.0, mode="GUIDED", armed=True,
+                            health="ok", link_quality=1.0)
+            got = None
+            end = time.monotonic() + 5.0
+            while got is None and time.monotonic() < end:
+                a.publish_state(st)  # a client's sample reaches the other through the router
+                got = b.inbox.wait(b.keys.state(7), timeout=0.2)
+            assert got is not None and got.position_enu_m == (1.0, 2.0, 3.0)
+        assert ps.stop(router) == 0 and router.stopped_by == "SIGINT"
+        assert "swarm-gcs router: stopped" in router.log_path.read_text()
+    bad = subprocess.run(lch.python_cmd("gcs", "router", "--listen", "nonsense"), cwd=REPO,
+                         capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "not a Zenoh endpoint" in bad.stderr
