@@ -66,7 +66,14 @@ from gcs.mission_config import (
     scene_with_obstacles,
     spacing_steps,
 )
-from gcs.mission_flight import MissionConfig, PlanRecord, mission_report
+from gcs.mission_flight import (
+    MissionConfig,
+    PlanRecord,
+    mission_planner_params,
+    mission_report,
+    plan_with_retries,
+)
+from gcs.planning import PlanResult
 from gcs.scene import Scene
 from gcs.status import Status, StatusView, snapshot
 from gcs.supervisor import Decision, Observation, Supervisor
@@ -125,6 +132,11 @@ class RunOptions:
     again, s."""
     end_wait_s: float = 3.0
     """How long to wait for the leader to report the end plan, s."""
+    launch_wait_s: float = 60.0
+    """Launch window: how long to wait for a leader state from which a first plan can be
+    made (in the box, its lead-in clear), retrying every tick, before the supervisor's own
+    start (a fallback manoeuvre) is taken, s. Meanwhile the agents wait and every vehicle
+    flies its autopilot's loiter."""
     plots: bool = True
     """Write fig. 14-21."""
     status: str = "auto"
@@ -132,7 +144,7 @@ class RunOptions:
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "wait_agents_s", "tick_hz", "stale_s", "query_s",
-                     "ack_timeout_s", "end_wait_s"):
+                     "ack_timeout_s", "end_wait_s", "launch_wait_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be finite and > 0")
@@ -335,8 +347,57 @@ class GroundStation:
             self.drain()
         return True
 
-    def begin(self, found: BusMission) -> Decision:
+    def launch_plan(self, scene: Scene, should_stop: Callable[[], bool]) -> PlanResult | None:
+        """The first plan from the leader's reported state, retried every tick within
+        ``launch_wait_s`` until one can be made (module docstring, step 4).
+
+        Planned as a replan is (:func:`gcs.mission_flight.plan_with_retries` with the
+        planning latency in the lead-in: the leader is flying while it is made, unlike the
+        offline first plan made before take-off), on its own seeded stream ``[seed, 4]``.
+        None when the window passed (or the run was stopped)."""
+        params = self.mission.planner or mission_planner_params(self.mission.vehicles)
+        rng = np.random.default_rng([self.opt.seed, 4])
+        deadline = time.monotonic() + self.opt.launch_wait_s
+        period = 1.0 / self.opt.tick_hz
+        tries = 0
+        while not should_stop():
+            self.drain()
+            lead = self.tel.latest(self.ids[0])
+            assert lead is not None
+            pos = np.array(lead.position_enu_m)
+            notes: list[str] = []
+            res = None
+            if np.all(pos >= scene.bounds_min) and np.all(pos <= scene.bounds_max):
+                res, spent = plan_with_retries(scene, pos, np.array(lead.velocity_enu_m_s),
+                                               self.mission, params, rng, self.perf,
+                                               t=0.0, reason="launch", notes=notes)
+                if res is not None:
+                    if tries:
+                        self.notes.append(f"launch: a first plan after {tries} tries "
+                                          "(the leader's state did not allow one before)")
+                    return replace(res, time_s=spent)
+            tries += 1
+            if tries == 1:
+                why = "; ".join(notes) or "the leader is outside the scene's box"
+                self.event("launch_wait", f"no first plan from the leader's state ({why}): "
+                           f"retrying for up to {self.opt.launch_wait_s:g} s", "warning")
+            if time.monotonic() >= deadline:
+                self.notes.append(f"launch: no first plan within {self.opt.launch_wait_s:g} s "
+                                  f"({tries} tries); the supervisor's start decides")
+                return None
+            self.show("waiting")
+            time.sleep(period)
+        return None
+
+    def begin(self, found: BusMission,
+              should_stop: Callable[[], bool] = lambda: False) -> Decision:
         """Start the mission, or pick up the one in flight (``found``)."""
+        scene = self.scene0
+        if found.obstacles is not None:
+            scene = scene_with_obstacles(scene, found.obstacles)
+        initial = None
+        if found.plan is None or found.plan.algorithm == "fallback":
+            initial = self.launch_plan(scene, should_stop)
         self.t0 = self.clock()
         scene = self.scene0
         if found.obstacles is not None:
@@ -346,7 +407,7 @@ class GroundStation:
         self.formation_held = found.formation_version
         self.scenes = [(0.0, scene)]
         self.sup = Supervisor(scene, self.mission, seed=self.opt.seed, clock=self.perf,
-                              first_plan_id=found.next_plan_id,
+                              initial=initial, first_plan_id=found.next_plan_id,
                               ack_timeout_s=self.opt.ack_timeout_s)
         obs = self.observation()
         if found.plan is not None and found.plan.algorithm == "fallback":
@@ -611,7 +672,7 @@ def run_gcs(config: AgentMission, opts: RunOptions, *, bus_config: BusConfig,
             return EXIT_FAILED
         with view:
             try:
-                gs.begin(found)
+                gs.begin(found, should_stop)
             except (GcsError, BusError, wire.WireError, ValueError) as exc:
                 print(f"swarm-gcs run: the mission could not start: {exc}", file=err)
                 return EXIT_FAILED
