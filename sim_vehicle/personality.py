@@ -693,7 +693,7 @@ class Px4(Personality):
     autopilot = MAV_AUTOPILOT_PX4
     firmwares = ("1.14", "1.15", "1.16")
     default_firmware = "1.16"
-    modes = (
+    modes: tuple[WireMode, ...] = (
         WireMode("MANUAL", _px4_custom(1), Behaviour.CRUISE),
         WireMode("ALTCTL", _px4_custom(2), Behaviour.CRUISE),
         WireMode("POSCTL", _px4_custom(3), Behaviour.CRUISE),
@@ -1111,7 +1111,7 @@ class ArduPlane(Personality):
     autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA
     firmwares = ("4.6", "4.7")
     default_firmware = "4.7"
-    modes = (
+    modes: tuple[WireMode, ...] = (
         WireMode("MANUAL", 0, Behaviour.CRUISE),
         WireMode("CIRCLE", 1, Behaviour.LOITER),
         WireMode("STABILIZE", 2, Behaviour.CRUISE),
@@ -1126,7 +1126,7 @@ class ArduPlane(Personality):
     hold_mode = "LOITER"
     rtl_mode = "RTL"
     takeoff_mode = "TAKEOFF"
-    land_mode = None
+    land_mode: str | None = None
     guided_mode = "GUIDED"
     p_speed_min = "AIRSPEED_MIN"
     p_speed_max = "AIRSPEED_MAX"
@@ -1736,7 +1736,7 @@ class _Multicopter(Personality):
         if b is Behaviour.RTL:
             return self.return_home(ap, s)
         if b in (Behaviour.OFFBOARD, Behaviour.GUIDED):
-            return self.companion_control(ap, now_s, dt, s)
+            return self.guided_control(ap, now_s, dt, s)
         return self.hold(ap, s)
 
     def descend(self, ap: Autopilot, s: TrackState) -> tuple[float, ...]:
@@ -1763,8 +1763,12 @@ class _Multicopter(Personality):
     def takeoff_altitude_m(self, ap: Autopilot) -> float:
         return ap.values[self.p_takeoff_alt]
 
+    def guided_control(self, ap: Autopilot, now_s: float, dt: float,
+                       s: TrackState) -> tuple[float, ...]:
+        """The copter command in the companion mode (GUIDED / OFFBOARD)."""
+        raise NotImplementedError
 
-ARDUCOPTER_GUIDED_MODES = frozenset({"GUIDED"})
+
 ARDUCOPTER_NOT_ARMABLE = frozenset({"RTL", "LAND", "BRAKE", "AUTO", "CIRCLE"})
 """Modes whose ``allows_arming`` is false (mode.h): arming there is refused."""
 ARDUCOPTER_USER_TAKEOFF = frozenset({"GUIDED", "LOITER", "ALT_HOLD", "POSHOLD"})
@@ -2012,8 +2016,8 @@ class ArduCopter(_Multicopter, ArduPlane):
                                         acc=acc or _ZERO3, yaw_rad=yaw, time_s=now_s)
         return True
 
-    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
-                          s: TrackState) -> tuple[float, ...]:
+    def guided_control(self, ap: Autopilot, now_s: float, dt: float,
+                       s: TrackState) -> tuple[float, ...]:
         """GUIDED (``ModeGuided::run``) by sub mode:
 
         - velocity / posvel: after GUID_TIMEOUT without a setpoint the velocity and
@@ -2160,8 +2164,8 @@ class Px4Copter(_Multicopter, Px4):
             ap.copter_target.yaw_rad = sp.yaw_rad
         return True
 
-    def companion_control(self, ap: Autopilot, now_s: float, dt: float,
-                          s: TrackState) -> tuple[float, ...]:
+    def guided_control(self, ap: Autopilot, now_s: float, dt: float,
+                       s: TrackState) -> tuple[float, ...]:
         """OFFBOARD (``PositionControl``): position -> v^c = K_p (r_sp - r) (+ v_sp when
         both are given), velocity only -> v^c = v_sp, acceleration only -> no velocity
         correction (v^c = v), the acceleration as feed-forward; velocity limited by
@@ -2438,7 +2442,8 @@ class Autopilot:
     def landed_state(self) -> LandedState:
         if not self.airborne:
             return LandedState.ON_GROUND
-        if self.mode.behaviour is Behaviour.TAKEOFF and not self.takeoff_done:
+        if (self.mode.behaviour is Behaviour.TAKEOFF and not self.takeoff_done) or \
+                self.copter_target.kind == "takeoff":  # ArduCopter's GUIDED takeoff
             return LandedState.TAKEOFF
         if self.mode.behaviour is Behaviour.LAND or self.unpowered:
             return LandedState.LANDING
