@@ -215,6 +215,7 @@ class GroundStation:
         self.end: dict[str, Any] = {}
         self.present: frozenset[int] = frozenset()
         self._spacing: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._started = False
 
     # ------------------------------------------------------------------ helpers
 
@@ -272,12 +273,16 @@ class GroundStation:
             self.log.debug("event not published: %s", exc)
 
     def observation(self) -> Observation:
-        """What the supervisor sees now (module docstring, step 5)."""
+        """What the supervisor sees now (module docstring, step 5); before it started,
+        the leader's latest state however old (its first call needs the leader)."""
+        self.drain()
         now = self.clock()
         pos = np.full((len(self.ids), 3), np.nan)
         for i, vid in enumerate(self.ids):
             st, rx = self.tel.latest(vid), self.tel.last_rx(vid)
-            if st is not None and rx is not None and now - rx <= self.opt.stale_s:
+            fresh = rx is not None and now - rx <= self.opt.stale_s
+            if st is not None and (fresh or (i == 0 and self.sup is not None
+                                             and not self._started)):
                 pos[i] = st.position_enu_m
         lead = self.tel.latest(self.ids[0])
         if lead is None:
@@ -423,6 +428,7 @@ class GroundStation:
                        f"({plan.reason}), not a path to the target: planning from the "
                        f"leader's state, plan ids from {found.next_plan_id}")
             d = self.sup.start(obs)
+            self._started = True
             self.apply(d)
             return d
         if found.plan is not None:
@@ -433,11 +439,13 @@ class GroundStation:
             if found.obstacles is None:
                 self.publish_obstacles(scene)
             d = self.sup.resume(obs, plan)
+            self._started = True
             self.event("mission_resumed", f"picked up plan {plan.plan_id} from the bus; "
                        f"plan ids continue from {self.sup.next_plan_id}")
             return d
         self.publish_obstacles(scene)
         d = self.sup.start(obs)
+        self._started = True
         self.event("mission_start", f"{self.opt.env} seed {self.opt.seed}, "
                    f"{len(self.ids)} vehicles")
         self.apply(d)

@@ -281,6 +281,32 @@ def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[in
                                scene.obstacles.sphere_centers)
 
 
+def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
+                                                               tmp_path: Path) -> None:
+    """The leader (as a loitering autopilot would) flies north at 100 m/s from 150 m south
+    of the box: no plan while it is outside (a ``launch_wait`` event instead), then plan 1
+    from a state inside the box on its track (where the planner first finds a clear
+    lead-in along its velocity)."""
+    swarm = FakeSwarm(ports[0], hold_until_plan=False)
+    swarm.pos = np.array([300.0, -150.0, 150.0])
+    swarm.vel = np.array([0.0, 100.0, 0.0])
+    mon = Monitor(ports[2], ports[0])
+    events: list[wire.Event] = []
+    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
+    try:
+        assert until(lambda: bool(mon.plans), 20.0), gcs.err.getvalue()
+        events = swarm.bus.inbox.take_events()
+    finally:
+        code = gcs.finish()
+        mon.close()
+        swarm.close()
+    assert code == EXIT_OK, gcs.err.getvalue()
+    start = mon.plans[0].path_array()[0]
+    assert mon.plans[0].plan_id == 1 and 0.0 <= start[1] <= 2500.0
+    assert abs(start[0] - 300.0) < 1e-6
+    assert any(e.source == "gcs" and e.kind == "launch_wait" for e in events)
+
+
 def test_obstacle_change_published_and_blocked_path_replanned(ports: list[int],
                                                               tmp_path: Path) -> None:
     """``block_every_s`` = 2 s puts a sphere onto the plan: a new obstacles version whose
