@@ -99,7 +99,9 @@ def test_copter_follower_holds_its_slot_behind_a_scripted_leader(
         errors: list[float] = []
         held = False
         end = time.monotonic() + 40.0
-        while time.monotonic() < end and not held:
+
+        def fly_one_second() -> list[float]:
+            nonlocal seq
             errs = []
             t_end = time.monotonic() + 1.0
             while time.monotonic() < t_end:
@@ -112,14 +114,21 @@ def test_copter_follower_holds_its_slot_behind_a_scripted_leader(
                     errs.append(float(np.linalg.norm(np.array(st.position_enu_m) - lead
                                                      - slot)))
                 time.sleep(0.05)
+            return errs
+
+        while time.monotonic() < end and not held:
+            errs = fly_one_second()
             window = (window + [max(errs) if errs else math.inf])[-10:]
             errors.extend(errs)
             held = len(window) == 10 and max(window) < d / 6
         assert held, f"slot not held: {window}; {log.read_text()[-2000:]}"
+        # and it keeps holding it (the join-up transient is over): 5 s more
+        after = [e for _ in range(5) for e in fly_one_second()]
+        assert after and max(after) < d / 6, after
         st = bus.inbox.latest(bus.keys.state(1))
         assert st is not None and st.mode == guided, st
-        print(f"{personality}: slot error over the last 10 s max {max(window):.2f} m, "
-              f"median of the flight {float(np.median(errors)):.2f} m")
+        print(f"{personality}: slot error max {max(window):.2f} m over the first 10 s held, "
+              f"then max {max(after):.2f} / median {float(np.median(after)):.2f} m")
 
 
 def _leader(tmp_path: Path, personality: str) -> tuple[Path, Path, str, int, int]:
@@ -237,5 +246,42 @@ def test_arducopter_sigint_leaves_it_hovering_in_loiter(tmp_path: Path) -> None:
                 obs.poll(0.1)
             assert obs.speed_m_s < 0.5 and obs.custom_mode == 5, (obs.speed_m_s,
                                                                    obs.custom_mode)
+        finally:
+            obs.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("personality", "hold_mode", "guided"), COPTERS)
+def test_copter_takeoff_from_the_ground_then_sigterm_holds(
+        tmp_path: Path, personality: str, hold_mode: int, guided: str) -> None:
+    """A parked, disarmed copter: ``--takeoff 10`` (ArduCopter: GUIDED, arm, NAV_TAKEOFF;
+    PX4: NAV_TAKEOFF, arm — the ``arducopter`` / ``px4`` flavours) climbs (2.5 / 1.5 m/s:
+    within 20 s), engages the guided mode on the plan; SIGTERM: exit 0, the copter in its
+    hold mode (LOITER / AUTO.LOITER)."""
+    swarm = f"ct{os.getpid()}{personality.replace('-', '')}"
+    cfg = mission(tmp_path, swarm=swarm, output="velocity", airframe="copter")
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    log = tmp_path / "agent.log"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", personality, "--airframe", "copter"]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "0", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep, "--takeoff", "10"], log) as proc:
+        obs = SpeedObserver(port)
+        try:
+            bus.listen_events()
+            bus.listen_all_vehicles()
+            bus.publish_plan(straight_plan(1, 30.0, 10.0))
+            seen: list[wire.Event] = []
+            assert wait_events(bus, {"takeoff_done"}, 20.0, seen) is not None, \
+                log.read_text()[-2000:]
+            assert wait_events(bus, {"engaged"}, 10.0, seen) is not None, log.read_text()[-2000:]
+            st = bus.inbox.wait(bus.keys.state(0), lambda s: s.mode == guided, timeout=5.0)
+            assert st is not None and st.armed and st.position_enu_m[2] >= 8.0, st
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=15) == 0, log.read_text()[-2000:]
+            obs.poll(2.5)
+            assert obs.custom_mode == hold_mode, f"vehicle left in mode {obs.custom_mode}"
         finally:
             obs.close()
