@@ -563,3 +563,52 @@ def test_status_snapshot_line_and_screen() -> None:
     console.print(render(s))
     screen = console.file.getvalue()  # type: ignore[attr-defined]
     assert "OFFBOARD" in screen and "degraded" in screen
+
+
+def test_bad_input_exits_2_with_the_reason(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """A missing config file, a bad Zenoh endpoint, --block-every with --static, and a
+    config the ground station cannot model (a custom shape) are refused with exit 2 and the
+    reason, before any session is opened."""
+    import tomllib
+
+    from agent.config import parse_config
+    from gcs.cli import main
+    from gcs.mission_config import MissionConfigError, mission_vehicles
+
+    out = str(tmp_path / "rec")
+    cases = [
+        (["--config", str(tmp_path / "nope.toml")], "cannot read"),
+        (["--config", str(CONFIG_PATH), "--zenoh-connect", "127.0.0.1:7447"],
+         "is not a Zenoh endpoint"),
+        (["--config", str(CONFIG_PATH), "--static", "--block-every", "5"],
+         "--block-every needs the dynamic scene"),
+    ]
+    for args, reason in cases:
+        assert main(["run", *args, "--out", out]) == 2
+        assert reason in capsys.readouterr().err
+    raw = tomllib.loads(CONFIG_PATH.read_text())
+    raw["formation"] = {"shape": "custom",
+                        "offsets": [[0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]]}
+    with pytest.raises(MissionConfigError, match="preset shapes"):
+        mission_vehicles(parse_config(raw))
+    assert not (tmp_path / "rec").exists()
+
+
+def test_mission_derivation_is_the_leader_agents() -> None:
+    """The derived mission flies the leader agent's guidance (guidance_params_for at the
+    config's control period: R_t within 0.1 % of 400 m for paper-100), r_safe = 2 d_min,
+    R'_safe = 2 d_max, and the paper's table 1 for the 1 + 4 diamond."""
+    from agent.roles import guidance_params_for
+    from gcs.mission_flight import guidance_turn_radius_m
+    from sim_vehicle.dynamics import PAPER_TABLE1
+
+    m = derive_mission(PAPER)
+    af = PAPER.leader.airframe_params
+    assert m.vehicles.guidance == guidance_params_for(af.to_params(), af.cruise_m_s,
+                                                      af.climb_rate_max_m_s, 0.02)
+    assert guidance_turn_radius_m(m.vehicles.guidance) == pytest.approx(400.0, rel=1e-3)
+    assert (m.vehicles.r_safe_m, m.vehicles.r_safe_max_m) == (50.0, 200.0)
+    np.testing.assert_array_equal(m.vehicles.initial, PAPER_TABLE1)
+    assert m.planner is not None and m.planner.turn_radius_m == pytest.approx(
+        guidance_turn_radius_m(m.vehicles.guidance))
