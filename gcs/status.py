@@ -163,10 +163,10 @@ def render(s: Status) -> Any:
     from rich.text import Text
 
     table = Table(title=f"swarm-gcs run — t = {s.t:.1f} s, {s.phase}", expand=False)
-    for col in ("vehicle", "role", "mode", "health", "link", "age s", "latency ms",
-                "clearance m", "spacing err m"):
+    for col in ("id", "role", "mode", "health", "link", "age s", "lat ms", "clear m",
+                "err m"):
         table.add_column(col, justify="right" if col not in ("role", "mode", "health")
-                         else "left")
+                         else "left", no_wrap=True)
     for v in s.vehicles:
         style = "" if v.heard and v.health == "ok" else "bold red" if not v.heard else "yellow"
         table.add_row(str(v.vehicle_id), v.role, v.mode or "-", v.health,
