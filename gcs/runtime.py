@@ -69,11 +69,12 @@ from gcs.mission_config import (
 from gcs.mission_flight import (
     MissionConfig,
     PlanRecord,
+    default_plan_fn,
     mission_planner_params,
     mission_report,
     plan_with_retries,
 )
-from gcs.planning import PlanResult
+from gcs.planning import PlannerParams, PlanResult
 from gcs.scene import Scene
 from gcs.status import Status, StatusView, snapshot
 from gcs.supervisor import Decision, Observation, Supervisor
@@ -132,6 +133,10 @@ class RunOptions:
     again, s."""
     end_wait_s: float = 3.0
     """How long to wait for the leader to report the end plan, s."""
+    plan_budget_s: float = 0.8
+    """Wall time the planner may spend per tick, over all its rounds, s: below the planning
+    latency the plans' lead-in covers (``MissionConfig.planning_latency_s``, 1 s), because
+    online the leader flies on while the planner runs (:class:`BoundedPlanner`)."""
     launch_wait_s: float = 60.0
     """Launch window: how long to wait for a leader state from which a first plan can be
     made (in the box, its lead-in clear), retrying every tick, before the supervisor's own
@@ -144,10 +149,44 @@ class RunOptions:
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "wait_agents_s", "tick_hz", "stale_s", "query_s",
-                     "ack_timeout_s", "end_wait_s", "launch_wait_s"):
+                     "ack_timeout_s", "end_wait_s", "launch_wait_s", "plan_budget_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be finite and > 0")
+
+
+class BoundedPlanner:
+    """The supervisor's planner online (its ``plan_fn``): :func:`gcs.mission_flight.
+    default_plan_fn` with the wall clock, each round's ``time_budget_s`` cut to what is left
+    of ``budget_s`` since :meth:`reset` (called every tick).
+
+    Offline the planner has sample budgets only and time stands still while it runs;
+    online the leader flies on (100 m per second at cruise), and a plan made from a state
+    older than the lead-in's latency allowance starts behind the leader. The cost: online
+    plans depend on the machine's speed (a loaded machine finds fewer, and falls back more
+    often); the sample budgets still apply."""
+
+    def __init__(self, budget_s: float, perf: Callable[[], float]) -> None:
+        self.budget_s = budget_s
+        self.perf = perf
+        self.deadline = math.inf
+        self.calls = 0
+        """Planning rounds run."""
+        self.cut = 0
+        """Rounds that had less than their own time budget left."""
+
+    def reset(self) -> None:
+        self.deadline = self.perf() + self.budget_s
+
+    def __call__(self, scene: Scene, position: np.ndarray, velocity: np.ndarray,
+                 params: PlannerParams, rng: np.random.Generator, clock: Any,
+                 algorithm: str) -> PlanResult:
+        left = max(self.deadline - self.perf(), 0.02)
+        self.calls += 1
+        if left < params.time_budget_s:
+            self.cut += 1
+            params = replace(params, time_budget_s=left)
+        return default_plan_fn(scene, position, velocity, params, rng, self.perf, algorithm)
 
 
 def _plan_record(msg: wire.Plan, t: float) -> PlanRecord:
@@ -216,6 +255,7 @@ class GroundStation:
         self.present: frozenset[int] = frozenset()
         self._spacing: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._started = False
+        self.planner = BoundedPlanner(opts.plan_budget_s, perf)
 
     # ------------------------------------------------------------------ helpers
 
@@ -373,9 +413,11 @@ class GroundStation:
             notes: list[str] = []
             res = None
             if np.all(pos >= scene.bounds_min) and np.all(pos <= scene.bounds_max):
+                self.planner.reset()
                 res, spent = plan_with_retries(scene, pos, np.array(lead.velocity_enu_m_s),
                                                self.mission, params, rng, self.perf,
-                                               t=0.0, reason="launch", notes=notes)
+                                               self.planner, t=0.0, reason="launch",
+                                               notes=notes)
                 if res is not None:
                     if tries:
                         self.notes.append(f"launch: a first plan after {tries} tries "
@@ -412,9 +454,11 @@ class GroundStation:
         self.formation_held = found.formation_version
         self.scenes = [(0.0, scene)]
         self.sup = Supervisor(scene, self.mission, seed=self.opt.seed, clock=self.perf,
-                              initial=initial, first_plan_id=found.next_plan_id,
+                              plan_fn=self.planner, initial=initial,
+                              first_plan_id=found.next_plan_id,
                               ack_timeout_s=self.opt.ack_timeout_s)
         obs = self.observation()
+        self.planner.reset()
         if found.plan is not None and found.plan.algorithm == "fallback":
             # a manoeuvre (a fallback, or the end circle a ground station left the swarm
             # on), not a path to the target: plan from the leader's state, above its id
@@ -479,6 +523,7 @@ class GroundStation:
         """One environment step; the end reason when the mission ends."""
         assert self.sup is not None
         self.drain()
+        self.planner.reset()
         d = self.sup.step(self.observation())
         self.apply(d)
         if d.reached:
@@ -602,6 +647,8 @@ class GroundStation:
             "degraded_events": [e for e in self.vehicle_events if e["kind"] in DEGRADED_KINDS],
             "vehicle_events": self.vehicle_events,
             "gcs_events": self.gcs_events,
+            "planner": {"budget_per_tick_s": self.opt.plan_budget_s,
+                        "rounds": self.planner.calls, "rounds_cut": self.planner.cut},
             "end": self.end,
         })
         plot_files: list[Path] = []
