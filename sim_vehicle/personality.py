@@ -1934,8 +1934,9 @@ class ArduCopter(_Multicopter, ArduPlane):
         ap.airborne = True
         ap.takeoff_done = False
         ap.centre = (s.e_m, s.n_m)
-        ap.hold_alt = alt
-        ap.copter_target = CopterTarget(kind="takeoff", yaw_rad=s.yaw_rad)
+        ap.hold_alt = alt  # LOITER & co. climb to it holding the point
+        if ap.mode.behaviour is Behaviour.GUIDED:
+            ap.copter_target = CopterTarget(kind="takeoff", yaw_rad=s.yaw_rad)
         ap.say(f"Takeoff to {alt:.0f} m")
         return MavResult.ACCEPTED
 

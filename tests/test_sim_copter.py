@@ -373,11 +373,19 @@ def test_arducopter_takeoff_in_guided_after_arming_and_auto_disarm(rigs: Any) ->
     assert r.command(22, 0, 0, 0, 0, 0, 0, 10) == [mav.MAV_RESULT_FAILED]  # disarmed
     assert r.command(176, 1, AC_GUIDED) == [0]
     assert r.command(400, 1) == [0]
+    assert r.command(511, 245, 100000, 0, 0, 0, 0, 0) == [0]  # EXTENDED_SYS_STATE 10 Hz
     assert r.command(22, 0, 0, 0, 0, 0, 0, 10) == [0]
     r.run(3.5)  # WPNAV_ACCEL_Z 1 m/s^2 to 2 m/s, then the tau tail
     assert r.vel[2] == pytest.approx(2.5, abs=0.1)
+
+    def landed() -> int:
+        return int([m for m in r.client.received
+                    if m.get_type() == "EXTENDED_SYS_STATE"][-1].landed_state)
+
+    assert landed() == mav.MAV_LANDED_STATE_TAKEOFF  # GCS_MAVLINK_Copter::landed_state
     r.run(5.0)
     assert r.pos[2] == pytest.approx(10.0, abs=0.3) and r.mode() == AC_GUIDED
+    assert landed() == mav.MAV_LANDED_STATE_IN_AIR
     assert r.command(22, 0, 0, 0, 0, 0, 0, 20) == [mav.MAV_RESULT_FAILED]  # flying
     # LAND: descends and disarms on touchdown
     assert r.command(176, 1, AC_LAND) == [0]
