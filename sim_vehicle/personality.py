@@ -1,8 +1,12 @@
-"""Autopilot personalities: PX4 and ArduPlane mode and command semantics over the dynamics.
+"""Autopilot personalities: PX4 and ArduPilot mode and command semantics over the dynamics.
 
 Pure (``math``, ``dataclasses``, ``enum``; no sockets, no pymavlink, no clock): every
 method takes the simulated time ``now_s`` and the vehicle's track-layer state, and the
-only output to the dynamics is the track command ``(v_g^c, gamma^c, chi^c)`` of eq. (3).
+only output to the dynamics is the track command ``(v_g^c, gamma^c, chi^c)`` of eq. (3)
+— or, for the multicopter personalities :class:`ArduCopter` and :class:`Px4Copter`
+(``multicopter = True``), the command ``[v^c, a^ff, psi^c]`` of :mod:`sim_vehicle.copter`,
+whose behaviours (hold, climb, return, land, the guided modes) live on
+:class:`_Multicopter` and those two classes.
 The MAVLink adapter (:mod:`sim_vehicle.link`) turns wire messages into calls here and
 turns the results (``MavResult``, mode numbers, parameter values, status texts) back into
 wire messages.

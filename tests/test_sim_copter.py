@@ -485,6 +485,19 @@ def test_px4_copter_takeoff_then_hold_and_return(rigs: Any) -> None:
     assert r.pos[2] == 0.0 and not r.ap.armed and np.hypot(*r.pos[:2]) < 1.5
 
 
+def test_mode_numbers_and_types_match_pymavlink() -> None:
+    """ArduCopter custom modes as pymavlink's ``mode_mapping_acm``; PX4 MC shares PX4's
+    main / sub modes; both report MAV_TYPE_QUADROTOR."""
+    from pymavlink import mavutil
+
+    from sim_vehicle.personality import ArduCopter, Px4, Px4Copter
+
+    for m in ArduCopter().modes:
+        assert mavutil.mode_mapping_acm[m.custom_mode] == m.name
+    assert set(Px4.modes) <= set(Px4Copter().modes)
+    assert ArduCopter.vehicle_type == Px4Copter.vehicle_type == mav.MAV_TYPE_QUADROTOR
+
+
 def test_copter_personality_needs_a_copter_preset() -> None:
     port = free_port_block(1)
     plane = resolve_init(None, 1, preset="arduplane-sitl")
