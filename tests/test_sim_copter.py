@@ -364,6 +364,26 @@ def test_arducopter_position_target_and_bad_setpoints(rigs: Any,
     assert np.linalg.norm(r.pos - p0) < 0.5  # LOITER: ignored
 
 
+def test_yaw_target_and_body_frame_velocity(rigs: Any) -> None:
+    """A yaw target turns the nose (the short way, at most SIM_YAW_RATE 90 deg/s) whatever
+    the course; BODY_NED velocities are rotated by the yaw (``rotate_body_frame_to_NE``):
+    forward with the nose east flies east. ATTITUDE / VFR_HUD report the yaw."""
+    r = rigs("ardupilot-copter")
+    r.command(511, 30, 50000, 0, 0, 0, 0, 0)  # ATTITUDE 20 Hz
+    r.command(176, 1, AC_GUIDED)
+    vel_yaw = 0b0000_1001_1100_0111  # velocity + yaw
+    assert r.server.xq[0, 6] == pytest.approx(math.pi / 2)  # hovering, nose east
+    r.run(0.5, every_s=0.25, send=lambda: r.setpoint(vel_yaw, yaw=math.pi))  # south
+    assert math.pi / 2 < r.server.xq[0, 6] < math.pi / 2 + math.radians(45.0) + 1e-6
+    r.run(2.0, every_s=0.25, send=lambda: r.setpoint(vel_yaw, yaw=math.pi))
+    att = [m for m in r.client.received if m.get_type() == "ATTITUDE"][-1]
+    assert abs(math.remainder(att.yaw - math.pi, 2 * math.pi)) < 0.01
+    assert np.linalg.norm(r.vel) < 0.01  # turned on the spot
+    r.run(3.0, every_s=0.25, send=lambda: r.setpoint(VEL_ONLY, vel=(2.0, 0.0, 0.0),
+                                                     frame=mav.MAV_FRAME_BODY_NED))
+    assert r.vel[1] == pytest.approx(-2.0, abs=0.05) and abs(r.vel[0]) < 0.05  # south
+
+
 def test_arducopter_takeoff_in_guided_after_arming_and_auto_disarm(rigs: Any) -> None:
     """FACTS: "GUIDED, arm, MAV_CMD_NAV_TAKEOFF 10 m -> ACCEPTED". ``do_user_takeoff``
     refuses it disarmed or below the vehicle (FAILED); the climb runs at WPNAV_SPEED_UP
