@@ -77,6 +77,11 @@ LOG = logging.getLogger("swarmlink.agent")
 FloatArray = npt.NDArray[np.float64]
 
 
+STREAM_GAP_S = 0.5
+"""A gap between two setpoints longer than this ends a stream (the state's setpoint rate
+starts again a second after the next setpoint)."""
+
+
 class AgentError(RuntimeError):
     """A runtime failure the agent cannot continue after (exit code 1)."""
 
@@ -187,6 +192,9 @@ class Runtime:
         self.plan_id = 0
         self.last_heartbeat_sent = -math.inf
         self.last_setpoint = -math.inf
+        self.sent_times: deque[float] = deque(maxlen=1000)
+        """When the setpoints of the last second or so left (the state's setpoint rate)."""
+        self.streaming_since = math.inf
         self.next_setpoint = -math.inf
         """When the next setpoint is due by the floor rate (:meth:`_setpoint_due`)."""
         self.min_trigger_gap_s = 1.0 / options.max_setpoint_hz
@@ -620,11 +628,22 @@ class Runtime:
             accel_enu_m_s2=self.accel, airspeed_minus_groundspeed_m_s=wind,
             altitude_target_m=None if self.alt_target is None else self.alt_target[0],
             altitude_target_rate_m_s=0.0 if self.alt_target is None else self.alt_target[1]))
+        if now - self.last_setpoint > STREAM_GAP_S:
+            self.streaming_since = now
         self.last_setpoint = now
+        self.sent_times.append(now)
         self.setpoints_sent += 1
         self.setpoints_in_phase += 1
 
     # ------------------------------------------------------------------ publishing
+
+    def _setpoint_rate(self, now: float) -> float | None:
+        """Setpoints sent in the last second, Hz; None unless streaming for a second."""
+        if now - self.last_setpoint > STREAM_GAP_S or now - self.streaming_since < 1.0:
+            return None
+        while self.sent_times and self.sent_times[0] <= now - 1.0:
+            self.sent_times.popleft()
+        return float(len(self.sent_times))
 
     def _publish(self, now: float, own: OwnState) -> None:
         te = self.link.telemetry
@@ -641,7 +660,8 @@ class Runtime:
                 acceleration_enu_m_s2=np.clip(te.acceleration_enu_m_s2, -999, 999).tolist(),
                 v_g_m_s=float(V[0]), gamma_rad=float(V[1]), chi_rad=float(V[2]),
                 mode=mode[:64], armed=te.armed, health=health,
-                link_quality=te.link_quality(now, min(self.cfg.rates.control_hz, 50.0))))
+                link_quality=te.link_quality(now, min(self.cfg.rates.control_hz, 50.0)),
+                setpoint_rate_hz=self._setpoint_rate(now)))
             self.seq["state"] += 1
             # the leader's rho while it flies a plan; a follower relays its estimate only
             # while healthy, so a dead leader's staleness propagates through the graph

@@ -118,7 +118,7 @@ class _Message(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=
 # ------------------------------------------------------------------------- vehicle state
 
 
-class VehicleState(_Message, tag="swarmlink.state/1", frozen=True, kw_only=True,
+class VehicleState(_Message, tag="swarmlink.state/2", frozen=True, kw_only=True,
                    forbid_unknown_fields=True):
     """One vehicle's state as its agent knows it from the autopilot's telemetry.
 
@@ -151,6 +151,10 @@ class VehicleState(_Message, tag="swarmlink.state/1", frozen=True, kw_only=True,
     """The agent's view of itself, see :data:`Health`."""
     link_quality: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 1.0
     """Share of the expected autopilot telemetry received over the last second, 0..1."""
+    setpoint_rate_hz: Annotated[float, msgspec.Meta(ge=0.0, le=1000.0)] | None = None
+    """Guidance setpoints the agent sent to the autopilot over the last second, Hz; None
+    while it does not stream (or has streamed for less than a second). Added in
+    ``swarmlink.state/2`` (``/1`` had no such field)."""
 
 
 # ----------------------------------------------------------------------- leader reference

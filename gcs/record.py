@@ -180,11 +180,12 @@ def write_record(out: Path, *, report: dict[str, Any], scene: Scene,
 
 STATE_COLUMNS = (
     "rx_s", "t", "vehicle", "vehicle_id", "time_s", "seq", "x", "y", "z", "vx", "vy", "vz",
-    "mode", "armed", "health", "link_quality", "latency_ms",
+    "mode", "armed", "health", "link_quality", "setpoint_rate_hz", "latency_ms",
 )
-"""states.csv header (online record): every ``swarmlink.state/1`` as received: receive
+"""states.csv header (online record): every ``swarmlink.state/2`` as received: receive
 time (Unix s), mission time of its stamp, row (0 the leader), mission id, its stamp and
-seq, position and velocity (ENU m, m/s), mode, armed, health, link quality, latency ms."""
+seq, position and velocity (ENU m, m/s), mode, armed, health, link quality, the agent's
+setpoint rate (empty while it does not stream), latency ms."""
 
 ONLINE_FILES = ("states.csv", "events.jsonl")
 """What ``swarm-gcs run`` writes besides :data:`FILES`."""

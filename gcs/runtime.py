@@ -638,9 +638,7 @@ class GroundStation:
             "vehicle_ids": self.ids,
             "resumed_from_plan_id": self.resumed_from,
             "state_latency_ms": self.tel.state_latency_ms(),
-            "setpoint_rate_min_hz": None,
-            "setpoint_rate_note": "not reported by the agents: swarmlink.state/1 has no "
-                                  "setpoint-rate field",
+            "setpoint_rate_min_hz": self.tel.setpoint_rate_min_hz(),
             "link": self.tel.link_stats(),
             "bus_rejected": {k: self.bus.inbox.stats(k).rejected for k in self.bus.inbox.keys()
                              if self.bus.inbox.stats(k).rejected},

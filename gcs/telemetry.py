@@ -66,6 +66,8 @@ class _Stream:
     pos: list[tuple[float, float, float]] = field(default_factory=list)
     vel: list[tuple[float, float, float]] = field(default_factory=list)
     link_quality: list[float] = field(default_factory=list)
+    setpoint_rate: list[float] = field(default_factory=list)
+    """The agent's reported setpoint rates (the states that carry one), Hz."""
     modes: list[tuple[float, str]] = field(default_factory=list)
     """(time_s, mode) at every change of mode."""
     health: list[tuple[float, str]] = field(default_factory=list)
@@ -112,6 +114,8 @@ class Telemetry:
         s.pos.append(msg.position_enu_m)
         s.vel.append(msg.velocity_enu_m_s)
         s.link_quality.append(msg.link_quality)
+        if msg.setpoint_rate_hz is not None:
+            s.setpoint_rate.append(msg.setpoint_rate_hz)
         if not s.modes or s.modes[-1][1] != msg.mode:
             s.modes.append((msg.time_s, msg.mode))
         if not s.health or s.health[-1][1] != msg.health:
@@ -154,7 +158,9 @@ class Telemetry:
             for rx, m in zip(s.rx, s.msgs, strict=True):
                 rows.append([rx, m.time_s - t0, self.row[v], v, m.time_s, m.seq,
                              *m.position_enu_m, *m.velocity_enu_m_s, m.mode, m.armed,
-                             m.health, m.link_quality, 1e3 * (rx - m.time_s)])
+                             m.health, m.link_quality,
+                             "" if m.setpoint_rate_hz is None else m.setpoint_rate_hz,
+                             1e3 * (rx - m.time_s)])
         rows.sort(key=lambda r: float(r[0]))  # type: ignore[arg-type]
         return rows
 
@@ -199,11 +205,21 @@ class Telemetry:
                     "max_gap_s": float(np.diff(rx).max()) if n > 1 else None,
                     "latency_ms": percentile_stats(self.latencies_ms(v)),
                     "autopilot_link_quality": {"min": float(lq.min()), "mean": float(lq.mean())},
+                    "setpoint_rate_hz": ({"min": float(min(s.setpoint_rate)),
+                                          "mean": float(np.mean(s.setpoint_rate)),
+                                          "states": len(s.setpoint_rate)}
+                                         if s.setpoint_rate else None),
                     "modes": [{"t": t, "mode": m} for t, m in s.modes],
                     "health": [{"t": t, "health": h} for t, h in s.health],
                 })
             out[str(v)] = entry
         return out
+
+    def setpoint_rate_min_hz(self) -> float | None:
+        """The lowest setpoint rate any agent reported while streaming (each state carries
+        its agent's count over the last second), Hz; None if none streamed."""
+        rates = [min(s.setpoint_rate) for s in self._s.values() if s.setpoint_rate]
+        return float(min(rates)) if rates else None
 
     # ------------------------------------------------------------------ arrays
 

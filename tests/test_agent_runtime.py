@@ -183,12 +183,13 @@ class InboxBus:
         self.keys = Keys(swarm)
         self.inbox = Inbox()
         self.events: list[wire.Event] = []
+        self.states: list[wire.VehicleState] = []
 
     def publish_event(self, msg: wire.Event) -> None:
         self.events.append(msg)
 
     def publish_state(self, msg: wire.VehicleState) -> None:
-        pass
+        self.states.append(msg)
 
     def publish_rho(self, msg: wire.LeaderReference) -> None:
         pass
@@ -504,3 +505,25 @@ def test_safe_mode_not_confirmed_is_stop_unsafe_and_exit_1(
     kinds = [e.kind for e in seen]
     assert code == 1 and ap.mode == GUIDED, kinds
     assert "stop_unsafe" in kinds and "stopped" not in kinds
+
+
+def test_the_state_reports_the_setpoints_sent_over_the_last_second(
+        follower: FollowerBench) -> None:
+    """setpoint_rate_hz = the setpoints the autopilot received in the second before the
+    state (None until the stream is a second old)."""
+    fb, rt = follower, follower.rt
+    received: list[float] = []  # when the autopilot got a setpoint (fake clock)
+    checked = 0
+    for k in range(250):  # 5 s: samples at 10 Hz, the 20 Hz floor between them
+        if k % 5 == 0:
+            fb.rho(+1 if k % 10 else -1)
+        n_states = len(fb.bus.states)
+        received += [fb.t[0] + 0.02] * len(fb.step(0.02))
+        for st in fb.bus.states[n_states:]:
+            if not received or st.time_s - received[0] < 1.0:
+                assert st.setpoint_rate_hz is None, st
+            else:
+                want = sum(1 for r in received if st.time_s - 1.0 < r <= st.time_s)
+                assert st.setpoint_rate_hz == want, (st.setpoint_rate_hz, want)
+                checked += 1
+    assert rt.phase == "fly" and checked >= 40  # states at 20 Hz for the last seconds

@@ -103,10 +103,10 @@ def test_messages_are_frozen() -> None:
 # Golden bytes: a change here breaks every deployed agent and recorded log; bump the
 # schema version instead of editing these.
 GOLDEN_STATE_JSON = (
-    b'{"schema":"swarmlink.state/1","vehicle_id":1,"time_s":12.5,"seq":3,'
+    b'{"schema":"swarmlink.state/2","vehicle_id":1,"time_s":12.5,"seq":3,'
     b'"position_enu_m":[1.0,2.0,3.0],"velocity_enu_m_s":[100.0,0.0,0.0],'
     b'"acceleration_enu_m_s2":[0.0,0.0,0.0],"v_g_m_s":100.0,"gamma_rad":0.0,"chi_rad":0.0,'
-    b'"mode":"OFFBOARD","armed":true,"health":"ok","link_quality":1.0}'
+    b'"mode":"OFFBOARD","armed":true,"health":"ok","link_quality":1.0,"setpoint_rate_hz":null}'
 )
 GOLDEN_RHO_MSGPACK_HEX = (
     "8da6736368656d61af737761726d6c696e6b2e72686f2f31aa76656869636c655f696400a6736f75726365"
@@ -228,10 +228,15 @@ def test_decode_refuses_non_bytes_oversized_and_the_wrong_type() -> None:
         wire.decode("text")  # type: ignore[arg-type]
     with pytest.raises(wire.WireError, match="exceeds"):
         wire.decode(b"\x00" * (wire.MAX_PAYLOAD_BYTES + 1))
-    with pytest.raises(wire.WireError, match="got a swarmlink.state/1 message"):
+    with pytest.raises(wire.WireError, match="got a swarmlink.state/2 message"):
         wire.decode(wire.encode(state()), wire.Plan)  # the tag decides
     with pytest.raises(wire.WireError, match="malformed json"):
         wire.decode(b'{"schema": NaN}', fmt="json")
+    # an agent of the previous schema (state/1, no setpoint rate) is refused, not guessed at
+    old = GOLDEN_STATE_JSON.replace(b"state/2", b"state/1").replace(
+        b',"setpoint_rate_hz":null', b"")
+    with pytest.raises(wire.WireError, match="swarmlink.state/1"):
+        wire.decode(old, fmt="json")
 
 
 def test_failed_planning_round_is_a_plan_without_a_path() -> None:
