@@ -36,9 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     formation_run.register(sub)
     plan_cli.register_plan(sub)
-    from gcs import router
+    from gcs import demo, router
 
     router.register(sub)
+    from gcs import keys
+
+    keys.register(sub)
+    demo.register(sub)
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
     plan_cli.register_bench_plan(bench)
     bench_flight.register_bench_flight(bench)

@@ -175,6 +175,9 @@ class Proc:
     stopped_by: str | None = None
     """The signal that ended it in teardown (``SIGINT``, ``SIGTERM``, ``SIGKILL``), or
     ``None`` if it had exited by itself."""
+    sigint_s: float | None = None
+    """Its own wait after SIGINT (None: the set's :attr:`Deadlines.sigint_s`), e.g. for a
+    ground station writing its record and plots on the way out."""
 
     @property
     def pid(self) -> int:
@@ -220,7 +223,7 @@ class ProcessSet:
         self.close()
 
     def start(self, name: str, argv: Sequence[str], *,
-              env: Mapping[str, str] | None = None) -> Proc:
+              env: Mapping[str, str] | None = None, sigint_s: float | None = None) -> Proc:
         """Start ``argv`` in a new session (its own process group), stdout and stderr to
         ``<run_dir>/<name>.log``, stdin closed."""
         if self.closed:
@@ -234,7 +237,8 @@ class ProcessSet:
             popen = subprocess.Popen(list(argv), cwd=REPO, stdin=subprocess.DEVNULL,
                                      stdout=out, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=full_env)
-        proc = Proc(name=name, argv=tuple(argv), log_path=log_path, popen=popen)
+        proc = Proc(name=name, argv=tuple(argv), log_path=log_path, popen=popen,
+                    sigint_s=sigint_s)
         self.procs.append(proc)
         LOG.info("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
         return proc
@@ -250,7 +254,8 @@ class ProcessSet:
         """Stop one process group: SIGINT, then SIGTERM, then SIGKILL, each with its
         deadline; returns the exit code. Reaps the process and waits for its group."""
         d = self.deadlines
-        for sig, wait_s in ((signal.SIGINT, d.sigint_s), (signal.SIGTERM, d.sigterm_s),
+        first = d.sigint_s if proc.sigint_s is None else proc.sigint_s
+        for sig, wait_s in ((signal.SIGINT, first), (signal.SIGTERM, d.sigterm_s),
                             (signal.SIGKILL, d.sigkill_s)):
             if proc.popen.poll() is not None and not group_members(proc.pid):
                 break
@@ -455,6 +460,20 @@ def sim_init(config: MissionConfig, *, leader_enu_m: Sequence[float], chi_rad: f
     return {"vehicles": vehicles}
 
 
+def sim_init_from_states(config: MissionConfig, states: np.ndarray) -> dict[str, Any]:
+    """The simulator's ``--init`` document from (1 + N, 6) states [x, y, z, v_g, gamma,
+    chi] in mission-id order (the offline mission's launch states,
+    :func:`gcs.mission_config.mission_vehicles`), airborne, each with its airframe."""
+    x = np.asarray(states, dtype=float)
+    ids = sorted(v.id for v in config.vehicles)
+    if x.shape != (len(ids), 6):
+        raise ValueError(f"states must be ({len(ids)}, 6), got {x.shape}")
+    return {"vehicles": [
+        {"position_m": [float(c) for c in row[:3]], "speed_m_s": float(row[3]),
+         "gamma_rad": float(row[4]), "chi_rad": float(row[5]), "airborne": True,
+         **sim_airframe(config, vid)} for vid, row in zip(ids, x, strict=True)]}
+
+
 # ---------------------------------------------------------------------------- a swarm
 
 
@@ -492,6 +511,13 @@ class SwarmSpec:
     zenoh_port: int | None = None
     """The hub's TCP port (None: a free one). With ``zenoh="router"`` the mission's
     ``[bus]`` must be ``mode = "client"``; its ``connect`` is replaced by the hub."""
+    ground_station: tuple[str, ...] | None = None
+    """``swarm-gcs run`` argv (connected to the hub: give ``zenoh_port``), started before
+    the simulator so that it is waiting for the agents when they appear and plans from the
+    vehicles' launch states at once; stopped first (it publishes its end plan while the
+    agents still fly)."""
+    ground_station_sigint_s: float = 60.0
+    """How long the ground station may take after SIGINT (end plan, record, plots), s."""
 
 
 @dataclass(eq=False)
@@ -509,6 +535,7 @@ class Swarm:
     sim: Proc
     agents: dict[int, Proc] = field(default_factory=dict)
     router: Proc | None = None
+    gcs: Proc | None = None
     extra: dict[str, Proc] = field(default_factory=dict)
 
     def check_alive(self) -> None:
@@ -556,6 +583,10 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
             bus.watch_presence()
             bus.listen_all_vehicles()
             bus.listen_events()
+            gcs = None
+            if spec.ground_station is not None:
+                gcs = procs.start("gcs", spec.ground_station,
+                                  sigint_s=spec.ground_station_sigint_s)
             port = free_port_block(n)
             sim_argv = python_cmd("sim_vehicle", "--vehicles", str(n), "--mavlink",
                                   f"tcpin:127.0.0.1:{port}", "--personality",
@@ -569,7 +600,7 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
             wait_until(lambda: log_has(sim, "swarm-sim:"), spec.ready_timeout_s,
                        what="the simulator's ready line", watch=[sim])
             swarm = Swarm(spec=spec, procs=procs, mavlink_port=port, hub=hub, bus=bus,
-                          sim=sim, router=router)
+                          sim=sim, router=router, gcs=gcs)
             for v in cfg.vehicles:
                 swarm.agents[v.id] = procs.start(
                     f"agent{v.id}", agent_argv(spec.config_path, v.id, port, hub,
@@ -581,7 +612,10 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
             try:
                 yield swarm
             finally:
-                # stop the processes while the launcher's session (maybe the hub) lives
+                # stop the processes while the launcher's session (maybe the hub) lives;
+                # the ground station first, then newest first
+                if gcs is not None:
+                    procs.stop(gcs)
                 procs.close()
 
 
@@ -673,25 +707,3 @@ def live_flight_log(rec: StateRecorder, *, mode: str, leader_id: int,
                      saturation={"speed": 0, "gamma": 0, "course": 0},
                      spacing_changes=tuple(changes))
 
-
-def leader_schedule(config: MissionConfig, path_m: np.ndarray,
-                    radii_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(from_m (K − 1,), levels_m (K,)): the spacing schedule the mission's leader agent
-    derives from this plan (its own :class:`agent.roles.LeaderCore`, so the same look-ahead
-    and lag), as its ``wire.Formation`` will publish it."""
-    from agent.roles import LeaderCore, OwnState
-
-    lead = config.leader
-    af = lead.airframe_params
-    core = LeaderCore(airframe=af.to_params(), cruise_m_s=af.cruise_m_s,
-                      climb_rate_max_m_s=af.climb_rate_max_m_s,
-                      spacing=config.formation.spacing.to_limits(),
-                      dt_control_s=1.0 / config.rates.control_hz,
-                      plan_timeout_s=config.timeouts.plan_s,
-                      slot_extent=float(np.linalg.norm(np.array(config.slots), axis=1).max()))
-    path = np.asarray(path_m, dtype=float)
-    u = (path[1] - path[0]) / np.linalg.norm(path[1] - path[0])
-    own = OwnState(t=0.0, position_m=path[0].copy(), velocity_m_s=af.cruise_m_s * u)
-    core.offer_plan(1, path, np.asarray(radii_m, dtype=float), own)
-    from_m, levels = core.spacing_steps()
-    return np.asarray(from_m), np.asarray(levels)

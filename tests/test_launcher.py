@@ -322,3 +322,84 @@ def test_swarm_gcs_router_forwards_between_clients_and_stops_on_sigint(
     bad = subprocess.run(lch.python_cmd("gcs", "router", "--listen", "nonsense"), cwd=REPO,
                          capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "not a Zenoh endpoint" in bad.stderr
+
+
+# ------------------------------------------------------------------------------- demo
+
+
+def test_demo_refuses_bad_arguments_with_exit_2(tmp_path: Path) -> None:
+    for args, msg in ((["--vehicles", "1"], "at least one follower"),
+                      (["--mode", "nonsense"], "invalid choice"),
+                      (["--personality", "nonsense"], "invalid choice")):
+        r = subprocess.run(lch.python_cmd("gcs", "demo", "--out", str(tmp_path / "d"), *args),
+                           cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and msg in r.stderr, (args, r.stderr[-500:])
+    assert not (tmp_path / "d" / "sim.log").exists()  # nothing was started
+
+
+def _demo(tmp_path: Path) -> tuple[subprocess.Popen[str], dict[str, int], list[str]]:
+    """Start ``swarm-gcs demo`` on the simple scene; return it with the pids it printed by
+    process name (ground station, simulator, agents) once they all run."""
+    proc = subprocess.Popen(lch.python_cmd("gcs", "demo", "--env", "simple", "--seed", "0",
+                                           "--out", str(tmp_path / "demo"), "--timeout", "60"),
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    assert proc.stdout is not None
+    lines: list[str] = []
+    pids: dict[str, int] = {}
+    end = time.monotonic() + 90.0
+    while time.monotonic() < end and not pids:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if line.startswith("swarm-gcs demo: processes "):
+            pids = {part.split()[0]: int(part.split()[1]) for part in
+                    line.removeprefix("swarm-gcs demo: processes ").split(", ")}
+    assert set(pids) == {"gcs", "sim", *(f"agent{i}" for i in range(5))}, \
+        "".join(lines) + (proc.stderr.read() if proc.poll() else "")
+    return proc, pids, lines
+
+
+@pytest.mark.slow
+def test_demo_interrupted_by_sigint_leaves_no_process(tmp_path: Path) -> None:
+    proc, named, _lines = _demo(tmp_path)
+    pids = list(named.values())
+    try:
+        time.sleep(3.0)  # mid-flight: the ground station is planning / publishing
+        assert all(pid_alive(p) for p in pids)
+        proc.send_signal(signal.SIGINT)  # Ctrl-C of the demo
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err[-2000:]
+        assert "interrupted" in err
+        assert lch.missing_after_teardown(pids) == [], out[-2000:]
+        logs = tmp_path / "demo"
+        for i in range(5):  # every agent stopped by SIGINT and left its vehicle loitering
+            assert "left in" in (logs / f"agent{i}.log").read_text()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        for p in pids:
+            if pid_alive(p):
+                os.kill(p, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_demo_whose_simulator_dies_fails_and_leaves_no_process(tmp_path: Path) -> None:
+    proc, named, _lines = _demo(tmp_path)
+    pids = list(named.values())
+    try:
+        time.sleep(2.0)
+        os.kill(named["sim"], signal.SIGKILL)  # the simulator dies
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 1, (out[-1500:], err[-1500:])
+        assert "sim exited with code -9 mid-mission" in err
+        assert lch.missing_after_teardown(pids) == [], out[-2000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+        for p in pids:
+            if pid_alive(p):
+                os.kill(p, signal.SIGKILL)
