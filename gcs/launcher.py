@@ -38,6 +38,7 @@ from __future__ import annotations
 import atexit
 import json
 import logging
+import math
 import os
 import random
 import signal
@@ -707,3 +708,146 @@ def live_flight_log(rec: StateRecorder, *, mode: str, leader_id: int,
                      saturation={"speed": 0, "gamma": 0, "course": 0},
                      spacing_changes=tuple(changes))
 
+
+# ------------------------------------------------------------ a straight formation flight
+
+
+def leader_on_plan(st: Any, cruise: float, alt: float) -> bool:
+    """The leader flies its (eastward, y = 0, altitude ``alt``) plan at cruise: within
+    0.5 m/s of it, 3 degrees of the course, 1 m of the line and of the altitude."""
+    return st is not None and abs(st.v_g_m_s - cruise) < 0.5 and \
+        abs(math.degrees(math.remainder(st.chi_rad, 2 * math.pi))) < 3.0 and \
+        abs(st.position_enu_m[1]) < 1.0 and abs(st.position_enu_m[2] - alt) < 1.0
+
+
+@dataclass(eq=False)
+class StraightFlight:
+    """What :func:`fly_straight_formation` measured."""
+
+    log: Any
+    """The received flight (:class:`gcs.offline.FlightLog`, time 0 = the start)."""
+    metrics: dict[str, Any]
+    """:func:`gcs.offline.metrics` of it (threshold 1 m)."""
+    events: list[Any]
+    """Every event the agents published."""
+    join_s: float
+    """From the last agent's ``engaged`` to the start, s."""
+    states: StateRecorder
+    """Every state received, per vehicle (``setpoint_rate_hz`` included)."""
+    config: MissionConfig
+
+
+def fly_straight_formation(run_dir: Path, *, law_mode: str, personality: str, output: str,
+                           airframe: str, levels_m: Sequence[float], phase_s: Sequence[float],
+                           spacing: Mapping[str, float], n_followers: int = 4,
+                           shape: str | None = None, zenoh: str = "peer", seed: int = 1,
+                           start_speed_m_s: float | None = None, join_timeout_s: float = 40.0,
+                           threshold_m: float = 1.0) -> StraightFlight:
+    """Fly 1 + ``n_followers`` vehicles east along a straight line; from the start, the
+    spacing asked for is ``levels_m[k]`` for ``phase_s[k]`` seconds each (R = 2 d per
+    segment), measured from the states received over Zenoh (issue 9's 1 + 4 swarm test,
+    ``swarm-gcs bench mission``'s scale runs).
+
+    Plan 1 (the line, R = 2 levels_m[0]) brings the leader onto the line at cruise; the
+    start is when every agent is engaged and the leader flies the line at cruise
+    (:func:`leader_on_plan`): the foundation issue's start, the leader on its path at
+    cruise with the followers off their slots. Then plan 2, the same line with segments
+    placed so that the leader's own spacing schedule (:func:`gcs.mission_config.spacing_steps`,
+    its look-ahead included) asks for level k + 1 ``phase_s[0] + … + phase_s[k]`` s after
+    the start, is published; the leader switches to it without a jump."""
+    from agent import wire
+    from gcs.mission_config import spacing_steps
+    from gcs.offline import metrics
+
+    swarm = f"sw{os.getpid()}{law_mode[:3]}{time.time_ns() % 100000}"
+    shape = shape or default_shape(n_followers)
+    extra: dict[str, Any] = {"formation": {"shape": shape, "spacing": dict(spacing)}}
+    zport = None
+    if zenoh == "router":
+        zport = free_port_block(1)
+        extra["bus"] = {"mode": "client", "listen": [],
+                        "connect": [f"tcp/127.0.0.1:{zport}"]}
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path = run_dir / "mission.json"
+    cfg = write_mission(cfg_path, mission_dict(
+        n_followers=n_followers, swarm=swarm, law_mode=law_mode, output=output, airframe=airframe,
+        **extra))
+    cruise = cfg.leader.airframe_params.cruise_m_s
+    alt = 60.0
+    rng = np.random.default_rng(seed)
+    # the followers start near their slots (±5 m per axis, ±3 deg of course); copters
+    # hover there (the lowest speed of the band: in LOITER they hold their point)
+    init = sim_init(cfg, leader_enu_m=[0.0, 0.0, alt], chi_rad=0.0, d_fr_m=levels_m[0],
+                    rng=rng, position_jitter_m=5.0, chi_jitter_rad=math.radians(3.0),
+                    speed_m_s=start_speed_m_s,
+                    speed_jitter_m_s=0.0 if start_speed_m_s is not None else 0.5)
+    spec = SwarmSpec(config=cfg, config_path=cfg_path, init=init,
+                     personality=personality, zenoh=zenoh,  # type: ignore[arg-type]
+                     zenoh_port=zport)
+    events: list[Any] = []
+    x0 = -2.0 * cruise
+    far = 4.0 * cruise * (60.0 + sum(phase_s))
+    with launch_swarm(spec, run_dir) as sw:
+        bus = sw.bus
+        bus.listen_mission(query_timeout_s=1.0)
+        bus.publish_plan(wire.make_plan(plan_id=1, time_s=time.time(),
+                                        path=[[x0, 0.0, alt], [far, 0.0, alt]],
+                                        safety_radii=[2.0 * levels_m[0]], reason="join"))
+        rec = StateRecorder(bus, [v.id for v in cfg.vehicles])
+        engaged: dict[int, float] = {}
+        join_end = time.monotonic() + join_timeout_s
+        t0: float | None = None
+        lead = None
+        while t0 is None and time.monotonic() < join_end:
+            rec.poll()
+            for e in bus.inbox.take_events():
+                events.append(e)
+                if e.kind == "engaged" and e.vehicle_id is not None:
+                    engaged.setdefault(e.vehicle_id, e.time_s)
+            lead = bus.inbox.latest(bus.keys.state(0))
+            if len(engaged) == len(cfg.vehicles) and leader_on_plan(lead, cruise, alt):
+                t0 = lead.time_s
+            sw.check_alive()
+            time.sleep(0.005)
+        if t0 is None or lead is None:
+            raise LaunchError(f"no start within {join_timeout_s:g} s: engaged "
+                              f"{sorted(engaged)}; leader {lead}; {sw.agents[0].log_tail()}")
+        join_s = t0 - max(engaged.values())
+        # plan 2: boundaries shifted until the leader's schedule asks at the wanted places
+        s0 = float(lead.position_enu_m[0]) - x0
+        asks = s0 + cruise * np.cumsum(phase_s[:-1])
+        bounds = asks.copy()
+        radii = np.array([2.0 * d for d in levels_m])
+        for _ in range(4):
+            path = np.array([[x0, 0.0, alt], *[[x0 + b, 0.0, alt] for b in bounds],
+                             [far, 0.0, alt]])
+            plan = wire.make_plan(plan_id=2, time_s=time.time(), path=path.tolist(),
+                                  safety_radii=radii.tolist(), reason="test")
+            from_m, _levels = spacing_steps(cfg, plan)
+            bounds = bounds + (asks - from_m)
+        bus.publish_plan(plan)
+        end = time.monotonic() + sum(phase_s)
+        while time.monotonic() < end:
+            rec.poll()
+            events.extend(bus.inbox.take_events())
+            sw.check_alive()
+            time.sleep(0.005)
+        form = bus.inbox.latest(bus.keys.formation)
+        if form is None or form.spacing_plan_id != 2 or \
+                not np.allclose(form.spacing_from_m, asks, atol=0.5):
+            raise LaunchError(f"the leader's formation is not plan 2's as placed: {form}, "
+                              f"wanted changes at {asks}")
+
+    def target(t: float, r0: np.ndarray) -> float:
+        return schedule_level(form.spacing_levels_m, form.spacing_from_m,
+                                  float(r0[0] - x0))
+
+    t1 = min(float(rec.arrays(i)[0][-1]) for i in rec.ids) - 0.05
+    log = live_flight_log(rec, mode=law_mode, leader_id=0,
+                          follower_ids=[v.id for v in cfg.followers],
+                          slots=np.array(cfg.slots), target_at=target, t0=t0, t1=t1)
+    np.savez(run_dir / "flight.npz", t=log.t, x=log.x, err=log.spacing_error,
+             d=log.d_target)  # for a look at a failure
+    return StraightFlight(log=log, metrics=metrics(log, threshold_m), events=events,
+                          join_s=join_s, states=rec, config=cfg)

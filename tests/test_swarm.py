@@ -26,19 +26,13 @@ wall clock (speed-up 1: the agents' timeouts and rates are wall-clock).
 
 from __future__ import annotations
 
-import math
-import os
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
-from agent import wire
 from gcs import launcher as lch
-from gcs.mission_config import spacing_steps
-from gcs.offline import converge_phases, metrics
+from gcs.offline import converge_phases
 
 MIN_SEPARATION_M = 10.0
 THRESHOLD_M = 1.0
@@ -46,115 +40,11 @@ CONVERGE_S = 10.0
 RMS_BOUND_M = {"paper": 0.2, "distributed": 0.3}
 
 
-def leader_on_plan(st: wire.VehicleState | None, cruise: float, alt: float) -> bool:
-    """The leader flies its (eastward, y = 0, altitude ``alt``) plan at cruise: within
-    0.5 m/s of it, 3 degrees of the course, 1 m of the line and of the altitude."""
-    return st is not None and abs(st.v_g_m_s - cruise) < 0.5 and \
-        abs(math.degrees(math.remainder(st.chi_rad, 2 * math.pi))) < 3.0 and \
-        abs(st.position_enu_m[1]) < 1.0 and abs(st.position_enu_m[2] - alt) < 1.0
-
-
-def fly_straight(tmp_path: Path, *, law_mode: str, personality: str, output: str,
-                 airframe: str, levels_m: tuple[float, ...], phase_s: tuple[float, ...],
-                 spacing: dict[str, float], zenoh: str = "peer", seed: int = 1,
-                 start_speed_m_s: float | None = None, join_timeout_s: float = 40.0,
-                 ) -> tuple[Any, dict[str, Any], list[wire.Event], float]:
-    """Fly the 1 + 4 swarm east along a straight line; from the start, the spacing asked
-    for is ``levels_m[k]`` for ``phase_s[k]`` seconds each (R = 2 d per segment). Returns
-    the received flight as a FlightLog, its metrics, the agents' events and the time from
-    the last engagement to the start.
-
-    Plan 1 (the line, R = 2 levels_m[0]) brings the leader onto the line at cruise; the
-    start is when every agent is engaged and the leader flies the line at cruise
-    (:func:`leader_on_plan`): the foundation issue's start, the leader on its path at
-    cruise with the followers off their slots. Then plan 2, the same line with segments
-    placed so that the leader's own spacing schedule (:func:`gcs.mission_config.spacing_steps`,
-    its look-ahead included) asks for level k + 1 ``phase_s[0] + … + phase_s[k]`` s after
-    the start, is published; the leader switches to it without a jump."""
-    swarm = f"sw{os.getpid()}{law_mode[:3]}"
-    extra: dict[str, Any] = {"formation": {"shape": "diamond", "spacing": spacing}}
-    zport = None
-    if zenoh == "router":
-        zport = lch.free_port_block(1)
-        extra["bus"] = {"mode": "client", "listen": [],
-                        "connect": [f"tcp/127.0.0.1:{zport}"]}
-    cfg_path = tmp_path / "mission.json"
-    cfg = lch.write_mission(cfg_path, lch.mission_dict(
-        n_followers=4, swarm=swarm, law_mode=law_mode, output=output, airframe=airframe,
-        **extra))
-    cruise = cfg.leader.airframe_params.cruise_m_s
-    alt = 60.0
-    rng = np.random.default_rng(seed)
-    # the followers start near their slots (±5 m per axis, ±3 deg of course); copters
-    # hover there (the lowest speed of the band: in LOITER they hold their point)
-    init = lch.sim_init(cfg, leader_enu_m=[0.0, 0.0, alt], chi_rad=0.0, d_fr_m=levels_m[0],
-                        rng=rng, position_jitter_m=5.0, chi_jitter_rad=math.radians(3.0),
-                        speed_m_s=start_speed_m_s,
-                        speed_jitter_m_s=0.0 if start_speed_m_s is not None else 0.5)
-    spec = lch.SwarmSpec(config=cfg, config_path=cfg_path, init=init,
-                         personality=personality, zenoh=zenoh,  # type: ignore[arg-type]
-                         zenoh_port=zport)
-    events: list[wire.Event] = []
-    x0 = -2.0 * cruise
-    far = 4.0 * cruise * (60.0 + sum(phase_s))
-    with lch.launch_swarm(spec, tmp_path) as sw:
-        bus = sw.bus
-        bus.listen_mission(query_timeout_s=1.0)
-        bus.publish_plan(wire.make_plan(plan_id=1, time_s=time.time(),
-                                        path=[[x0, 0.0, alt], [far, 0.0, alt]],
-                                        safety_radii=[2.0 * levels_m[0]], reason="join"))
-        rec = lch.StateRecorder(bus, [v.id for v in cfg.vehicles])
-        engaged: dict[int, float] = {}
-        join_end = time.monotonic() + join_timeout_s
-        t0: float | None = None
-        while t0 is None and time.monotonic() < join_end:
-            rec.poll()
-            for e in bus.inbox.take_events():
-                events.append(e)
-                if e.kind == "engaged" and e.vehicle_id is not None:
-                    engaged.setdefault(e.vehicle_id, e.time_s)
-            lead = bus.inbox.latest(bus.keys.state(0))
-            if len(engaged) == len(cfg.vehicles) and leader_on_plan(lead, cruise, alt):
-                t0 = lead.time_s
-            sw.check_alive()
-            time.sleep(0.005)
-        assert t0 is not None, (f"engaged {sorted(engaged)}; leader "
-                                f"{bus.inbox.latest(bus.keys.state(0))}; "
-                                f"{sw.agents[0].log_tail()}")
-        join_s = t0 - max(engaged.values())
-        # plan 2: boundaries shifted until the leader's schedule asks at the wanted places
-        s0 = float(lead.position_enu_m[0]) - x0
-        asks = s0 + cruise * np.cumsum(phase_s[:-1])
-        bounds = asks.copy()
-        radii = np.array([2.0 * d for d in levels_m])
-        for _ in range(4):
-            path = np.array([[x0, 0.0, alt], *[[x0 + b, 0.0, alt] for b in bounds],
-                             [far, 0.0, alt]])
-            plan = wire.make_plan(plan_id=2, time_s=time.time(), path=path.tolist(),
-                                  safety_radii=radii.tolist(), reason="test")
-            from_m, _levels = spacing_steps(cfg, plan)
-            bounds = bounds + (asks - from_m)
-        bus.publish_plan(plan)
-        end = time.monotonic() + sum(phase_s)
-        while time.monotonic() < end:
-            rec.poll()
-            events.extend(bus.inbox.take_events())
-            sw.check_alive()
-            time.sleep(0.005)
-        form = bus.inbox.latest(bus.keys.formation)
-        assert form is not None and form.spacing_plan_id == 2, form
-        assert np.allclose(form.spacing_from_m, asks, atol=0.5), (form, asks)
-
-    def target(t: float, r0: np.ndarray) -> float:
-        return lch.schedule_level(form.spacing_levels_m, form.spacing_from_m,
-                                  float(r0[0] - x0))
-
-    t1 = min(float(rec.arrays(i)[0][-1]) for i in rec.ids) - 0.05
-    log = lch.live_flight_log(rec, mode=law_mode, leader_id=0, follower_ids=[1, 2, 3, 4],
-                              slots=np.array(cfg.slots), target_at=target, t0=t0, t1=t1)
-    np.savez(tmp_path / "flight.npz", t=log.t, x=log.x, err=log.spacing_error,
-             d=log.d_target)  # for a look at a failure
-    return log, metrics(log, THRESHOLD_M), events, join_s
+def fly_straight(tmp_path: Path, **kw: Any) -> tuple[Any, dict[str, Any], list[Any], float]:
+    """:func:`gcs.launcher.fly_straight_formation` (its docstring says how), the 1 + 4
+    swarm: the received flight, its metrics, the agents' events, the join time."""
+    f = lch.fly_straight_formation(tmp_path, threshold_m=THRESHOLD_M, **kw)
+    return f.log, f.metrics, f.events, f.join_s
 
 
 COPTER_SPACING = {"d_min_m": 15.0, "d_max_m": 60.0, "rate_max_m_s": 3.0,
