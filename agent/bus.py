@@ -45,6 +45,7 @@ key with the reason, and changes nothing.
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import logging
 import re
@@ -52,7 +53,8 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
@@ -152,6 +154,10 @@ class BusConfig:
     """Endpoints to connect to (peers, or the router)."""
     multicast_scouting: bool = False
     """Zenoh multicast scouting; off by default, so only the endpoints above are used."""
+    zenoh_file: str | None = None
+    """A Zenoh JSON5 config file the session starts from (TLS certificates, the router's
+    access control: ``swarm-gcs keys``); the four fields above are written over it (build
+    with :meth:`with_file` to take them from the file unless given)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -161,21 +167,134 @@ class BusConfig:
 
     @classmethod
     def from_section(cls, section: Any, *, listen: Sequence[str] | None = None,
-                     connect: Sequence[str] | None = None) -> BusConfig:
+                     connect: Sequence[str] | None = None,
+                     zenoh_file: str | None = None) -> BusConfig:
         """From the mission config's ``[bus]`` (:class:`agent.config.BusSection`), with the
-        command line's ``--zenoh-listen`` / ``--zenoh-connect`` replacing its lists."""
+        command line's ``--zenoh-listen`` / ``--zenoh-connect`` replacing its lists.
+
+        With ``zenoh_file`` (``--zenoh-config``) the file replaces the ``[bus]`` section:
+        its mode, endpoints and scouting, the command line's endpoints still replacing the
+        file's (:meth:`with_file`)."""
+        if zenoh_file is not None:
+            return cls.with_file(zenoh_file, listen=listen, connect=connect)
         return cls(mode=section.mode,
                    listen=tuple(section.listen if listen is None else listen),
                    connect=tuple(section.connect if connect is None else connect),
                    multicast_scouting=section.multicast_scouting)
 
+    @classmethod
+    def with_file(cls, path: str | Path, *, mode: str | None = None,
+                  listen: Sequence[str] | None = None,
+                  connect: Sequence[str] | None = None) -> BusConfig:
+        """A session from the Zenoh config file ``path``: its mode, endpoints and multicast
+        scouting unless given here. The file and every TLS file it names are checked now
+        (:func:`check_zenoh_file`): :class:`BusError` with the reason, nothing opened."""
+        text = str(path)
+        file = check_zenoh_file(text)
+        chosen = mode or file.mode
+        cfg = cls(mode=chosen,  # type: ignore[arg-type]
+                  listen=tuple(file.endpoints("listen", chosen) if listen is None else listen),
+                  connect=tuple(file.endpoints("connect", chosen) if connect is None
+                                else connect),
+                  multicast_scouting=file.multicast, zenoh_file=text)
+        try:
+            cfg.zenoh_config()
+        except zenoh.ZError as exc:
+            raise BusError(f"{text}: {exc}") from None
+        return cfg
+
     def zenoh_config(self) -> zenoh.Config:
-        conf = zenoh.Config()
+        conf = zenoh.Config() if self.zenoh_file is None else \
+            zenoh.Config.from_file(self.zenoh_file)
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         return conf
+
+
+_TLS_FILES = {
+    "root_ca_certificate": ("CERTIFICATE",),
+    "listen_certificate": ("CERTIFICATE",),
+    "connect_certificate": ("CERTIFICATE",),
+    "listen_private_key": ("PRIVATE KEY", "EC PRIVATE KEY", "RSA PRIVATE KEY"),
+    "connect_private_key": ("PRIVATE KEY", "EC PRIVATE KEY", "RSA PRIVATE KEY"),
+}
+_PEM = re.compile(rb"-----BEGIN ([A-Z0-9 ]+)-----\s*([A-Za-z0-9+/=\s]+?)-----END \1-----")
+
+
+@dataclass(frozen=True)
+class ZenohFile:
+    """What the bus reads back from a checked Zenoh config file."""
+
+    path: str
+    doc: dict[str, Any]
+    """What Zenoh parsed of the file: ``mode``, ``listen``, ``connect``, ``scouting``,
+    ``transport.link.tls`` (unset values None)."""
+
+    @property
+    def mode(self) -> str:
+        return str(self.doc.get("mode") or "peer")
+
+    def endpoints(self, which: str, mode: str) -> list[str]:
+        """``listen`` / ``connect`` endpoints (a per-mode table resolved for ``mode``)."""
+        eps = (self.doc.get(which) or {}).get("endpoints") or []
+        if isinstance(eps, dict):
+            eps = eps.get(mode) or []
+        return [str(e) for e in eps]
+
+    @property
+    def multicast(self) -> bool:
+        return bool(((self.doc.get("scouting") or {}).get("multicast") or {}).get("enabled"))
+
+
+def check_zenoh_file(path: str) -> ZenohFile:
+    """Read and check a Zenoh config file: it exists, Zenoh parses it (unknown keys and
+    bad values refused by Zenoh itself), and every certificate / key file its
+    ``transport.link.tls`` names exists and holds a PEM block of the right kind.
+    :class:`BusError` naming the file and the reason otherwise."""
+    p = Path(path)
+    try:
+        p.read_bytes()
+    except OSError as exc:
+        raise BusError(f"{path}: cannot read the Zenoh config: {exc.strerror or exc}") from None
+    try:
+        conf = zenoh.Config.from_file(str(p))
+        doc = {key.replace("/", "."): json.loads(conf.get_json(key))
+               for key in ("mode", "listen", "connect", "scouting")}
+        doc["transport"] = {"link": {"tls": json.loads(conf.get_json("transport/link/tls"))}}
+    except (zenoh.ZError, ValueError) as exc:
+        raise BusError(f"{path}: not a valid Zenoh config: {exc}") from None
+    if doc.get("mode") not in (None, "peer", "client", "router"):
+        raise BusError(f"{path}: mode {doc.get('mode')!r} (peer, client or router)")
+    tls = ((doc.get("transport") or {}).get("link") or {}).get("tls") or {}
+    for key, kinds in _TLS_FILES.items():
+        if tls.get(key):
+            _check_pem(str(tls[key]), f"{path}: transport.link.tls.{key}", kinds)
+    if tls.get("enable_mtls") and doc.get("mode") in ("client", "peer"):
+        missing = [k for k in ("connect_certificate", "connect_private_key")
+                   if not tls.get(k) and not tls.get(f"{k}_base64")]
+        if missing:
+            raise BusError(f"{path}: enable_mtls without transport.link.tls."
+                           f"{' / '.join(missing)} (this client's certificate and key)")
+    return ZenohFile(str(p), doc)
+
+
+def _check_pem(path: str, what: str, kinds: tuple[str, ...]) -> None:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise BusError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
+    for m in _PEM.finditer(data):
+        if m.group(1).decode() in kinds:
+            try:
+                der = base64.b64decode(b"".join(m.group(2).split()), validate=True)
+            except ValueError:
+                break
+            if der[:1] == b"\x30" and len(der) > 16:  # a DER SEQUENCE
+                return
+            break
+    raise BusError(f"{what}: {path} holds no valid PEM {' / '.join(kinds)} block")
 
 
 def open_session(config: BusConfig) -> zenoh.Session:
@@ -243,12 +362,13 @@ def _order(msg: Any) -> tuple[float, ...]:
 
 @dataclass
 class KeyStats:
-    """Counters of one key."""
+    """Counters of one key (what a receiver dropped and why: the link statistics)."""
 
     accepted: int = 0
     """Valid and newer than what was held: now the latest."""
     older: int = 0
-    """Valid but not newer (a duplicate, a late reply, a reordered sample): ignored."""
+    """Valid but older than the held one and not seen before: a reordered sample, a late
+    query reply; ignored."""
     rejected: int = 0
     """Refused (malformed, out of range, wrong schema, not matching its key)."""
     last_error: str = ""
@@ -256,6 +376,19 @@ class KeyStats:
     future: int = 0
     """Of the refused: samples stamped more than :attr:`SwarmBus.future_tolerance_s` ahead
     of this bus's clock (the sender's clock is ahead of ours: NTP / chrony not running?)."""
+    duplicate: int = 0
+    """Valid, the same (``time_s``, ``seq``) (plan id, version) as the held one: a second
+    copy of the latest (a network duplicate, another answerer's reply, a replay of the
+    latest); ignored."""
+    replayed: int = 0
+    """Valid, the same order as a sample accepted earlier on this key (one of the last
+    :attr:`Inbox.history` accepted) but no longer the latest: a replay of an old sample;
+    ignored. (A replay of a sample older than that window counts as :attr:`older`.)"""
+
+    @property
+    def dropped(self) -> int:
+        """Valid samples ignored as not newer: older + duplicate + replayed."""
+        return self.older + self.duplicate + self.replayed
 
 
 Notify = Callable[[str, Any], None]
@@ -268,9 +401,13 @@ class Inbox:
     message; it must not block (see :func:`asyncio_notify`).
     """
 
+    history = 256
+    """Accepted orders remembered per key, to tell a replay from a reordered sample."""
+
     def __init__(self, *, notify: Notify | None = None, events_max: int = 1000,
                  log: logging.Logger = LOG) -> None:
         self._lock = threading.Condition()
+        self._seen: dict[str, tuple[deque[tuple[float, ...]], set[tuple[float, ...]]]] = {}
         self._latest: dict[str, Any] = {}
         self._raw: dict[str, bytes] = {}
         self._stats: dict[str, KeyStats] = {}
@@ -294,9 +431,21 @@ class Inbox:
                 self._lock.notify_all()
             else:
                 held = self._latest.get(key)
-                if held is not None and _order(msg) <= _order(held):
-                    st.older += 1
+                order = _order(msg)
+                recent, seen = self._seen.setdefault(key, (deque(), set()))
+                if held is not None and order <= _order(held):
+                    # freshness: never replace the latest by a copy or an older sample
+                    if order == _order(held):
+                        st.duplicate += 1
+                    elif order in seen:
+                        st.replayed += 1
+                    else:
+                        st.older += 1
                     return False
+                recent.append(order)
+                seen.add(order)
+                if len(recent) > self.history:
+                    seen.discard(recent.popleft())
                 self._latest[key] = msg
                 self._raw[key] = raw
                 st.accepted += 1
@@ -333,8 +482,13 @@ class Inbox:
     def stats(self, key: str) -> KeyStats:
         """A copy of the counters of ``key``."""
         with self._lock:
-            st = self._stats.get(key, KeyStats())
-            return KeyStats(st.accepted, st.older, st.rejected, st.last_error, st.future)
+            return replace(self._stats.get(key, KeyStats()))
+
+    def all_stats(self) -> dict[str, KeyStats]:
+        """A copy of the counters of every key that received anything (the link
+        statistics: accepted, dropped as older / duplicate / replayed, rejected)."""
+        with self._lock:
+            return {key: replace(st) for key, st in sorted(self._stats.items())}
 
     def keys(self) -> list[str]:
         with self._lock:
@@ -706,7 +860,9 @@ __all__ = [
     "KeyStats",
     "Keys",
     "SwarmBus",
+    "ZenohFile",
     "asyncio_notify",
+    "check_zenoh_file",
     "hearing",
     "hearing_of",
     "open_session",

@@ -24,6 +24,7 @@ from agent.bus import (
     BusConfig,
     BusError,
     Hearing,
+    Inbox,
     Keys,
     SwarmBus,
     asyncio_notify,
@@ -117,6 +118,66 @@ def test_bus_config_and_overrides() -> None:
         BusConfig(mode="client")
     with pytest.raises(BusError, match="cannot open"):
         open_session(BusConfig(listen=("tcp/256.0.0.1:1",)))
+
+
+def test_bus_config_from_a_zenoh_file(tmp_path: Path) -> None:
+    # the file's mode, per-mode endpoints and scouting; the command line's lists replace
+    # the file's; the rest of the file (here the lease) reaches the session config
+    path = tmp_path / "z.json5"
+    path.write_text("// a comment, as JSON5 allows\n{ mode: 'peer', listen: { endpoints: "
+                    "{ peer: ['tcp/127.0.0.1:0'], router: ['tcp/127.0.0.1:1'] } },"
+                    " scouting: { multicast: { enabled: true } },"
+                    " transport: { link: { tx: { lease: 4000 } } } }")
+    conf = BusConfig.from_section(PAPER.bus, zenoh_file=str(path))
+    assert (conf.mode, conf.listen, conf.connect, conf.multicast_scouting) == \
+        ("peer", ("tcp/127.0.0.1:0",), (), True)
+    assert conf.zenoh_config().get_json("transport/link/tx/lease") == "4000"
+    over = BusConfig.from_section(PAPER.bus, zenoh_file=str(path), connect=["tcp/10.0.0.2:1"])
+    assert over.connect == ("tcp/10.0.0.2:1",) and over.listen == conf.listen
+    assert BusConfig.with_file(path, mode="router").listen == ("tcp/127.0.0.1:1",)
+    path.write_text("{ mode: 'client' }")
+    with pytest.raises(BusError, match="client mode needs"):
+        BusConfig.with_file(path)
+    path.write_text("{ mode: 'client', connect: { endpoints: ['tcp/127.0.0.1:1'] }, "
+                    "transport: { link: { tls: { root_ca_certificate: '/no/ca.pem' } } } }")
+    with pytest.raises(BusError, match="root_ca_certificate: cannot read /no/ca.pem"):
+        BusConfig.with_file(path)
+
+
+def test_inbox_freshness_counts_duplicates_replays_and_reordered_samples() -> None:
+    inbox = Inbox()
+    key = "swarmlink/test/vehicle/1/state"
+    samples = [state(time_s=10.0 + 0.1 * k, seq=k) for k in range(8)]
+    for k in (0, 1, 2, 5, 6):
+        assert inbox.offer(key, samples[k], wire.encode(samples[k]))
+    newest = inbox.latest(key)
+    # (time_s, seq) order: the same pair is the same sample whatever the bytes say
+    offers = [(samples[6], "duplicate"), (samples[1], "replayed"), (samples[4], "older"),
+              (samples[0], "replayed"), (state(time_s=10.6, seq=6, mode="X"), "duplicate"),
+              (samples[3], "older"), (state(time_s=10.5, seq=9), "older")]
+    for msg, _ in offers:
+        assert not inbox.offer(key, msg, wire.encode(msg))
+    st = inbox.stats(key)
+    assert (st.accepted, st.duplicate, st.replayed, st.older) == (5, 2, 2, 3)
+    assert st.dropped == len(offers) and inbox.latest(key) is newest
+    assert inbox.raw(key) == wire.encode(samples[6])
+    # a newer one is taken; the same seq at a later time is newer (a sender's restart)
+    assert inbox.offer(key, samples[7], wire.encode(samples[7]))
+    assert inbox.offer(key, state(time_s=20.0, seq=0), b"x")
+    # the window: a replay of a sample older than the last `history` accepted is "older"
+    small = Inbox()
+    small.history = 2
+    for k in range(4):
+        small.offer(key, samples[k], b"")
+    small.offer(key, samples[1], b"")  # out of the window of 2
+    small.offer(key, samples[2], b"")  # inside it
+    assert (small.stats(key).older, small.stats(key).replayed) == (1, 1)
+    # plans: the same plan id again (a second answerer's reply) is a duplicate
+    small.offer("p", plan(plan_id=3), b"")
+    small.offer("p", plan(plan_id=3), b"")
+    small.offer("p", plan(plan_id=2), b"")
+    assert (small.stats("p").duplicate, small.stats("p").older) == (1, 1)
+    assert set(small.all_stats()) == {key, "p"}
 
 
 # ------------------------------------------------------------------- real sessions
