@@ -11,7 +11,7 @@ Subcommands so far:
   :mod:`agent.config`) and summarise it; exit 2 with the key path and the reason when it is
   not usable;
 - ``swarm-agent run --id I --mavlink URL --config FILE [--zenoh-connect EP ...]
-  [--zenoh-listen EP ...] [--takeoff M]``: fly vehicle I of the mission
+  [--zenoh-listen EP ...] [--zenoh-config FILE] [--takeoff M]``: fly vehicle I of the mission
   (:mod:`agent.runtime`); exit 0 when stopped by SIGINT / SIGTERM (the vehicle left in its
   loiter mode), 1 on a runtime failure, 2 for a bad config or bad arguments;
 - ``swarm-agent identify --mavlink URL --output KIND [--config FILE --id I] [--json FILE]``:
@@ -127,9 +127,10 @@ def _run(args: argparse.Namespace) -> int:
         return bad(f"--takeoff {args.takeoff}: the height must be within 1-1000 m")
     try:
         bus_config = BusConfig.from_section(cfg.bus, listen=args.zenoh_listen,
-                                            connect=args.zenoh_connect)
+                                            connect=args.zenoh_connect,
+                                            zenoh_file=args.zenoh_config)
     except BusError as exc:
-        return bad(str(exc))
+        return bad(f"--zenoh-config {exc}" if args.zenoh_config else str(exc))
     print(f"swarm-agent run: vehicle {vehicle.id} ({vehicle.role}, output {vehicle.output}) "
           f"on {args.mavlink}, swarm {cfg.swarm!r}", file=sys.stderr, flush=True)
     with _vehicle_session(args.log_level) as stop:
@@ -232,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Zenoh endpoints to connect to (replace the config's bus.connect)")
     p.add_argument("--zenoh-listen", nargs="+", metavar="EP",
                    help="Zenoh endpoints to listen on (replace the config's bus.listen)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh JSON5 config (TLS credentials: swarm-gcs keys); replaces the "
+                        "config's [bus], the --zenoh-* endpoints still replace the file's")
     p.add_argument("--takeoff", type=float, metavar="M",
                    help="arm and take off to M metres above home first (default: the "
                         "vehicle is flying already and is never armed by the agent)")

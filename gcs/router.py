@@ -40,6 +40,9 @@ def register(sub: Any) -> None:
                    help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN[0]})")
     p.add_argument("--connect", type=_endpoint, action="append", default=[], metavar="EP",
                    help="other routers to connect to (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh JSON5 router config (TLS, access control: swarm-gcs keys); "
+                        "--listen / --connect replace its endpoints")
     p.set_defaults(func=run_router)
 
 
@@ -48,8 +51,13 @@ def run_router(args: argparse.Namespace) -> int:
 
     listen = tuple(args.listen or DEFAULT_LISTEN)
     try:
-        session = open_session(BusConfig(mode="router", listen=listen,
-                                         connect=tuple(args.connect)))
+        if args.zenoh_config:
+            config = BusConfig.with_file(args.zenoh_config, mode="router", listen=args.listen,
+                                         connect=args.connect or None)
+            listen = config.listen
+        else:
+            config = BusConfig(mode="router", listen=listen, connect=tuple(args.connect))
+        session = open_session(config)
     except BusError as exc:
         print(f"swarm-gcs router: error: {exc}", file=sys.stderr)
         return 2

@@ -801,7 +801,8 @@ def command(args: argparse.Namespace) -> int:
         return bad("--block-every needs the dynamic scene (drop --static)")
     try:
         bus_config = BusConfig.from_section(cfg.bus, listen=args.zenoh_listen,
-                                            connect=args.zenoh_connect)
+                                            connect=args.zenoh_connect,
+                                            zenoh_file=args.zenoh_config)
         opts = RunOptions(out=Path(args.out), env=args.env, seed=args.seed,
                           algorithm=args.algorithm, dynamic=not args.static,
                           block_every_s=args.block_every, timeout_s=args.timeout,
@@ -834,6 +835,8 @@ def register(sub: Any) -> None:
                    help="Zenoh endpoint to connect to (repeatable; replaces the config's)")
     p.add_argument("--zenoh-listen", action="append", metavar="EP",
                    help="Zenoh endpoint to listen on (repeatable; replaces the config's)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="Zenoh JSON5 config (TLS credentials: swarm-gcs keys); replaces [bus]")
     p.add_argument("--out", default="out/run", metavar="DIR", help="record folder")
     p.add_argument("--timeout", type=positive_seconds, default=150.0, metavar="S",
                    help="mission time limit, s (default 150)")
