@@ -55,7 +55,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sim_vehicle.personality import ArduPlane, Personality, Px4
+from sim_vehicle.personality import ArduCopter, ArduPlane, Personality, Px4
 from tests.sim_fixtures import PORT_RANGE, free_port_block, kill_process_group, sim_process
 
 GCS_SYSID = 255
@@ -66,8 +66,11 @@ SIM_SPEEDUP = 5.0
 default 1 for PX4, whose offboard-loss timer runs on the wall clock, and 1 for ArduPilot)."""
 PREARM_CHECK = mav.MAV_SYS_STATUS_PREARM_CHECK
 SAFETY_ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED
-ENV_BINARY = {"px4": "SWARMLINK_PX4_SITL", "ardupilot": "SWARMLINK_ARDUPILOT_SITL"}
-SIM_PERSONALITY = {"px4": "px4", "ardupilot": "ardupilot-plane"}
+ENV_BINARY = {"px4": "SWARMLINK_PX4_SITL", "ardupilot": "SWARMLINK_ARDUPILOT_SITL",
+              "arducopter": "SWARMLINK_ARDUCOPTER_SITL"}
+SIM_PERSONALITY = {"px4": "px4", "ardupilot": "ardupilot-plane", "arducopter": "ardupilot-copter"}
+ARDUPILOT = ("ardupilot", "arducopter")
+"""The targets that talk as ArduPilot (TCP SITL, custom modes as numbers)."""
 HOME = (47.397742, 8.545594, 488.0)
 """Where sims and real SITLs are placed (PX4 SITL's default Zurich home)."""
 
@@ -165,7 +168,7 @@ def _free_instance(ports: Callable[[int], list[tuple[int, int]]], count: int) ->
 class Target:
     """One fresh autopilot and a client to it; started on first use, closed by the fixture.
 
-    ``autopilot`` is ``"px4"`` or ``"ardupilot"``; ``firmware`` (ArduPlane) ``"4.6"`` or
+    ``autopilot`` is ``"px4"``, ``"ardupilot"`` (ArduPlane) or ``"arducopter"``; ``firmware`` (ArduPlane) ``"4.6"`` or
     ``"4.7"``; ``kind`` ``"sim"`` or ``"real"``. ``sim_args`` are extra ``swarm-sim``
     arguments; ``vehicle`` are extra keys of the sim's init-file vehicle (see
     :mod:`sim_vehicle.scenario`), e.g. ``{"params": {"COM_OF_LOSS_T": 2}}``.
@@ -188,7 +191,8 @@ class Target:
         self.vehicle = dict(vehicle or {})
         self.want_sysid = sysid
         """A real ArduPilot SITL's MAV_SYSID (``--sysid``; PX4 SITL instance N is N + 1)."""
-        self.personality: Personality = Px4() if autopilot == "px4" else ArduPlane()
+        self.personality: Personality = {"px4": Px4, "ardupilot": ArduPlane,
+                                         "arducopter": ArduCopter}[autopilot]()
         self.auto_heartbeat = True
         self.received: list[mav.MAVLink_message] = []
         self._unseen: list[mav.MAVLink_message] = []
@@ -230,7 +234,7 @@ class Target:
     def _start_sim(self, airborne: bool) -> None:
         args = ["--personality", SIM_PERSONALITY[self.autopilot], "--speedup",
                 f"{self.speedup:g}", "--home", ",".join(f"{v}" for v in HOME)]
-        if self.autopilot == "ardupilot":
+        if self.autopilot in ARDUPILOT:
             args += ["--firmware", self.firmware]
         veh: dict[str, Any] = {"position_m": [0.0, 0.0, 100.0 if airborne else 0.0],
                                "airborne": airborne}
@@ -293,12 +297,15 @@ class Target:
         else:
             k = _free_instance(lambda k: [(5760 + 10 * k + d, socket.SOCK_STREAM)
                                           for d in (0, 2, 3)], 20)
-            defaults = os.environ.get("SWARMLINK_ARDUPILOT_DEFAULTS")
+            copter = self.autopilot == "arducopter"
+            defaults = os.environ.get("SWARMLINK_ARDUCOPTER_DEFAULTS" if copter
+                                      else "SWARMLINK_ARDUPILOT_DEFAULTS")
             if not defaults:  # build/sitl/bin/arduplane -> Tools/autotest/default_params
                 guess = Path(binary).resolve().parents[3] / "Tools/autotest/default_params" \
-                    / "plane.parm"
+                    / ("copter.parm" if copter else "plane.parm")
                 defaults = str(guess) if guess.is_file() else ""
-            cmd = [binary, "--model", "plane", "--speedup", f"{self.speedup:g}", "-I", str(k),
+            model = "+" if copter else "plane"  # AUTOPILOT_FACTS: ArduCopter --model +
+            cmd = [binary, "--model", model, "--speedup", f"{self.speedup:g}", "-I", str(k),
                    "-w", "--home", ",".join(f"{v}" for v in HOME) + ",0"]
             if defaults:
                 cmd += ["--defaults", defaults]
@@ -311,7 +318,7 @@ class Target:
                                 stderr=subprocess.STDOUT, start_new_session=True)
         self._stack.callback(self._stop_process, proc)
         self.process = proc
-        if self.autopilot == "ardupilot":
+        if self.autopilot in ARDUPILOT:
             client = MavClient(tcp=("127.0.0.1", 5760 + 10 * k), connect_timeout_s=60.0)
             self._stack.callback(client.close)
         self._client = client

@@ -1,11 +1,11 @@
 """``swarm-agent run`` against a user's real SITL (marker ``real_sitl``: deselected by default;
-run with ``-m real_sitl`` and ``SWARMLINK_ARDUPILOT_SITL`` / ``SWARMLINK_PX4_SITL`` naming the
-binaries, see README "Conformance suite and real SITL"). The SITL is started by the
+run with ``-m real_sitl`` and ``SWARMLINK_ARDUPILOT_SITL`` / ``SWARMLINK_PX4_SITL`` /
+``SWARMLINK_ARDUCOPTER_SITL`` naming the binaries, see README "Conformance suite and real SITL"). The SITL is started by the
 conformance harness (:class:`tests.conformance.Target`, real time); the agent takes off
 (``--takeoff``), engages its guided mode on a plan published over Zenoh, must turn onto the
 plan's course and altitude, and leaves the vehicle loitering on SIGINT.
 
-Endpoints as on a real vehicle: ArduPlane SITL's SERIAL1 (TCP 5762 + 10 K) while the
+Endpoints as on a real vehicle: ArduPlane / ArduCopter (``--model +``) SITL's SERIAL1 (TCP 5762 + 10 K) while the
 harness keeps SERIAL0 (5760 + 10 K; the simulation waits for it); PX4 SITL's onboard link
 (UDP 14540 + N, which the harness hands over to the agent once the SITL is up).
 """
@@ -25,7 +25,7 @@ import pytest
 from agent import wire
 from agent.bus import BusConfig, SwarmBus
 from agent.formation import offsets_jet
-from tests.conformance import Target
+from tests.conformance import ARDUPILOT, Target
 from tests.test_agent_sim import agent_process, mission, straight_plan, tcp_port, wait_events
 
 CASES = [
@@ -33,6 +33,8 @@ CASES = [
                  marks=pytest.mark.real_sitl, id="arduplane"),
     pytest.param("px4", "px4-plane", "px4-sih-plane", 30.0,
                  marks=pytest.mark.real_sitl, id="px4"),
+    pytest.param("arducopter", "velocity", "copter", 20.0,
+                 marks=pytest.mark.real_sitl, id="arducopter"),
 ]
 
 
@@ -40,7 +42,7 @@ def agent_url(t: Target) -> str:
     """Start ``t`` and wait until it is armable; the MAVLink URL its agent connects to."""
     t.start()
     t.wait_armable(timeout_s=120.0)
-    if t.autopilot == "ardupilot":
+    if t.autopilot in ARDUPILOT:
         return f"tcp:127.0.0.1:{t.client.sock.getpeername()[1] + 2}"  # SERIAL1
     port = t.client.port  # 14540 + N: hand the onboard link to the agent
     t.auto_heartbeat = False
@@ -77,7 +79,7 @@ def test_agent_flies_a_plan_on_real_sitl(tmp_path: Path, autopilot: str, output:
             good_since: float | None = None
             st = None
             while time.monotonic() < end:
-                if autopilot == "ardupilot":
+                if autopilot in ARDUPILOT:
                     t.poll(0.2)
                 else:
                     time.sleep(0.2)
@@ -130,7 +132,7 @@ def test_leader_and_follower_agents_fly_a_pair_on_real_sitl(
         def keep_alive(seconds: float) -> None:
             """ArduPilot SITL waits for its SERIAL0 client: keep reading it (PX4's link is
             the agent's: just wait)."""
-            if autopilot == "ardupilot":
+            if autopilot in ARDUPILOT:
                 lead.poll(seconds / 2)
                 follow.poll(seconds / 2)
             else:
