@@ -168,9 +168,10 @@ def _free_instance(ports: Callable[[int], list[tuple[int, int]]], count: int) ->
 class Target:
     """One fresh autopilot and a client to it; started on first use, closed by the fixture.
 
-    ``autopilot`` is ``"px4"``, ``"ardupilot"`` (ArduPlane) or ``"arducopter"``; ``firmware`` (ArduPlane) ``"4.6"`` or
-    ``"4.7"``; ``kind`` ``"sim"`` or ``"real"``. ``sim_args`` are extra ``swarm-sim``
-    arguments; ``vehicle`` are extra keys of the sim's init-file vehicle (see
+    ``autopilot`` is ``"px4"``, ``"ardupilot"`` (ArduPlane) or ``"arducopter"``;
+    ``firmware`` (ArduPlane) ``"4.6"`` or ``"4.7"``; ``kind`` ``"sim"`` or ``"real"``.
+    ``sim_args`` are extra ``swarm-sim`` arguments; ``vehicle`` are extra keys of the sim's
+    init-file vehicle (see
     :mod:`sim_vehicle.scenario`), e.g. ``{"params": {"COM_OF_LOSS_T": 2}}``.
     """
 

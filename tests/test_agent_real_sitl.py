@@ -1,13 +1,15 @@
 """``swarm-agent run`` against a user's real SITL (marker ``real_sitl``: deselected by default;
 run with ``-m real_sitl`` and ``SWARMLINK_ARDUPILOT_SITL`` / ``SWARMLINK_PX4_SITL`` /
-``SWARMLINK_ARDUCOPTER_SITL`` naming the binaries, see README "Conformance suite and real SITL"). The SITL is started by the
-conformance harness (:class:`tests.conformance.Target`, real time); the agent takes off
-(``--takeoff``), engages its guided mode on a plan published over Zenoh, must turn onto the
-plan's course and altitude, and leaves the vehicle loitering on SIGINT.
+``SWARMLINK_ARDUCOPTER_SITL`` naming the binaries, see README "Conformance suite and real
+SITL"). The SITL is started by the conformance harness (:class:`tests.conformance.Target`,
+real time); the agent takes off (``--takeoff``), engages its guided mode on a plan published
+over Zenoh, must turn onto the plan's course and altitude, and leaves the vehicle loitering
+on SIGINT.
 
-Endpoints as on a real vehicle: ArduPlane / ArduCopter (``--model +``) SITL's SERIAL1 (TCP 5762 + 10 K) while the
-harness keeps SERIAL0 (5760 + 10 K; the simulation waits for it); PX4 SITL's onboard link
-(UDP 14540 + N, which the harness hands over to the agent once the SITL is up).
+Endpoints as on a real vehicle: ArduPlane / ArduCopter (``--model +``) SITL's SERIAL1 (TCP
+5762 + 10 K) while the harness keeps SERIAL0 (5760 + 10 K; the simulation waits for it);
+PX4 SITL's onboard link (UDP 14540 + N, which the harness hands over to the agent once the
+SITL is up).
 """
 
 from __future__ import annotations
