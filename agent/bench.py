@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -223,9 +224,63 @@ def _free_port(kind: int) -> int:
         return int(s.getsockname()[1])
 
 
+BUS_MODES = ("peer", "router", "tls")
+"""How the bench's leader and the agent meet on Zenoh: ``peer`` (the agent connects to
+the bench's peer directly), ``router`` (both clients of a plain TCP ``swarm-gcs router``
+process) or ``tls`` (both clients of a router with TLS, mutual TLS and the mission's
+access control, with throwaway keys from ``swarm-gcs keys``: the bench publishes with the
+leader's certificate, the agent runs with ``--zenoh-config`` and vehicle 1's)."""
+
+
+def _start_router(args: list[str], log: Path, *, timeout_s: float = 30.0) -> Any:
+    """A ``swarm-gcs router`` process, once it prints that it listens (the ground
+    station's command: the ``router`` / ``tls`` bench modes need the ``gcs`` extra)."""
+    import selectors
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "gcs", "router", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout_s
+    first = b""
+    while b"\n" not in first and time.monotonic() < deadline and proc.poll() is None:
+        if sel.select(0.1):
+            chunk = proc.stdout.read1(4096)  # type: ignore[attr-defined]
+            if not chunk:
+                break
+            first += chunk
+    sel.close()
+    log.write_bytes(first)
+    if b"listening on" not in first:
+        _stop(proc)
+        raise RuntimeError(f"the Zenoh router did not start: {first.decode(errors='replace')}")
+    return proc
+
+
+def _stop(proc: Any) -> None:
+    import os
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
 def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
-                  warmup_s: float = 3.0, seed: int = 0) -> dict[str, object]:
-    """Run one ``swarm-agent run`` follower (module comment above) and measure it."""
+                  warmup_s: float = 3.0, seed: int = 0, bus_mode: str = "peer"
+                  ) -> dict[str, object]:
+    """Run one ``swarm-agent run`` follower (module comment above) and measure it, over
+    the Zenoh path ``bus_mode`` (:data:`BUS_MODES`)."""
+    import contextlib
     import math
     import os
     import selectors
@@ -257,16 +312,41 @@ def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
     enc = mav.MAVLink(None, srcSystem=2, srcComponent=1)
     parser = mav.MAVLink(None)
     parser.robust_parsing = True
-    with tempfile.TemporaryDirectory() as tmp, \
-            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus:
+    if bus_mode not in BUS_MODES:
+        raise ValueError(f"bus mode {bus_mode!r}: one of {', '.join(BUS_MODES)}")
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(tempfile.TemporaryDirectory())
         cfg_path = Path(tmp) / "mission.json"
+        if bus_mode == "router":
+            mission["bus"] = {"mode": "client", "connect": [ep]}
         cfg_path.write_text(json.dumps(mission))
+        zenoh_args = ["--zenoh-connect", ep]
+        if bus_mode == "peer":
+            bus_config = BusConfig(listen=(ep,))
+        elif bus_mode == "router":
+            router = _start_router(["--listen", ep], Path(tmp) / "router.log")
+            stack.callback(_stop, router)
+            bus_config = BusConfig(mode="client", connect=(ep,))
+        else:
+            ep = f"tls/127.0.0.1:{zport}"
+            keys = Path(tmp) / "keys"
+            made = subprocess.run([sys.executable, "-m", "gcs", "keys", "--config",
+                                   str(cfg_path), "--out", str(keys), "--router-listen", ep,
+                                   "--days", "1"], capture_output=True, text=True)
+            if made.returncode != 0:
+                raise RuntimeError(f"swarm-gcs keys failed: {made.stderr[-2000:]}")
+            router = _start_router(["--zenoh-config", str(keys / "router.json5")],
+                                   Path(tmp) / "router.log")
+            stack.callback(_stop, router)
+            bus_config = BusConfig.with_file(keys / "vehicle-0.json5")  # the leader's
+            zenoh_args = ["--zenoh-config", str(keys / "vehicle-1.json5")]
+        bus = stack.enter_context(SwarmBus.open(bus_config, swarm))
         log = log_path or Path(tmp) / "agent.log"
         with log.open("wb") as out:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "agent", "run", "--id", "1", "--mavlink",
-                 f"udpout:127.0.0.1:{mport}", "--config", str(cfg_path), "--zenoh-connect",
-                 ep], stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+                 f"udpout:127.0.0.1:{mport}", "--config", str(cfg_path), *zenoh_args],
+                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         sel = selectors.DefaultSelector()
         sel.register(sock, selectors.EVENT_READ)
         try:
@@ -392,14 +472,28 @@ def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
         "rss_mb": rss,
         "cpu_percent": float(100.0 * (cpu1 - cpu0) / span),
         "seconds": float(span),
+        "bus": bus_mode,
     }
 
 
 def agent_figures(seconds: float = 10.0, *, repeats: int = 2000,
-                  log_path: Path | None = None) -> dict[str, object]:
+                  log_path: Path | None = None,
+                  bus_modes: Sequence[str] = ("peer",)) -> dict[str, object]:
     """``swarm-agent bench``'s figures: the measured agent process (:func:`agent_latency`)
-    and one follower's own control step (:func:`follower_step_us`)."""
-    figures = agent_latency(seconds, log_path=log_path)
+    and one follower's own control step (:func:`follower_step_us`).
+
+    With several ``bus_modes`` the agent is measured once per mode, in turn; the top-level
+    figures are the first mode's and ``by_bus`` has each mode's latency, setpoint rate and
+    CPU side by side."""
+    if not bus_modes:
+        raise ValueError("at least one bus mode")
+    runs = {mode: agent_latency(seconds, log_path=log_path, bus_mode=mode)
+            for mode in dict.fromkeys(bus_modes)}
+    figures = dict(runs[bus_modes[0]])
+    if len(runs) > 1:
+        figures["by_bus"] = {mode: {k: run[k] for k in ("latency_ms", "setpoint_rate_hz",
+                                                       "cpu_percent", "rss_mb")}
+                             for mode, run in runs.items()}
     steps = follower_step_us(repeats=repeats)
     figures["step_us"] = {"median": steps["distributed"], "median_paper": steps["paper"],
                           "median_distributed": steps["distributed"]}
@@ -425,6 +519,14 @@ def print_agent(fig: dict[str, object]) -> None:
           f"CPU {fig['cpu_percent']:.1f} %")
     print(f"one follower's step       median {step['median']:.1f} us (distributed), "
           f"{step['median_paper']:.1f} us (paper)")
+    by_bus = fig.get("by_bus")
+    if isinstance(by_bus, dict):
+        print("bus path   latency median / p99 / min ms   setpoints min / mean Hz   CPU %")
+        for mode, f in by_bus.items():
+            lat, rate = f["latency_ms"], f["setpoint_rate_hz"]
+            print(f"{mode:8s}   {lat['median']:6.2f} / {lat['p99']:6.2f} / {lat['min']:5.2f}"
+                  f"         {rate['min']:5.1f} / {rate['mean']:6.2f}         "
+                  f"{f['cpu_percent']:5.1f}")
 
 
 def emit_all(rows: Sequence[dict[str, float | int | str]], fig: dict[str, object] | None,

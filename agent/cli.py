@@ -4,9 +4,10 @@ Subcommands so far:
 
 - ``swarm-agent topology FILE``: validate a topology file (JSON ``{"A": [[...]], "K": [...]}``)
   and print who hears whom; exit 2 with the reason when it is not usable;
-- ``swarm-agent bench [--agent-seconds S]``: cost of the control step (law + conversion) per
-  follower count, then a real agent process measured (:func:`agent.bench.agent_figures`:
-  rho -> setpoint latency, setpoint rate and jitter, RSS, CPU, one follower's step);
+- ``swarm-agent bench [--agent-seconds S] [--bus peer|router|tls ...]``: cost of the control
+  step (law + conversion) per follower count, then a real agent process measured
+  (:func:`agent.bench.agent_figures`: rho -> setpoint latency, setpoint rate and jitter,
+  RSS, CPU, one follower's step; per Zenoh path with several ``--bus`` modes);
 - ``swarm-agent check-config FILE``: validate a mission config (TOML or JSON,
   :mod:`agent.config`) and summarise it; exit 2 with the key path and the reason when it is
   not usable;
@@ -193,7 +194,8 @@ def _agent_bench(args: argparse.Namespace) -> int:
         return 2
     rows = bench.control_rows(args.sizes, seed=args.seed, repeats=args.repeats)
     try:
-        fig = bench.agent_figures(args.agent_seconds) if args.agent_seconds else None
+        fig = bench.agent_figures(args.agent_seconds, bus_modes=args.bus) \
+            if args.agent_seconds else None
     except RuntimeError as exc:
         print(f"swarm-agent bench: {exc}", file=sys.stderr)
         return 1
@@ -219,6 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_arguments(p)
     p.add_argument("--agent-seconds", type=float, default=10.0,
                    help="how long the agent process is measured, s (0: control table only)")
+    p.add_argument("--bus", nargs="+", choices=["peer", "router", "tls"], default=["peer"],
+                   metavar="MODE",
+                   help="Zenoh path(s) measured in turn: peer (direct, default), router "
+                        "(plain TCP router), tls (TLS + mTLS + access-control router, "
+                        "throwaway keys; router and tls need the gcs extra)")
     p.set_defaults(func=_agent_bench)
     p = sub.add_parser("check-config", help="validate a mission config file (TOML or JSON)")
     p.add_argument("file", help="mission config, .toml or .json (see examples/paper_swarm.toml)")

@@ -1,6 +1,7 @@
-"""``swarm-agent bench --json``: one brief run of the real agent process (a follower between
-a Zenoh peer and a scripted PX4 on loopback UDP); the JSON's keys and plausibility only —
-nothing is timed here (the figures are the README's, measured by the benchmark)."""
+"""``swarm-agent bench --json``: brief runs of the real agent process (a follower between
+a Zenoh peer, or a TLS router, and a scripted PX4 on loopback UDP); the JSON's keys and
+plausibility only — nothing is timed here (the figures are the README's, measured by the
+benchmark)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,8 @@ def test_agent_bench_json_has_the_issue_keys_with_plausible_values(tmp_path: Pat
     out = tmp_path / "bench.json"
     proc = subprocess.run(
         [sys.executable, "-m", "agent", "bench", "--sizes", "5", "--repeats", "20",
-         "--agent-seconds", "2", "--json", str(out)], cwd=REPO, capture_output=True,
-        text=True, timeout=120)
+         "--agent-seconds", "2", "--bus", "peer", "tls", "--json", str(out)], cwd=REPO,
+        capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     for key, sub in (("latency_ms", ("median", "p99")), ("setpoint_rate_hz", ("min", "mean")),
@@ -40,6 +41,13 @@ def test_agent_bench_json_has_the_issue_keys_with_plausible_values(tmp_path: Pat
     assert math.isfinite(doc["cpu_percent"]) and doc["cpu_percent"] >= 0.0
     assert doc["step_us"]["median"] > 0.0
     assert doc["control"] and doc["control"][0]["followers"] == 5
+    # both Zenoh paths measured: the direct peer (the top-level figures) and the TLS +
+    # mTLS + access-control router with throwaway keys, each with latencies ordered
+    assert doc["bus"] == "peer" and set(doc["by_bus"]) == {"peer", "tls"}
+    assert doc["by_bus"]["peer"]["latency_ms"] == lat
+    for mode in ("peer", "tls"):
+        m = doc["by_bus"][mode]["latency_ms"]
+        assert 0.0 < m["min"] <= m["median"] <= m["p99"] and m["samples"] >= 5, (mode, m)
 
 
 def test_agent_bench_rejects_a_bad_duration() -> None:
