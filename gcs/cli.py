@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench", required=True)
     plan_cli.register_bench_plan(bench)
     bench_flight.register_bench_flight(bench)
+    from gcs import bench_mission
+
+    bench_mission.register_bench_mission(bench)
     p = bench.add_parser("control", help="control law + conversion and dynamics step cost")
     add_bench_arguments(p)
     p.set_defaults(func=_bench_control)

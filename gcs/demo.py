@@ -54,6 +54,11 @@ PERSONALITY_OUTPUT = {"px4": ("px4-plane", "paper-100"),
 """Simulator personality -> (the agent output that flies it, the default airframe). The
 scenes are sized for the paper's 100 m/s aircraft."""
 
+START_MODE = {"px4": "POSCTL", "ardupilot-plane": "CRUISE"}
+"""The planes boot straight and level on their launch course (PX4 fixed-wing POSCTL,
+ArduPlane CRUISE: a plane handed to its companion in a cruise mode), not in their loiter
+circles (~200 m around launch points 20-50 m apart); copters boot in their hold."""
+
 GCS_SIGINT_S = 60.0
 """How long the ground station may take after SIGINT (end plan, record, fig. 14-21)."""
 
@@ -120,7 +125,8 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"swarm-gcs demo: warning: --speedup {args.speedup:g} speeds up the simulator "
               "only; agents and ground station run on the wall clock, so the closed loop "
               "is not the real one", file=sys.stderr)
-    init = lch.sim_init_from_states(cfg, np.asarray(states))
+    init = lch.sim_init_from_states(cfg, np.asarray(states),
+                                    mode=START_MODE.get(args.personality))
     record = out / "record"
     gcs_argv = lch.python_cmd(
         "gcs", "run", "--config", str(out / "mission.json"), "--env", args.env,
@@ -140,7 +146,7 @@ def run_demo(args: argparse.Namespace) -> int:
             assert gcs is not None
             print("swarm-gcs demo: processes " + ", ".join(
                 f"{p.name} {p.pid}" for p in sw.procs.procs), flush=True)
-            code = _follow(sw, gcs)
+            code = _follow(sw, gcs, echo=not getattr(args, "quiet", False))
     except lch.LaunchError as exc:
         print(f"swarm-gcs demo: failed: {exc}", file=sys.stderr)
         _where(record)
@@ -152,7 +158,7 @@ def run_demo(args: argparse.Namespace) -> int:
     return code
 
 
-def _follow(sw: lch.Swarm, gcs: lch.Proc) -> int:
+def _follow(sw: lch.Swarm, gcs: lch.Proc, *, echo: bool = True) -> int:
     """Echo the ground station's log lines until it exits; an agent's death is reported
     once, the simulator's (or the router's) ends the run."""
     seen = 0
@@ -164,7 +170,7 @@ def _follow(sw: lch.Swarm, gcs: lch.Proc) -> int:
             text = ""
         lines = text.splitlines()
         for line in lines[seen:]:
-            if "INFO" not in line:  # the progress and result lines, not the log records
+            if echo and "INFO" not in line:  # progress and result lines, not log records
                 print(f"  gcs | {line}", flush=True)
         seen = len(lines)
         if not gcs.running():

@@ -461,10 +461,12 @@ def sim_init(config: MissionConfig, *, leader_enu_m: Sequence[float], chi_rad: f
     return {"vehicles": vehicles}
 
 
-def sim_init_from_states(config: MissionConfig, states: np.ndarray) -> dict[str, Any]:
+def sim_init_from_states(config: MissionConfig, states: np.ndarray, *,
+                         mode: str | None = None) -> dict[str, Any]:
     """The simulator's ``--init`` document from (1 + N, 6) states [x, y, z, v_g, gamma,
     chi] in mission-id order (the offline mission's launch states,
-    :func:`gcs.mission_config.mission_vehicles`), airborne, each with its airframe."""
+    :func:`gcs.mission_config.mission_vehicles`), airborne, each with its airframe, and
+    booting in ``mode`` (a mode name of the simulator's personality; None: its loiter)."""
     x = np.asarray(states, dtype=float)
     ids = sorted(v.id for v in config.vehicles)
     if x.shape != (len(ids), 6):
@@ -472,6 +474,7 @@ def sim_init_from_states(config: MissionConfig, states: np.ndarray) -> dict[str,
     return {"vehicles": [
         {"position_m": [float(c) for c in row[:3]], "speed_m_s": float(row[3]),
          "gamma_rad": float(row[4]), "chi_rad": float(row[5]), "airborne": True,
+         **({} if mode is None else {"mode": mode}),
          **sim_airframe(config, vid)} for vid, row in zip(ids, x, strict=True)]}
 
 
@@ -712,6 +715,10 @@ def live_flight_log(rec: StateRecorder, *, mode: str, leader_id: int,
 # ------------------------------------------------------------ a straight formation flight
 
 
+GUIDED_MODES = ("GUIDED", "OFFBOARD")
+"""The modes the agents fly in (ArduPilot GUIDED, PX4 OFFBOARD), as states name them."""
+
+
 def leader_on_plan(st: Any, cruise: float, alt: float) -> bool:
     """The leader flies its (eastward, y = 0, altitude ``alt``) plan at cruise: within
     0.5 m/s of it, 3 degrees of the course, 1 m of the line and of the altitude."""
@@ -731,7 +738,9 @@ class StraightFlight:
     events: list[Any]
     """Every event the agents published."""
     join_s: float
-    """From the last agent's ``engaged`` to the start, s."""
+    """From the last agent flying its guided mode to the start, s."""
+    t0_unix: float
+    """The start (the leader's state stamp), Unix time s."""
     states: StateRecorder
     """Every state received, per vehicle (``setpoint_rate_hz`` included)."""
     config: MissionConfig
@@ -749,7 +758,8 @@ def fly_straight_formation(run_dir: Path, *, law_mode: str, personality: str, ou
     ``swarm-gcs bench mission``'s scale runs).
 
     Plan 1 (the line, R = 2 levels_m[0]) brings the leader onto the line at cruise; the
-    start is when every agent is engaged and the leader flies the line at cruise
+    start is when every agent flies its guided mode (its state's ``mode``, health ``ok``)
+    and the leader flies the line at cruise
     (:func:`leader_on_plan`): the foundation issue's start, the leader on its path at
     cruise with the followers off their slots. Then plan 2, the same line with segments
     placed so that the leader's own spacing schedule (:func:`gcs.mission_config.spacing_steps`,
@@ -801,10 +811,13 @@ def fly_straight_formation(run_dir: Path, *, law_mode: str, personality: str, ou
         lead = None
         while t0 is None and time.monotonic() < join_end:
             rec.poll()
-            for e in bus.inbox.take_events():
-                events.append(e)
-                if e.kind == "engaged" and e.vehicle_id is not None:
-                    engaged.setdefault(e.vehicle_id, e.time_s)
+            events.extend(bus.inbox.take_events())
+            # engaged: the agent's state says it flies the guided mode, healthy (states
+            # stream continuously; an early event can be lost before routes are set up)
+            for vid in rec.ids:
+                st = bus.inbox.latest(bus.keys.state(vid))
+                if st is not None and st.mode in GUIDED_MODES and st.health == "ok":
+                    engaged.setdefault(vid, st.time_s)
             lead = bus.inbox.latest(bus.keys.state(0))
             if len(engaged) == len(cfg.vehicles) and leader_on_plan(lead, cruise, alt):
                 t0 = lead.time_s
@@ -850,4 +863,4 @@ def fly_straight_formation(run_dir: Path, *, law_mode: str, personality: str, ou
     np.savez(run_dir / "flight.npz", t=log.t, x=log.x, err=log.spacing_error,
              d=log.d_target)  # for a look at a failure
     return StraightFlight(log=log, metrics=metrics(log, threshold_m), events=events,
-                          join_s=join_s, states=rec, config=cfg)
+                          join_s=join_s, t0_unix=t0, states=rec, config=cfg)

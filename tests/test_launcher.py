@@ -403,3 +403,45 @@ def test_demo_whose_simulator_dies_fails_and_leaves_no_process(tmp_path: Path) -
         for p in pids:
             if pid_alive(p):
                 os.kill(p, signal.SIGKILL)
+
+
+# ------------------------------------------------------------------- bench mission
+
+
+def test_bench_mission_summary_per_environment() -> None:
+    from gcs.bench_mission import summarize
+
+    rows = [
+        {"env": "simple", "seed": 0, "success": True, "reached_target": True,
+         "min_separation_m": 20.0, "min_obstacle_clearance_m": {"leader": 60.0,
+                                                                "followers": 30.0},
+         "spacing_error_rms_m": 1.0, "flight_time_s": 40.0, "plans": 1,
+         "wall_s_per_sim_s": 1.5},
+        {"env": "simple", "seed": 1, "success": False, "reached_target": True,
+         "min_separation_m": 5.0, "min_obstacle_clearance_m": 55.0,
+         "spacing_error_rms_m": 3.0, "flight_time_s": 50.0, "plans": 3,
+         "wall_s_per_sim_s": 1.3},
+        {"env": "complex", "seed": 0, "success": False, "failures": ["no record written"]},
+    ]
+    s = summarize(rows)
+    assert list(s) == ["simple", "complex"]
+    assert s["simple"]["runs"] == 2 and s["simple"]["success_rate"] == 0.5
+    assert s["simple"]["reached_rate"] == 1.0 and s["simple"]["min_separation_m"] == 5.0
+    assert s["simple"]["min_obstacle_clearance_m"] == 30.0
+    assert s["simple"]["spacing_error_rms_m_median"] == 2.0
+    assert s["simple"]["plans_median"] == 2.0
+    assert s["simple"]["wall_s_per_sim_s_median"] == pytest.approx(1.4)
+    assert s["complex"] == {"runs": 1, "success_rate": 0.0, "reached_rate": 0.0,
+                            "min_separation_m": None, "min_obstacle_clearance_m": None,
+                            "spacing_error_rms_m_median": None, "flight_time_s_median": None,
+                            "plans_median": None, "wall_s_per_sim_s_median": None}
+
+
+def test_bench_mission_arguments() -> None:
+    from gcs.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "mission", "--envs", "simple", "--seeds", "2",
+                                      "--scale", "19", "49"])
+    assert args.envs == ["simple"] and args.seeds == 2 and args.scale == [19, 49]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["bench", "mission", "--scale", "0"])

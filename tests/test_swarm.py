@@ -1,5 +1,5 @@
 """Issue 9's 1 + 4 swarm: the simulator + five ``swarm-agent run`` processes + this test as a
-Zenoh peer publishing a straight plan whose safety radius narrows and then widens again.
+Zenoh peer publishing a straight plan whose safety radius narrows (d_FR 40 -> 25 m).
 The swarm must converge to the diamond within the foundation issue's bounds (the offline
 flight's, ``tests/test_offline.py``), measured from the states received over Zenoh with the
 offline flight's own :func:`gcs.offline.converge_phases` / :func:`gcs.offline.metrics`:
@@ -7,12 +7,13 @@ offline flight's own :func:`gcs.offline.converge_phases` / :func:`gcs.offline.me
 - every follower's spacing error below 1 m within 10 s of the start and of each spacing
   change, staying below it until the next change;
 - steady-state RMS spacing error < 0.2 m (paper mode) / < 0.3 m (distributed mode);
-- no two vehicles closer than 10 m at any instant (SPEC §6).
+- no two vehicles closer than 10 m at any instant from the start on (SPEC §6).
 
-"Start" is the moment the last agent reports ``engaged`` (all five are flying their
-setpoints: before, the vehicles hold in their autopilot's loiter); a spacing change is the
-moment the leader's progress along the plan reaches the next level of the spacing schedule
-it published (``wire.Formation``), exactly when the offline flight's leader asks for it.
+The *start* is when every agent flies its guided mode and the leader flies its line at
+cruise (the foundation issue's start: the leader on its path, the followers off their
+slots); a spacing change is the moment the leader's progress along the plan reaches the
+next level of the spacing schedule it published (``wire.Formation``), exactly when the
+offline flight's leader asks for it (:func:`gcs.launcher.fly_straight_formation`).
 The spacing error of follower i is |r_i − r_0 − d R(leader) s_i| with every vehicle's
 position interpolated at common instants from the time stamps of its own states
 (:func:`gcs.launcher.live_flight_log`).
