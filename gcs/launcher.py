@@ -794,7 +794,7 @@ def fly_straight_formation(run_dir: Path, *, law_mode: str, personality: str, ou
                     speed_jitter_m_s=0.0 if start_speed_m_s is not None else 0.5)
     spec = SwarmSpec(config=cfg, config_path=cfg_path, init=init,
                      personality=personality, zenoh=zenoh,  # type: ignore[arg-type]
-                     zenoh_port=zport)
+                     zenoh_port=zport, ready_timeout_s=60.0 + 2.0 * n_followers)
     events: list[Any] = []
     x0 = -2.0 * cruise
     far = 4.0 * cruise * (60.0 + sum(phase_s))
