@@ -8,6 +8,10 @@
 - ``swarm-gcs bench flight [--envs ...] [--seeds N] [--modes ...] [--dynamic] [--json FILE]``
 - ``swarm-gcs run --config FILE [--env ENV --seed N] [--zenoh-connect EP ...] [--out DIR]
   [--timeout S] [--wait-agents S]``: the ground station over the swarm bus (gcs.runtime)
+- ``swarm-gcs demo [--env ENV] [--seed N] [--vehicles 5] [--mode M] [--out DIR] ...``:
+  simulator + agents + ground station on loopback (gcs.demo)
+- ``swarm-gcs router [--listen EP ...]``: a Zenoh router (gcs.router)
+- ``swarm-gcs bench mission [--envs ...] [--seeds N] [--scale N ...] [--json FILE]``
 """
 
 from __future__ import annotations
