@@ -463,7 +463,8 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
                       config: MissionConfig, params: PlannerParams, rng: np.random.Generator,
                       clock: Clock | None = None, plan_fn: PlanFn | None = None, *,
                       t: float = 0.0, reason: str = "initial",
-                      notes: list[str] | None = None) -> tuple[PlanResult | None, float]:
+                      notes: list[str] | None = None,
+                      latency_s: float | None = None) -> tuple[PlanResult | None, float]:
     """Plan from (position, velocity) with the wider-search retries of the fallback.
 
     Up to ``config.replan_attempts`` rounds, each with twice the sample budget of the
@@ -477,6 +478,8 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     the guidance bound's precondition). A plan with a leg steeper than the guidance flies
     (:func:`guidance_climb_max_rad`) is refused. Returns the plan (None if every round
     failed) and the measured planning time (0 without a clock); reasons go to ``notes``.
+    ``latency_s`` overrides the latency the lead-in covers (0 when planning from the state
+    predicted at the plan's activation, as :class:`gcs.supervisor.Supervisor` does).
     """
     fn = plan_fn or default_plan_fn
     log = notes if notes is not None else []
@@ -484,7 +487,10 @@ def plan_with_retries(scene: Scene, position: FloatArray, velocity: FloatArray,
     total = 0.0
     p = params
     smooth = guidance_lead_in_s(config.vehicles.guidance)
-    latency = 0.0 if reason == "initial" else config.planning_latency_s
+    if latency_s is None:
+        latency = 0.0 if reason == "initial" else config.planning_latency_s
+    else:
+        latency = latency_s
     if reason == "initial":
         p = replace(p, max_samples_first=INITIAL_BUDGET * p.max_samples_first,
                     time_budget_s=INITIAL_BUDGET * p.time_budget_s)

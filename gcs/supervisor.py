@@ -47,7 +47,7 @@ import numpy as np
 
 from agent import guidance
 from agent.formation import shape_offsets
-from gcs.clearance import segment_clearance
+from gcs.clearance import point_clearance, segment_clearance
 from gcs.mission_flight import (
     HOLD_PLAN_M,
     HOLD_S,
@@ -62,6 +62,7 @@ from gcs.mission_flight import (
     _along,
     _track_margin,
     block_path,
+    guidance_bound_m,
     guidance_climb_max_rad,
     guidance_turn_radius_m,
     loiter_path,
@@ -74,8 +75,17 @@ from gcs.planning import PlanResult, blocked
 from gcs.scene import Scene, SceneConfig, SceneError
 from gcs.scene import step as scene_step
 
-__all__ = ["Decision", "Observation", "Supervisor", "PROGRESS_WINDOW_MIN_M"]
+__all__ = ["Decision", "Observation", "Supervisor", "PROGRESS_WINDOW_MIN_M",
+           "fallback_candidates"]
 
+BLOCKAGE_STEP_M = 10.0
+"""Sampling step along a blocked segment for the distance to its blockage, m."""
+FLY_ON_FAILURES = 2
+"""A blocked plan is flown on (its blockage more than HOLD_PLAN_M ahead) while fewer than
+this many asks in a row failed; then a fallback is flown while one is clear. Flying on
+towards a blockage the planner cannot get round leads into the obstacles' region, where
+no fallback manoeuvre may be clear any more (the stress bench: general 3, flown on for
+12 s before the fallback chooser found nothing clear)."""
 PROGRESS_WINDOW_MIN_M = 200.0
 """Smallest arc-length window the leader's projected progress is searched over, m (the
 window is this or twice what the leader can fly at cruise since the last observation,
@@ -190,6 +200,10 @@ class Supervisor:
         self._next_tick = math.inf
         self._next_block: float | None = None
         self._refreshes = 0
+        self._failures = 0
+        self._track: tuple[int, guidance.Track] | None = None
+        self._fb_memo: tuple[float, FloatArray, tuple[float, str, FloatArray] | None,
+                             list[tuple[float, float, str, FloatArray]]] | None = None
         self._last_pos: FloatArray | None = None
         self._unheard: set[int] = set()
         self._started = False
@@ -338,8 +352,8 @@ class Supervisor:
                 new = self._ask(t, pos[0], self._velocity(obs), "blocked")
                 if new is None:
                     self._retry_at = t + cfg.retry_period_s
-                    if not self._far_ahead(t, rest, rep.segment):
-                        new = self._fallback(t, pos[0], self._velocity(obs), "blocked")
+                    ahead = self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
+                    new = self._no_plan(t, pos[0], self._velocity(obs), ahead, "blocked")
             else:
                 fresh = segment_radii(cur.record.path, self._scene, self._params)
                 if not np.array_equal(fresh[i0:], cur.radii[i0:]):
@@ -356,9 +370,12 @@ class Supervisor:
                 rep = blocked(rest, self._scene, 0, self._spacing_checked(obs, cur),
                               params=self._params)
                 runs_out = left < 2.0 * cfg.retry_period_s * self._speed
-                if (rep.blocked and not self._far_ahead(t, rest, rep.segment)) or runs_out:
-                    # close to the blockage, or out of path
-                    new = self._fallback(t, pos[0], self._velocity(obs), "retry")
+                if rep.blocked or runs_out:
+                    ahead = (self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
+                             if rep.blocked else math.inf)
+                    if runs_out:  # past its end the path is not checked
+                        ahead = min(ahead, left)
+                    new = self._no_plan(t, pos[0], self._velocity(obs), ahead, "retry")
             else:
                 self._retry_at = None
         if new is not None:
@@ -480,16 +497,46 @@ class Supervisor:
             rest = rest[1:] if rest.shape[0] > 2 else rest
         return rest, i
 
-    def _far_ahead(self, t: float, rest: FloatArray, segment: int | None) -> bool:
-        """The blocked segment of ``rest`` starts more than HOLD_PLAN_M ahead: keep flying
-        the plan (clear up to there) and retry, rather than a fallback manoeuvre."""
+    def _blockage_m(self, rest: FloatArray, segment: int | None, spacing: float) -> float:
+        """Arc length along ``rest`` to its first point closer to an obstacle or the ground
+        than :func:`gcs.planning.blocked` allows (max(r_safe, 2 spacing) + margin on the
+        first segment, r_safe + margin on the others), sampled every
+        :data:`BLOCKAGE_STEP_M` from the blocked ``segment`` on; that segment's start if
+        no sample is (the segment check is exact, the samples are not)."""
         if segment is None:
-            return True
-        ahead = float(np.linalg.norm(np.diff(rest[: segment + 1], axis=0), axis=1).sum())
-        if ahead > HOLD_PLAN_M:
+            return math.inf
+        p = self._params
+        cum = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(rest, axis=0),
+                                                              axis=1))))
+        for i in range(segment, rest.shape[0] - 1):
+            length = float(cum[i + 1] - cum[i])
+            u = np.linspace(0.0, 1.0, max(int(math.ceil(length / BLOCKAGE_STEP_M)), 1) + 1)
+            pts = rest[i] + u[:, None] * (rest[i + 1] - rest[i])
+            clear = np.minimum(point_clearance(pts, self._scene.obstacles), pts[:, 2])
+            need = (max(p.r_safe_m, 2.0 * spacing) + _track_margin(p) if i == 0
+                    else p.required_clearance_m)
+            bad = np.flatnonzero(clear < need)
+            if bad.size:
+                return float(cum[i] + u[bad[0]] * length)
+        return float(cum[segment])
+
+    def _no_plan(self, t: float, position: FloatArray, velocity: FloatArray, ahead: float,
+                 reason: str) -> PlanRecord | None:
+        """No plan from the leader's state, and the current one is blocked (or runs out)
+        ``ahead`` m on. While fewer than FLY_ON_FAILURES asks in a row failed and the
+        blockage is more than HOLD_PLAN_M ahead, fly on (clear up to there) and retry;
+        else a clear fallback manoeuvre if there is one; else fly on while the blockage
+        is more than HOLD_PLAN_M ahead; else the last resort (the clearest manoeuvre).
+        None: fly on."""
+        room = ahead > HOLD_PLAN_M
+        if room and self._failures < FLY_ON_FAILURES:
             self._note(t, f"blocked {ahead:.0f} m ahead: flying on, retrying")
-            return True
-        return False
+            return None
+        fb = self._fallback(t, position, velocity, reason, clear_only=True)
+        if fb is not None or not room:
+            return fb or self._fallback(t, position, velocity, reason)
+        self._note(t, f"blocked {ahead:.0f} m ahead, no clear fallback: flying on, retrying")
+        return None
 
     def _change(self, t: float, pos: FloatArray) -> None:
         """The SPEC §5 change tick."""
@@ -535,76 +582,282 @@ class Supervisor:
                                           float(o.sphere_radii[i])))
         self._changed_since = t
 
+    def _predicted(self, position: FloatArray, velocity: FloatArray,
+                   ) -> tuple[FloatArray, FloatArray]:
+        """The leader's state when a plan asked for now becomes active: it flies on along
+        the current plan's filleted track (radius R_t, :class:`agent.guidance.Track`) for
+        ``planning_latency_s`` at its speed, its offset from the track carried along.
+
+        Planning from the state now with a straight lead-in along the velocity (as
+        before) fails when the leader is in a turn: after the latency it is off the
+        lead-in and heading away from it (complex 3 with --block-every 8: 9 m and 11 deg
+        at the switch, 78 m off the new plan 3 s later, within 45 m of an obstacle)."""
+        cur, lat = self._current, self._cfg.planning_latency_s
+        if cur is None or lat <= 0.0:
+            return position.copy(), velocity.copy()
+        if self._track is None or self._track[0] != cur.record.plan_id:
+            self._track = (cur.record.plan_id, guidance.Track.of(
+                cur.poly, guidance_turn_radius_m(self._sc.guidance)))
+        track = self._track[1]
+        s_now = float(np.interp(cur.progress_m, track.map_poly, track.map_track))
+        speed = float(np.linalg.norm(velocity))
+        p0, _, _ = track.jet(s_now)
+        p1, d1, _ = track.jet(s_now + speed * _after(0.0, lat, self._dt))
+        return position + (p1 - p0), d1 * speed
+
     def _ask(self, t: float, position: FloatArray, velocity: FloatArray,
              reason: str) -> PlanRecord | None:
-        """Plan from the leader's state now, with the wider-search retries."""
+        """Plan from the leader's state at the plan's activation (:meth:`_predicted`), with
+        the wider-search retries; its lead-in then needs no latency part."""
+        latency = None
+        if reason != "initial" and self._current is not None:
+            position, velocity = self._predicted(position, velocity)
+            latency = 0.0
         res, total = plan_with_retries(self._scene, position.copy(), velocity, self._cfg,
                                        self._params, self._plan_rng, self._clock,
-                                       self._plan_fn, t=t, reason=reason, notes=self._notes)
+                                       self._plan_fn, t=t, reason=reason, notes=self._notes,
+                                       latency_s=latency)
         if res is None:
+            self._failures += 1
             return None
+        self._failures = 0
         return PlanRecord(self._take_id(), t, _after(t, self._cfg.planning_latency_s,
                                                      self._dt),
                           reason, res.path, segment_radii(res.path, self._scene, self._params),
                           total, self._cfg.algorithm, res.status.value)
 
     def _fallback(self, t: float, position: FloatArray, velocity: FloatArray,
-                  reason: str) -> PlanRecord | None:
-        """The first clear manoeuvre of: loiter (clearer side), climbing turn, climbing
-        hold, hold, steep climbing turn; else the clearest one (noted); None: nothing
+                  reason: str, *, clear_only: bool = False) -> PlanRecord | None:
+        """A manoeuvre that ends in a loiter circle (see :func:`fallback_candidates`):
+        the first clear one of the basic set (loiter, climbing turn, climbing hold, hold),
+        else the clearest clear one of the wider set (turns of 45-225 deg, level, climbing
+        or descending, a straight of 0-800 m, then a loiter), else a steep climbing turn;
+        clear = every segment keeps r_safe + the track margin from every obstacle and the
+        ground, and every point stays the track bound inside the box. When none is clear,
+        the clearest one inside the box is flown and the report says so; None: nothing
         stays in the box."""
-        pos, vel = position.copy(), velocity
-        params, scene, speed = self._params, self._scene, self._speed
+        params, scene = self._params, self._scene
         need = params.r_safe_m + _track_margin(params)
-        climb_max = guidance_climb_max_rad(self._sc.guidance)
-        horiz = np.array([vel[0], vel[1], 0.0])
-        horiz /= max(float(np.linalg.norm(horiz)), 1e-9)
-        hold = np.vstack([pos, pos + HOLD_S * speed * horiz])
-        up = math.tan(0.9 * climb_max)
-        climb_hold = np.vstack([pos, pos + HOLD_S * speed * (horiz + np.array([0, 0, up]))
-                                / math.hypot(1.0, up)])
-        climb = 0.9 * climb_max
-        steep = 0.9 * self._sc.airframe.gamma_max_rad
-        turn_r, loiter_r = self._turn_r, self._loiter_r
-        candidates = [
-            ("loiter", loiter_path(pos, vel, 1.0, loiter_r)),
-            ("loiter", loiter_path(pos, vel, -1.0, loiter_r)),
-            ("climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5, climb_rad=climb)),
-            ("climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5,
-                                          climb_rad=climb)),
-            ("climbing hold", climb_hold),
-            ("hold", hold),
-            # Beyond the guidance's bound: only when nothing above is clear.
-            ("steep climbing turn", loiter_path(pos, vel, 1.0, turn_r, loops=0.5,
-                                                climb_rad=steep)),
-            ("steep climbing turn", loiter_path(pos, vel, -1.0, turn_r, loops=0.5,
-                                                climb_rad=steep)),
-        ]
-        rank = {"loiter": 0, "climbing turn": 1, "climbing hold": 2, "hold": 3,
-                "steep climbing turn": 4}
-        best: tuple[float, str, FloatArray] | None = None
-        least_bad: tuple[float, str, FloatArray] | None = None
-        for kind, pts in candidates:
-            if np.any(pts < scene.bounds_min) or np.any(pts > scene.bounds_max):
-                continue
-            d = float(segment_clearance(pts[:-1], pts[1:], scene.obstacles,
-                                        cap_m=1e4, tol_m=params.clearance_tol_m).min())
-            d = min(d, float(pos[2]))
-            if least_bad is None or d > least_bad[0]:
-                least_bad = (d, kind, pts)
-            if d >= need and (best is None or rank[kind] < rank[best[1]]
-                              or (kind == best[1] and d > best[0])):
-                best = (d, kind, pts)
-        if best is None and least_bad is not None:
-            self._note(t, f"{reason}: replan failed and no fallback keeps {need:.1f} m; the "
-                          f"clearest one, a {least_bad[1]}, keeps {least_bad[0]:.1f} m")
-            best = least_bad
-        if best is None:
+        inset = guidance_bound_m(self._sc.guidance)
+        near_m = self._cfg.keep_out_ahead_s * self._speed
+        memo = self._fb_memo
+        if memo is not None and memo[0] == t and np.array_equal(memo[1], position):
+            chosen, seen = memo[2], memo[3]  # searched already at this instant
+        else:
+            chosen, seen = self._search(t, position, velocity, need, inset, near_m)
+            self._fb_memo = (t, position.copy(), chosen, seen)
+        if chosen is None and clear_only:
+            return None
+        if chosen is None and seen:
+            # None is clear throughout: the plan is retried (and the fallback re-chosen)
+            # every retry_period_s, so the next near_m (no obstacle appears closer along
+            # the plan) matters first: the clearest overall of those clear over it, else
+            # the one clearest over it.
+            ok = [c for c in seen if c[0] >= need]
+            near, d, kind, pts = (max(ok, key=lambda c: c[1]) if ok
+                                  else max(seen, key=lambda c: c[0]))
+            self._note(t, f"{reason}: replan failed and no fallback keeps {need:.1f} m; "
+                          f"flying a {kind} that keeps {near:.1f} m over its first "
+                          f"{near_m:.0f} m and {d:.1f} m overall")
+            chosen = (d, kind, pts)
+        if chosen is None:
             self._note(t, f"{reason}: replan failed and no fallback stays in the box; "
                           "flying on")
             return None
-        _, kind, pts = best
+        _, kind, pts = chosen
         rec = PlanRecord(self._take_id(), t, _after(t, 0.0, self._dt), kind, pts,
                          segment_radii(pts, scene, params), 0.0, "fallback", "ok")
         self._note(t, f"{reason}: replan failed, {kind} (plan {rec.plan_id})")
         return rec
+
+    def _search(self, t: float, position: FloatArray, velocity: FloatArray, need: float,
+                inset: float, near_m: float,
+                ) -> tuple[tuple[float, str, FloatArray] | None,
+                           list[tuple[float, float, str, FloatArray]]]:
+        """The fallback search (see :meth:`_fallback`): the chosen clear manoeuvre (or
+        None) and every candidate seen as (clearance over the first ``near_m``, overall
+        clearance, kind, points)."""
+        params, scene = self._params, self._scene
+        g = self._sc.guidance
+        climb = 0.9 * guidance_climb_max_rad(g)
+        steep = 0.9 * self._sc.airframe.gamma_max_rad
+        seen: list[tuple[float, float, str, FloatArray]] = []
+        chosen: tuple[float, str, FloatArray] | None = None
+        for stage in ("basic", "wider", "escape", "steep"):
+            if stage == "escape":
+                esc = self._escape(t, position, velocity, need, inset)
+                if esc is not None:
+                    chosen = esc
+                    break
+                continue
+            cands = fallback_candidates(position, velocity, stage, turn_r=self._turn_r,
+                                        loiter_r=self._loiter_r, hold_m=HOLD_S * self._speed,
+                                        climb_rad=climb, steep_rad=steep)
+            best: tuple[float, str, FloatArray] | None = None
+            rank = {k: i for i, (k, _) in reversed(list(enumerate(cands)))}
+            best_key: tuple[float, float] = (0.0, -math.inf)
+            for kind, pts in cands:
+                if (np.any(pts[:, :2] < scene.bounds_min[:2] + inset)
+                        or np.any(pts[:, :2] > scene.bounds_max[:2] - inset)
+                        or np.any(pts[:, 2] > scene.bounds_max[2] - inset)):
+                    continue
+                seg = segment_clearance(pts[:-1], pts[1:], scene.obstacles, cap_m=1e4,
+                                        tol_m=params.clearance_tol_m)
+                seg = np.minimum(seg, np.minimum(pts[:-1, 2], pts[1:, 2]))  # the ground
+                s0 = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0),
+                                                                     axis=1))[:-1]))
+                d = float(seg.min())
+                seen.append((float(seg[s0 <= near_m].min()), d, kind, pts))
+                if d < need:
+                    continue
+                # basic, steep: the first kind with a clear one, its clearer side;
+                # wider: the clearest
+                key = (0.0 if stage == "wider" else -float(rank[kind]), d)
+                if best is None or key > best_key:
+                    best, best_key = (d, kind, pts), key
+            if best is not None:
+                chosen = best
+                break
+        return chosen, seen
+
+    def _escape(self, t: float, position: FloatArray, velocity: FloatArray, need: float,
+                inset: float) -> tuple[float, str, FloatArray] | None:
+        """The wider search's last step: a plan from the leader's state to a roomy point
+        of the box (not the target), then a loiter there; None if no such plan is clear.
+
+        Goals: the points of a :data:`ESCAPE_GRID_M` grid (x, y; z at 200, 400, 600 m)
+        at least :data:`ESCAPE_MIN_M` from the leader with clearance >= need + the turn
+        radius, the nearest to the target first, :data:`ESCAPE_GOALS` of them; each planned with
+        :func:`gcs.mission_flight.plan_with_retries` (its rounds, budgets, lead-ins) and
+        followed by a loiter circle (``turn_r`` or ``loiter_r``, either side) tangent to
+        the last leg, the whole of it clear of ``need``."""
+        scene, params = self._scene, self._params
+        lo = scene.bounds_min + inset + need
+        hi = scene.bounds_max - inset - need
+        xs = np.arange(lo[0], hi[0] + 1e-9, ESCAPE_GRID_M)
+        ys = np.arange(lo[1], hi[1] + 1e-9, ESCAPE_GRID_M)
+        zs = np.array([z for z in (200.0, 400.0, 600.0) if lo[2] <= z <= hi[2]])
+        if xs.size == 0 or ys.size == 0 or zs.size == 0:
+            return None
+        grid = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), axis=-1).reshape(-1, 3)
+        clear = np.minimum(point_clearance(grid, scene.obstacles), grid[:, 2])
+        far = np.linalg.norm(grid - position, axis=1) >= ESCAPE_MIN_M
+        ok = far & (clear >= need + self._turn_r)
+        # the roomy points nearest the target first (a move away that keeps the mission on)
+        to_goal = np.linalg.norm(grid - scene.goal, axis=1)
+        order = np.flatnonzero(ok)[np.argsort(to_goal[ok], kind="stable")][:ESCAPE_GOALS]
+        for k in order:
+            goal = grid[k]
+            sc = replace(scene, goal=goal)
+            res, _ = plan_with_retries(sc, position.copy(), velocity, self._cfg, params,
+                                       self._plan_rng, self._clock, self._plan_fn, t=t,
+                                       reason="escape", notes=self._notes, latency_s=0.0)
+            if res is None:
+                continue
+            path = res.path
+            end_dir = path[-1] - path[-2]
+            chi = math.atan2(float(end_dir[1]), float(end_dir[0]))
+            for r in (self._turn_r, self._loiter_r):
+                for side in (1.0, -1.0):
+                    pts = _then_loiter(path, chi, side, r)
+                    if (np.any(pts[:, :2] < scene.bounds_min[:2] + inset)
+                            or np.any(pts[:, :2] > scene.bounds_max[:2] - inset)
+                            or np.any(pts[:, 2] > scene.bounds_max[2] - inset)):
+                        continue
+                    n0 = path.shape[0] - 1  # the loiter's segments (the plan is checked)
+                    seg = segment_clearance(pts[n0:-1], pts[n0 + 1:], scene.obstacles,
+                                            cap_m=1e4, tol_m=params.clearance_tol_m)
+                    d = float(min(seg.min(), pts[n0:, 2].min()))
+                    if d >= need:
+                        return d, "escape", pts
+        return None
+
+
+ESCAPE_GRID_M = 250.0
+"""Spacing of the escape search's goal grid, m."""
+ESCAPE_MIN_M = 800.0
+"""Escape goals keep at least this far from the leader (a real move away), m."""
+ESCAPE_GOALS = 3
+"""Goals tried by the escape search (each up to ``replan_attempts`` planning rounds)."""
+TERMINAL_LOOPS = 3.0
+"""Loops of the loiter circle every fallback manoeuvre ends in (the plan is retried every
+``retry_period_s`` meanwhile; a level circle flown again stays as clear as its first loop)."""
+WIDER_TURNS_DEG = (45.0, 90.0, 135.0, 180.0, 225.0)
+"""Turns of the wider fallback search, deg (multiples of the 15 deg chord)."""
+WIDER_STRAIGHTS_M = (0.0, 400.0, 800.0)
+"""Straights after the turn in the wider search, m."""
+
+
+def _heading(chi: float) -> FloatArray:
+    return np.array([math.cos(chi), math.sin(chi), 0.0])
+
+
+def _then_loiter(prefix: FloatArray, chi_end: float, side: float,
+                 loiter_r: float) -> FloatArray:
+    """``prefix`` followed by a level loiter circle tangent to the course chi_end at its
+    last point (TERMINAL_LOOPS loops of 15 degree chords)."""
+    circle = loiter_path(prefix[-1], _heading(chi_end), side, loiter_r, loops=TERMINAL_LOOPS)
+    return np.vstack([prefix, circle[1:]])
+
+
+def fallback_candidates(position: FloatArray, velocity: FloatArray, stage: str, *,
+                        turn_r: float, loiter_r: float, hold_m: float, climb_rad: float,
+                        steep_rad: float) -> list[tuple[str, FloatArray]]:
+    """The fallback manoeuvres from (position, velocity), each a polyline that ends in a
+    level loiter circle of radius ``loiter_r`` (so that, once flown, it stays clear while
+    the scene does not change), in order of preference.
+
+    ``basic``: a loiter tangent to the velocity (left, right); a climbing half-turn (a
+    helix of 15 degree chords at ``turn_r`` climbing at ``climb_rad``) then a loiter;
+    holding course ``hold_m`` climbing at ``climb_rad``, then level, each then a loiter
+    (either side). ``wider``: turns of :data:`WIDER_TURNS_DEG` either side at ``turn_r``,
+    level, climbing or descending at ``climb_rad``, then :data:`WIDER_STRAIGHTS_M` straight
+    on, then a loiter either side (of radius ``loiter_r`` or ``turn_r``). ``steep``: the
+    climbing half-turn at ``steep_rad`` (beyond the guidance's bound) then a loiter.
+    Junctions turn <= 15 degrees and the legs are 15 degree chords at radii >= R_t / cos
+    7.5 deg, so the leg rule holds."""
+    pos = np.asarray(position, dtype=np.float64)
+    chi = math.atan2(float(velocity[1]), float(velocity[0]))
+    out: list[tuple[str, FloatArray]] = []
+
+    def turn(side: float, deg: float, gamma: float) -> tuple[FloatArray, float]:
+        pts = loiter_path(pos, velocity, side, turn_r, loops=deg / 360.0, climb_rad=gamma)
+        return pts, chi + side * math.radians(deg)
+
+    def straight(prefix: FloatArray, course: float, length: float,
+                 gamma: float) -> FloatArray:
+        if length <= 0.0:
+            return prefix
+        end = prefix[-1] + length * (_heading(course) + np.array([0.0, 0.0, math.tan(gamma)]))
+        return np.vstack([prefix, end])
+
+    if stage == "basic":
+        for side in (1.0, -1.0):
+            out.append(("loiter", loiter_path(pos, velocity, side, loiter_r,
+                                              loops=TERMINAL_LOOPS)))
+        for side in (1.0, -1.0):
+            pts, c = turn(side, 180.0, climb_rad)
+            out.append(("climbing turn", _then_loiter(pts, c, side, loiter_r)))
+        for kind, gamma in (("climbing hold", climb_rad), ("hold", 0.0)):
+            # hold_m of flight at gamma: the horizontal part is hold_m cos(gamma)
+            pre = straight(pos[None, :], chi, hold_m * math.cos(gamma), gamma)
+            for side in (1.0, -1.0):
+                out.append((kind, _then_loiter(pre, chi, side, loiter_r)))
+    elif stage == "wider":
+        for deg in WIDER_TURNS_DEG:
+            for gamma in (0.0, climb_rad, -climb_rad):
+                for side in (1.0, -1.0):
+                    pts, c = turn(side, deg, gamma)
+                    for length in WIDER_STRAIGHTS_M:
+                        pre = straight(pts, c, length, gamma)
+                        for end_side in (side, -side):
+                            for r in (loiter_r, turn_r):
+                                out.append(("turn and loiter",
+                                            _then_loiter(pre, c, end_side, r)))
+    elif stage == "steep":
+        for side in (1.0, -1.0):
+            pts, c = turn(side, 180.0, steep_rad)
+            out.append(("steep climbing turn", _then_loiter(pts, c, side, loiter_r)))
+    else:
+        raise ValueError(f"unknown fallback stage {stage!r}")
+    return out

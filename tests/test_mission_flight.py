@@ -229,7 +229,8 @@ def test_a_failed_plan_falls_back_and_the_retry_flies_on() -> None:
     cfg = MissionConfig(planning_latency_s=0.2)
     log = fly_mission(scene, cfg, "paper", seed=0, plan_fn=flaky)
     kinds = [p.reason for p in log.plans]
-    assert kinds[0] in ("loiter", "climbing turn", "hold"), kinds
+    assert kinds[0] in ("loiter", "climbing turn", "climbing hold", "hold",
+                        "turn and loiter"), kinds
     assert "retry" in kinds, kinds
     first = log.plans[0]
     d = segment_clearance(first.path[:-1], first.path[1:], scene.obstacles, cap_m=1e4,
@@ -316,3 +317,21 @@ def test_block_every_needs_a_dynamic_scene_and_a_positive_period() -> None:
     for bad in (0.0, -1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="block_every_s"):
             MissionConfig(dynamic=True, block_every_s=bad)
+
+
+def test_forced_blocks_onto_the_path_replan_and_the_mission_keeps_spec6() -> None:
+    """Issue 10: a mission with forced obstacle changes onto the path replans and still
+    succeeds by SPEC §6 (leader >= 50 m and followers >= 25 m from every obstacle in force
+    at every instant, no two vehicles closer than 10 m, the leader in the target), checked
+    from the flown trajectory and the change events alone. complex 6 with a sphere put on
+    the path every 8 s: before the supervisor's fixes (earlier fallback, manoeuvres ending
+    in a clear loiter inside the box) its fallback flew within 25.8 m of a sphere."""
+    cfg = mission_config(algorithm="improved", dynamic=True, block_every_s=8.0)
+    _, logs = fly_missions("complex", 6, ["paper"], cfg)
+    log = logs[0]
+    blocks = [e for e in log.events if round(e.t / 8.0, 9).is_integer()
+              and not round(e.t / 5.0, 9).is_integer()]
+    assert blocks, log.notes
+    assert [p for p in log.plans if p.reason != "initial"], log.notes  # it had to replan
+    check_bounds(log)
+    assert mission_report(log, cfg, env="complex", seed=6)["success"] is True

@@ -3,6 +3,7 @@ with the leader's motion synthesised (no dynamics), so these run in seconds."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -18,7 +19,7 @@ from gcs.mission_flight import (
 )
 from gcs.planning import PlanningInputError
 from gcs.scene import Scene, make_scene
-from gcs.supervisor import Decision, Observation, Supervisor
+from gcs.supervisor import Decision, Observation, Supervisor, fallback_candidates
 
 N = 5  # 1 + 4 vehicles (table 1)
 V = 100.0  # cruise, m/s
@@ -295,7 +296,15 @@ def test_a_sphere_put_on_the_path_blocks_it_and_a_plan_from_the_leaders_state_fo
     assert segment_clearance(p[:-1], p[1:], one, cap_m=1e4, tol_m=1e-3).min() < 0.0
     assert d.plan is not None and d.plan.reason == "blocked" and d.plan.plan_id == 2
     assert d.plan.active_t == pytest.approx(8.0 + cfg.planning_latency_s)
-    assert np.allclose(d.plan.path[0], f.seen[k].positions[0])  # from the leader's state
+    # From the leader's state at the plan's activation: 1 s (planning_latency_s) further
+    # along the plan it flies, on its filleted track (R_t = 400 m: a 25 deg corner is cut
+    # by 9.7 m, its direction turns by up to 25 deg there), heading along it.
+    poly = guidance.Polyline.of(before.path)
+    s_then = poly.project(f.seen[k].positions[0], 0.0, poly.length) + V * cfg.planning_latency_s
+    assert np.linalg.norm(d.plan.path[0] - poly.point_at(s_then)) < 12.0
+    lead_in = d.plan.path[1] - d.plan.path[0]
+    along = poly.dirs[poly.segment_at(s_then)]
+    assert float(lead_in @ along) / np.linalg.norm(lead_in) > math.cos(math.radians(25.0))
     q = d.plan.path
     params = mission_planner_params(cfg.vehicles)
     clear = segment_clearance(q[:-1], q[1:], d.scene.obstacles, cap_m=1e4, tol_m=0.05)
@@ -330,3 +339,108 @@ def test_bad_supervisor_arguments_are_refused() -> None:
     with pytest.raises(RuntimeError):
         Supervisor(mission_scene(), cfg, seed=0).step(
             Observation(0.0, np.zeros((N, 3)), np.array([V, 0.0, 0.0]), None))
+
+
+# --------------------------------------------------------------------- fallback manoeuvres
+
+
+def _course(seg: np.ndarray) -> np.ndarray:
+    return np.arctan2(seg[:, 1], seg[:, 0])
+
+
+@pytest.mark.parametrize("stage", ["basic", "wider", "steep"])
+def test_every_fallback_manoeuvre_is_flyable_and_ends_in_a_level_loiter(stage: str) -> None:
+    cfg = MissionConfig()
+    g = cfg.vehicles.guidance
+    r_t = g.cruise_speed_m_s / getattr(g, "turn_rate_nominal_rad_s", g.turn_rate_max_rad_s)
+    turn_r = 1.02 * r_t / math.cos(math.radians(7.5))
+    climb = math.radians(9.0)
+    pos, vel = np.array([1200.0, 1300.0, 400.0]), np.array([60.0, 80.0, 0.0])
+    cands = fallback_candidates(pos, vel, stage, turn_r=turn_r, loiter_r=1.25 * r_t,
+                                hold_m=1000.0, climb_rad=climb, steep_rad=math.radians(18))
+    assert cands
+    for kind, pts in cands:
+        assert np.allclose(pts[0], pos)
+        seg = np.diff(pts, axis=0)
+        horiz = np.hypot(seg[:, 0], seg[:, 1])
+        # Turns at the vertices (course change): <= 15 deg (a chord, or a junction).
+        dchi = np.abs((np.diff(_course(seg)) + math.pi) % (2 * math.pi) - math.pi)
+        assert np.degrees(dchi).max() <= 15.0 + 1e-6, kind
+        # The first leg turns 7.5 deg off the velocity at most (a chord) or none.
+        first = abs((_course(seg[:1])[0] - math.atan2(80, 60) + math.pi) % (2 * math.pi)
+                    - math.pi)
+        assert math.degrees(first) <= 7.5 + 1e-6
+        # Leg rule at R_t: a leg between two turns of theta_a, theta_b >= R_t (tan(a/2) +
+        # tan(b/2)).
+        th = np.concatenate(([0.0], dchi, [0.0]))
+        need = r_t * (np.tan(th[:-1] / 2) + np.tan(th[1:] / 2))
+        assert np.all(horiz >= need - 1e-6), kind
+        gamma = np.arctan2(seg[:, 2], horiz)
+        lim = math.radians(18) if kind == "steep climbing turn" else climb
+        assert np.abs(gamma).max() <= lim + 1e-9, kind
+        # It ends in a level circle: the last 24 chords (one loop) are level and closed.
+        loop = pts[-25:]
+        assert np.allclose(loop[:, 2], loop[-1, 2])
+        centre = loop[:-1, :2].mean(axis=0)  # 24 evenly spaced points
+        rad = np.linalg.norm(loop[:, :2] - centre, axis=1)
+        assert rad.max() - rad.min() < 1e-6 * rad.max()
+
+
+def test_a_fallback_stays_the_track_bound_inside_the_box() -> None:
+    """A leader 480 m from the box's north wall heading north: a loiter (radius 1.25 R_t =
+    500 m) to the left or right would cross the wall, a turn at 1.03 R_t (412 m) does not;
+    the chosen manoeuvre keeps every point the guidance's track bound inside the box (the
+    planner refuses a start outside it)."""
+    from gcs.mission_flight import guidance_bound_m
+
+    def down(*_: object) -> object:
+        raise PlanningInputError("planner down (test)", field="test")
+
+    cfg = MissionConfig()
+    scene = open_scene()
+    sup = Supervisor(scene, cfg, seed=0, plan_fn=down)
+    lead = np.array([1250.0, 2020.0, 300.0])
+    u = np.array([0.0, 1.0, 0.0])
+    d = sup.start(Observation(0.0, behind(lead, u), V * u, None))
+    assert d.plan is not None and d.plan.algorithm == "fallback"
+    b = guidance_bound_m(cfg.vehicles.guidance)
+    assert b > 10.0
+    p = d.plan.path
+    assert np.all(p[:, :2] >= scene.bounds_min[:2] + b - 1e-9)
+    assert np.all(p[:, :2] <= scene.bounds_max[:2] - b + 1e-9)
+    assert d.plan.reason == "turn and loiter"  # a basic loiter does not fit
+
+
+def test_replans_that_keep_failing_fall_back_before_the_blockage_comes_close() -> None:
+    """The planner is down; a block 1000-2500 m ahead blocks the path (a straight one, in
+    100 m segments, so the blocked segment starts near the sphere). The first failure flies
+    on (the blockage is far), the second (the retry 2 s later) falls back to a clear
+    manoeuvre, though the blockage is still > 1000 m ahead."""
+
+    def down(*_: object) -> object:
+        raise PlanningInputError("planner down (test)", field="test")
+
+    cfg = MissionConfig(dynamic=True, sigma0=0.0, block_every_s=8.0)
+    scene = one_sphere_scene()
+    a, b = np.array([50.0, 50.0, 300.0]), np.array([2400.0, 2400.0, 300.0])
+    k = int(np.linalg.norm(b - a) // 100.0)
+    path = a + np.linspace(0.0, 1.0, k + 1)[:, None] * (b - a)
+    plan = PlanRecord(1, 0.0, 0.0, "initial", path, np.full(k, 200.0), 0.0, "improved", "ok")
+    u = (b - a) / np.linalg.norm(b - a)
+    sup = Supervisor(scene, cfg, seed=0, plan_fn=down)
+    d0 = sup.resume(Observation(0.0, behind(a, u), V * u, 1, 0.0), plan)
+    f = Flyer(sup, replace(d0, plan=plan))
+    f.fly(0.0, 11.0)
+    fb = [(round(i * 0.1, 9), d.plan) for i, d in enumerate(f.decisions)
+          if d.plan is not None]
+    far = [n for n in sup.notes if n.startswith("t=8.00") and "flying on" in n]
+    assert far, sup.notes
+    assert fb and fb[0][0] == pytest.approx(10.0), (fb, sup.notes)
+    rec = fb[0][1]
+    assert rec.algorithm == "fallback" and rec.plan_id == 2
+    # The blockage was still far ahead then: 200 m closer than at 8 s.
+    assert float(far[0].split("blocked ")[1].split(" m")[0]) - 200.0 > 1000.0 - 1.0
+    params = mission_planner_params(cfg.vehicles)
+    q = rec.path
+    clear = segment_clearance(q[:-1], q[1:], sup.scene.obstacles, cap_m=1e4, tol_m=0.05)
+    assert clear.min() >= params.r_safe_m + params.track_margin_m
