@@ -7,6 +7,7 @@ benchmark, not a test (machines here are shared and noisy).
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -476,15 +477,117 @@ def agent_latency(seconds: float = 10.0, *, log_path: Path | None = None,
     }
 
 
+def bus_round_trips(modes: Sequence[str], *, n: int = 1000, seed: int = 0,
+                    timeout_s: float = 1.0) -> dict[str, dict[str, float]]:
+    """Round trip of one rho over each Zenoh path in ``modes`` (:data:`BUS_MODES`), us:
+    the sender (the ground station's credentials under ``tls``) puts an encoded rho on the
+    leader's key, an echo session (vehicle 1's) puts it back on its own rho key from its
+    callback, the sender's callback notes the arrival. The paths are set up side by side
+    and the trips interleaved (a random mode order per round), so the machine's load falls
+    on every mode alike; the first 50 rounds are warm-up. Lost trips (no echo within
+    ``timeout_s``) are counted, not timed."""
+    import contextlib
+    import os
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+    import threading
+
+    import zenoh
+
+    from agent import wire
+    from agent.bus import BusConfig, Keys, open_session
+
+    if not modes or any(m not in BUS_MODES for m in modes):
+        raise ValueError(f"bus modes {list(modes)}: from {', '.join(BUS_MODES)}")
+    modes = list(dict.fromkeys(modes))
+    swarm = f"rtt{os.getpid()}"
+    keys = Keys(swarm)
+    rng = np.random.default_rng(seed)
+    payload = wire.encode(wire.LeaderReference.from_array(
+        np.zeros(REF_DIM) + 1.0, vehicle_id=0, source="leader", time_s=time.time(), seq=1,
+        plan_id=1))
+    qos = dict(congestion_control=zenoh.CongestionControl.DROP,
+               reliability=zenoh.Reliability.BEST_EFFORT, express=True)
+    with contextlib.ExitStack() as stack:
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        cfg_path = tmp / "mission.json"
+        cfg_path.write_text(json.dumps(bench_mission(swarm)))
+        trips: dict[str, tuple[Any, threading.Event]] = {}
+        for mode in modes:
+            ep = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+            if mode == "peer":
+                a_cfg, b_cfg = BusConfig(listen=(ep,)), BusConfig(connect=(ep,))
+            elif mode == "router":
+                stack.callback(_stop, _start_router(["--listen", ep], tmp / "router.log"))
+                a_cfg = b_cfg = BusConfig(mode="client", connect=(ep,))
+            else:
+                ep = ep.replace("tcp/", "tls/")
+                out = tmp / "keys"
+                made = subprocess.run([sys.executable, "-m", "gcs", "keys", "--config",
+                                       str(cfg_path), "--out", str(out), "--router-listen",
+                                       ep, "--days", "1"], capture_output=True, text=True)
+                if made.returncode != 0:
+                    raise RuntimeError(f"swarm-gcs keys failed: {made.stderr[-2000:]}")
+                stack.callback(_stop, _start_router(
+                    ["--zenoh-config", str(out / "router.json5")], tmp / "tls-router.log"))
+                a_cfg = BusConfig.with_file(out / "gcs.json5")
+                b_cfg = BusConfig.with_file(out / "vehicle-1.json5")
+            a = open_session(a_cfg)
+            stack.callback(a.close)
+            b = open_session(b_cfg)
+            stack.callback(b.close)
+            echo = b.declare_publisher(keys.rho(1), **qos)
+            b.declare_subscriber(keys.rho(0), lambda s, echo=echo: echo.put(s.payload))
+            back = threading.Event()
+            a.declare_subscriber(keys.rho(1), lambda s, back=back: back.set())
+            trips[mode] = (a.declare_publisher(keys.rho(0), **qos), back)
+        # routes: until every path echoes
+        deadline = time.monotonic() + 30.0
+        for mode, (pub, back) in trips.items():
+            while True:
+                back.clear()
+                pub.put(payload)
+                if back.wait(0.1):
+                    break
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"bus path {mode}: no echo within 30 s")
+        rtt: dict[str, list[float]] = {m: [] for m in modes}
+        lost = dict.fromkeys(modes, 0)
+        for r in range(n + 50):
+            for mode in rng.permutation(modes):
+                pub, back = trips[str(mode)]
+                back.clear()
+                t0 = time.perf_counter()
+                pub.put(payload)
+                ok = back.wait(timeout_s)
+                dt = time.perf_counter() - t0
+                if r >= 50:
+                    if ok:
+                        rtt[str(mode)].append(dt * 1e6)
+                    else:
+                        lost[str(mode)] += 1
+    out_: dict[str, dict[str, float]] = {}
+    for mode, v in rtt.items():
+        a_ = np.array(v) if v else np.array([math.nan])
+        out_[mode] = {"median": float(np.median(a_)), "p90": float(np.percentile(a_, 90)),
+                      "p99": float(np.percentile(a_, 99)), "min": float(a_.min()),
+                      "trips": len(v), "lost": lost[mode]}
+    return out_
+
+
 def agent_figures(seconds: float = 10.0, *, repeats: int = 2000,
                   log_path: Path | None = None,
-                  bus_modes: Sequence[str] = ("peer",)) -> dict[str, object]:
+                  bus_modes: Sequence[str] = ("peer",), rtt_trips: int = 1000
+                  ) -> dict[str, object]:
     """``swarm-agent bench``'s figures: the measured agent process (:func:`agent_latency`)
     and one follower's own control step (:func:`follower_step_us`).
 
     With several ``bus_modes`` the agent is measured once per mode, in turn; the top-level
     figures are the first mode's and ``by_bus`` has each mode's latency, setpoint rate and
-    CPU side by side."""
+    CPU side by side, and ``bus_rtt_us`` the interleaved bus round trips of
+    :func:`bus_round_trips` (``rtt_trips`` per mode)."""
     if not bus_modes:
         raise ValueError("at least one bus mode")
     runs = {mode: agent_latency(seconds, log_path=log_path, bus_mode=mode)
@@ -494,6 +597,7 @@ def agent_figures(seconds: float = 10.0, *, repeats: int = 2000,
         figures["by_bus"] = {mode: {k: run[k] for k in ("latency_ms", "setpoint_rate_hz",
                                                        "cpu_percent", "rss_mb")}
                              for mode, run in runs.items()}
+        figures["bus_rtt_us"] = bus_round_trips(list(runs), n=rtt_trips)
     steps = follower_step_us(repeats=repeats)
     figures["step_us"] = {"median": steps["distributed"], "median_paper": steps["paper"],
                           "median_distributed": steps["distributed"]}
@@ -527,6 +631,12 @@ def print_agent(fig: dict[str, object]) -> None:
             print(f"{mode:8s}   {lat['median']:6.2f} / {lat['p99']:6.2f} / {lat['min']:5.2f}"
                   f"         {rate['min']:5.1f} / {rate['mean']:6.2f}         "
                   f"{f['cpu_percent']:5.1f}")
+    rtt = fig.get("bus_rtt_us")
+    if isinstance(rtt, dict):
+        print("bus round trip (interleaved)   median / p90 / p99 / min us   trips, lost")
+        for mode, f in rtt.items():
+            print(f"{mode:8s}   {f['median']:8.0f} / {f['p90']:6.0f} / {f['p99']:6.0f} / "
+                  f"{f['min']:5.0f}        {f['trips']}, {f['lost']}")
 
 
 def emit_all(rows: Sequence[dict[str, float | int | str]], fig: dict[str, object] | None,

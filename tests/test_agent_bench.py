@@ -48,6 +48,12 @@ def test_agent_bench_json_has_the_issue_keys_with_plausible_values(tmp_path: Pat
     for mode in ("peer", "tls"):
         m = doc["by_bus"][mode]["latency_ms"]
         assert 0.0 < m["min"] <= m["median"] <= m["p99"] and m["samples"] >= 5, (mode, m)
+        # the interleaved bus round trips: 1000 per mode, each timed or counted lost (best
+        # effort: one sample in flight on loopback is practically never dropped, 1 % is
+        # a loaded machine's margin), ordered, under the 1 s echo timeout
+        r = doc["bus_rtt_us"][mode]
+        assert r["trips"] + r["lost"] == 1000 and r["lost"] <= 10, (mode, r)
+        assert 0.0 < r["min"] <= r["median"] <= r["p90"] <= r["p99"] < 1e6, (mode, r)
 
 
 def test_agent_bench_rejects_a_bad_duration() -> None:
