@@ -28,8 +28,8 @@ when it starts inside), and the turn rate ``|chi_dot|`` is clipped to ``chi_rate
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -119,12 +119,21 @@ class AirframePreset:
     copter: CopterParams | None = None
     """A multicopter's velocity-loop model (:mod:`sim_vehicle.copter`), for the copter
     personalities; ``None`` for fixed-wing presets (the track model above)."""
+    params: Mapping[str, float] = field(default_factory=dict)
+    """Autopilot parameter boot values of this aircraft by name, taken by the personalities
+    that have the parameter and ignored by the others (ArduPlane ``ROLL_LIMIT_DEG``: the
+    bank the aircraft's turn rate needs at its speed)."""
 
 
 AIRFRAME_PRESETS: dict[str, AirframePreset] = {
     "paper": AirframePreset(
         airframe=AirframeParams(), cruise_m_s=100.0,
-        doc="the paper's aircraft (SPEC section 3): 100 m/s cruise, 40-160 m/s"),
+        # the guidance turns at omega = 0.25 rad/s (R_t = 400 m) at 100 m/s: a coordinated
+        # turn banks atan(v omega / g) = atan(100 * 0.25 / 9.81) = 68.6 deg, more than
+        # ArduPlane's 45 deg ROLL_LIMIT_DEG default; 70 deg gives g tan(70) / 100 = 0.27 rad/s
+        params={"ROLL_LIMIT_DEG": 70.0},
+        doc="the paper's aircraft (SPEC section 3): 100 m/s cruise, 40-160 m/s, "
+            "bank limit 70 deg"),
     "arduplane-sitl": AirframePreset(
         # ArduPlane SITL plane (Tools/autotest/default_params/plane.parm: airspeed cruise
         # 22, FBW limits 10-30 m/s, roll limit 65 deg); observed on 4.7 SITL: cruise

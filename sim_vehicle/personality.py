@@ -1099,7 +1099,15 @@ ARDUPLANE_GUIDED_HEADING_P = math.radians(50.0)
 ROLL_LIMIT_DEG; the turn rate is g tan(bank) / v. With p3 = 10 m/s^2 this gives the 90 deg
 turn in about 8 s with slow settling that 4.7 SITL shows (AUTOPILOT_FACTS)."""
 ARDUPLANE_ROLL_LIMIT_DEG = 45.0
-"""ROLL_LIMIT_DEG default."""
+"""ROLL_LIMIT_DEG default (``Parameters.cpp``; the ``paper`` preset boots with 70)."""
+
+
+def arduplane_roll_limit_rad(ap: Autopilot) -> float:
+    """ROLL_LIMIT_DEG in radians, kept within [1, 89] degrees (tan stays finite)."""
+    return math.radians(min(max(ap.values.get("ROLL_LIMIT_DEG", ARDUPLANE_ROLL_LIMIT_DEG),
+                                1.0), 89.0))
+
+
 ARDUPLANE_FORCED_RPY_S = 3.0
 """A SET_ATTITUDE_TARGET roll / pitch holds this long after the last one
 (``ModeGuided::update``: ``millis() - last_forced_rpy_ms < 3000``)."""
@@ -1251,6 +1259,9 @@ class ArduPlane(Personality):
             ParamSpec(name="MIN_GROUNDSPEED", default=0.0,
                       doc="minimum ground speed of the autonomous modes, m/s "
                           "(DO_CHANGE_SPEED type 1 sets it)"),
+            ParamSpec(name="ROLL_LIMIT_DEG", default=ARDUPLANE_ROLL_LIMIT_DEG,
+                      doc="largest bank angle, degrees (LIM_ROLL_CD in centidegrees before "
+                          "4.5); GUIDED's heading loop banks at most this much"),
         )
 
     def store_param(self, spec: ParamSpec, value: float) -> float | None:
@@ -1497,7 +1508,7 @@ class ArduPlane(Personality):
         used = (type_mask ^ 0xFF) & 0b10000111
         g = ap.guided
         if used & 0b10000001:
-            lim = math.radians(ARDUPLANE_ROLL_LIMIT_DEG)
+            lim = arduplane_roll_limit_rad(ap)
             g.forced_roll = (max(-lim, min(lim, roll_rad)), now_s)
         if used & 0b10000010:
             g.forced_pitch = (pitch_rad, now_s)
@@ -1566,7 +1577,7 @@ class ArduPlane(Personality):
             chi = s.chi_rad + rate / af.c3_per_s
         elif g.chi_target is not None:
             bank_limit = min(math.atan(g.chi_accel_m_s2 / STANDARD_GRAVITY_M_S2),
-                             math.radians(ARDUPLANE_ROLL_LIMIT_DEG))
+                             arduplane_roll_limit_rad(ap))
             err = wrap_pi(g.chi_target - s.chi_rad)
             bank = max(-bank_limit, min(bank_limit, ARDUPLANE_GUIDED_HEADING_P * err))
             rate = STANDARD_GRAVITY_M_S2 * math.tan(bank) / max(s.v_m_s, 1.0)
@@ -2297,6 +2308,18 @@ class VehicleConfig:
     ``None``: the personality's default (1.16 / 4.7)."""
     copter: CopterParams | None = None
     """Multicopter model at boot (copter personalities only; PARAM_SET may change it)."""
+    start_mode: str | None = None
+    """Mode name an airborne vehicle boots in (``None``: the personality's hold / loiter
+    mode); it must be a mode of the personality that holds or loiters (behaviour CRUISE or
+    LOITER: e.g. PX4 POSCTL, ArduPlane CRUISE / FBWB)."""
+    preset_params: Mapping[str, float] = field(default_factory=dict)
+    """Boot values of the airframe preset by name, applied before ``param_overrides`` where
+    the personality has the parameter (others are ignored: a preset serves every
+    personality)."""
+
+
+START_BEHAVIOURS = frozenset({"cruise", "loiter"})
+"""Behaviours a vehicle may boot in (straight and level, or circling)."""
 
 
 @dataclass
@@ -2338,6 +2361,13 @@ class Autopilot:
             s.name: s for s in pers.params(config.airframe, config.cruise_m_s, config.copter)}
         self.param_names: tuple[str, ...] = tuple(self.specs)
         self.values: dict[str, float] = {n: s.default for n, s in self.specs.items()}
+        for name, value in config.preset_params.items():
+            if name in self.specs:
+                stored = pers.store_param(self.specs[name], float(value))
+                if stored is None:
+                    raise SimError(f"vehicle {config.sysid}: preset {name}={value} is not "
+                                   "finite")
+                self.values[name] = stored
         for name, value in config.param_overrides.items():
             if name not in self.specs:
                 raise SimError(f"vehicle {config.sysid}: unknown parameter {name!r}")
@@ -2354,7 +2384,7 @@ class Autopilot:
         """When the vehicle was last armed (ArduCopter's DISARM_DELAY)."""
         self.armed = airborne
         self.airborne = airborne
-        self.mode = pers.mode_by_name(pers.hold_mode)
+        self.mode = self._start_mode(config, pers)
         self.texts: list[tuple[Severity, str]] = []
         """Outbox of STATUSTEXTs for the adapter to send (drained by it)."""
         self.state = state
@@ -2392,6 +2422,23 @@ class Autopilot:
         self._turn_rate = 0.0
         self._handlers = pers.command_handlers(self)
         self.enter(self.mode, state)
+
+    @staticmethod
+    def _start_mode(config: VehicleConfig, pers: Personality) -> WireMode:
+        """The boot mode: ``config.start_mode`` (checked) or the hold / loiter mode."""
+        if config.start_mode is None:
+            return pers.mode_by_name(pers.hold_mode)
+        try:
+            mode = pers.mode_by_name(config.start_mode)
+        except KeyError:
+            raise SimError(f"vehicle {config.sysid}: start mode {config.start_mode!r} is not "
+                           f"a {pers.key} mode; choose from "
+                           f"{[m.name for m in pers.modes]}") from None
+        if mode.behaviour.value not in START_BEHAVIOURS:
+            ok = [m.name for m in pers.modes if m.behaviour.value in START_BEHAVIOURS]
+            raise SimError(f"vehicle {config.sysid}: start mode {mode.name} "
+                           f"({mode.behaviour.value}) does not hold or loiter; choose from {ok}")
+        return mode
 
     # -- parameters ---------------------------------------------------------
 

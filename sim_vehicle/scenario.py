@@ -9,7 +9,7 @@ JSON format (unknown keys are rejected)::
         {"position_m": [50, 50, 150], "speed_m_s": 100, "gamma_rad": 0, "chi_rad": 0,
          "airborne": true, "preset": "paper", "cruise_m_s": 100,
          "airframe": {"v_min_m_s": 40, "v_max_m_s": 160},
-         "firmware": "1.16", "params": {"COM_OF_LOSS_T": 1.0}}
+         "firmware": "1.16", "params": {"COM_OF_LOSS_T": 1.0}, "mode": "POSCTL"}
     ]}
 
 Every key of a vehicle but ``position_m`` is optional: ``airborne`` defaults to true,
@@ -18,7 +18,12 @@ Every key of a vehicle but ``position_m`` is optional: ``airborne`` defaults to 
 ``cruise_m_s`` and the ``airframe`` fields default to the preset's, ``speed_m_s`` to the
 cruise speed (0, hovering, for the multicopter presets ``copter``, ``arducopter-sitl``,
 ``px4-x500``, which the copter personalities need), angles to 0, ``firmware`` to the
-command line's ``--firmware`` or the personality's default, ``params`` to none.
+command line's ``--firmware`` or the personality's default, ``params`` to none (the
+preset's own boot parameters, e.g. ``paper``'s ArduPlane ``ROLL_LIMIT_DEG`` 70, apply first
+where the personality has them), ``mode`` (a wire mode name of the personality, e.g. PX4
+``POSCTL`` / ``STABILIZED``, ArduPlane ``CRUISE`` / ``FBWB``: straight and level on the
+initial course, as a plane handed to its companion in a cruise mode) to the personality's
+hold / loiter mode.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_vehicle.copter import CopterParams
-from sim_vehicle.dynamics import AIRFRAME_PRESETS, PAPER_TABLE1, AirframeParams
+from sim_vehicle.dynamics import AIRFRAME_PRESETS, PAPER_TABLE1, AirframeParams, AirframePreset
 from sim_vehicle.personality import SimError
 
 
@@ -60,12 +65,20 @@ class VehicleInit:
     copter: CopterParams | None = None
     """Multicopter model of a copter preset (the copter personalities fly it instead of
     the track model; ``speed_m_s`` may then be 0: hovering)."""
+    mode: str | None = None
+    """Start mode, a wire mode name of the personality (``None``: its hold / loiter mode);
+    checked when the vehicle is built (it must hold or loiter: a cruise or loiter mode)."""
+    preset_params: Mapping[str, float] = field(default_factory=dict)
+    """The airframe preset's boot parameters (applied where the personality has the name,
+    before ``params``)."""
 
     def __post_init__(self) -> None:
         values = [*self.position_enu_m, self.speed_m_s, self.gamma_rad, self.chi_rad,
                   self.cruise_m_s]
         if not all(math.isfinite(v) for v in values):
             raise SimError(f"initial state must be finite: {self}")
+        if self.mode is not None and (not isinstance(self.mode, str) or not self.mode):
+            raise SimError(f"start mode must be a mode name, got {self.mode!r}")
         if self.copter is not None:
             if not 0.0 <= self.speed_m_s <= self.copter.v_xy_max_m_s:
                 raise SimError(f"copter speed {self.speed_m_s} m/s outside "
@@ -87,18 +100,23 @@ speed (m/s), gamma (rad), chi (rad)."""
 
 
 def _preset(name: str) -> tuple[AirframeParams, float, CopterParams | None]:
+    p = _preset_of(name)
+    return p.airframe, p.cruise_m_s, p.copter
+
+
+def _preset_of(name: str) -> AirframePreset:
     try:
-        p = AIRFRAME_PRESETS[name]
+        return AIRFRAME_PRESETS[name]
     except KeyError:
         raise SimError(f"unknown airframe preset {name!r}; choose from "
                        f"{sorted(AIRFRAME_PRESETS)}") from None
-    return p.airframe, p.cruise_m_s, p.copter
 
 
 def paper_init() -> list[VehicleInit]:
     """The paper's five vehicles, airborne, with the table 1 states."""
-    return [VehicleInit(position_enu_m=p, speed_m_s=v, gamma_rad=g, chi_rad=c)
-            for p, v, g, c in PAPER_TABLE_1]
+    params = dict(AIRFRAME_PRESETS["paper"].params)
+    return [VehicleInit(position_enu_m=p, speed_m_s=v, gamma_rad=g, chi_rad=c,
+                        preset_params=params) for p, v, g, c in PAPER_TABLE_1]
 
 
 def parked_init(n: int, spacing_m: float = 30.0, preset: str = "paper") -> list[VehicleInit]:
@@ -107,11 +125,12 @@ def parked_init(n: int, spacing_m: float = 30.0, preset: str = "paper") -> list[
     airframe, cruise, copter = _preset(preset)
     return [VehicleInit(position_enu_m=(0.0, spacing_m * i, 0.0), speed_m_s=0.0,
                         chi_rad=math.pi / 2, airborne=False, airframe=airframe,
-                        cruise_m_s=cruise, copter=copter) for i in range(n)]
+                        cruise_m_s=cruise, copter=copter,
+                        preset_params=dict(_preset_of(preset).params)) for i in range(n)]
 
 
 _VEHICLE_KEYS = {"position_m", "speed_m_s", "gamma_rad", "chi_rad", "airborne", "cruise_m_s",
-                 "airframe", "params", "preset", "firmware"}
+                 "airframe", "params", "preset", "firmware", "mode"}
 _AIRFRAME_KEYS = {f.name for f in fields(AirframeParams)}
 
 
@@ -134,8 +153,10 @@ def _vehicle_from_json(i: int, raw: Any, preset: str = "paper") -> VehicleInit:
         raise SimError(f"vehicle {i}: params must map names to numbers")
     name = raw.get("preset", preset)
     firmware = raw.get("firmware")
-    if not isinstance(name, str) or not (firmware is None or isinstance(firmware, str)):
-        raise SimError(f"vehicle {i}: preset and firmware must be strings")
+    mode = raw.get("mode")
+    if not isinstance(name, str) or not (firmware is None or isinstance(firmware, str)) \
+            or not (mode is None or (isinstance(mode, str) and mode)):
+        raise SimError(f"vehicle {i}: preset, firmware and mode must be strings")
     base, base_cruise, copter = _preset(name)
     try:
         airframe = replace(base, **{k: float(v) for k, v in af_raw.items()})
@@ -149,7 +170,7 @@ def _vehicle_from_json(i: int, raw: Any, preset: str = "paper") -> VehicleInit:
             chi_rad=float(raw.get("chi_rad", 0.0)),
             airborne=airborne, cruise_m_s=cruise, airframe=airframe,
             params={k: float(v) for k, v in params.items()}, firmware=firmware,
-            copter=copter,
+            copter=copter, mode=mode, preset_params=dict(_preset_of(name).params),
         )
     except (TypeError, ValueError) as exc:
         if isinstance(exc, SimError):

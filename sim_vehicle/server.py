@@ -20,6 +20,7 @@ import selectors
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from sim_vehicle.endpoint import Endpoint, EndpointUrl
 from sim_vehicle.link import FleetView, Home, VehicleLink
 from sim_vehicle.personality import Autopilot, SimError, TrackState, VehicleConfig, personality
 from sim_vehicle.scenario import VehicleInit
+from sim_vehicle.signing import SigningError
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +62,9 @@ class ServerConfig:
     dynamics and autopilots are deterministic)."""
     max_lag_s: float = 1.0
     """Wall-time lag after which the clock is re-anchored rather than caught up."""
+    signing_dir: str | None = None
+    """Directory of the vehicles' MAVLink signing key stores (``vehicle<sysid>.json``,
+    mode 600: written by SETUP_SIGNING, read at start); ``None``: keys live in memory."""
 
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and not math.isnan(self.speedup)):
@@ -69,6 +74,8 @@ class ServerConfig:
             raise SimError(f"link must be onboard or gcs, got {self.link!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
             raise SimError(f"rate must be within [1, 2000] Hz, got {self.rate_hz}")
+        if self.signing_dir is not None and not Path(self.signing_dir).is_dir():
+            raise SimError(f"signing directory {self.signing_dir!r} does not exist")
 
 
 class Server:
@@ -107,7 +114,8 @@ class Server:
             Autopilot(
                 VehicleConfig(sysid=i + 1, airframe=v.airframe, cruise_m_s=v.cruise_m_s,
                               home_alt_m=config.home.alt_m, param_overrides=v.params,
-                              firmware=v.firmware or config.firmware, copter=v.copter),
+                              firmware=v.firmware or config.firmware, copter=v.copter,
+                              start_mode=v.mode, preset_params=v.preset_params),
                 personality(config.personality),
                 TrackState(e_m=v.position_enu_m[0], n_m=v.position_enu_m[1],
                            u_m=v.position_enu_m[2], v_m_s=v.speed_m_s, gamma_rad=v.gamma_rad,
@@ -132,11 +140,18 @@ class Server:
             self.close()
             raise
         rng = np.random.default_rng(config.seed)
-        self.links = [
-            VehicleLink(index=i, sysid=i + 1, autopilot=ap, endpoint=ep, home=config.home,
-                        max_rate_hz=config.rate_hz, link_kind=config.link)
-            for i, (ap, ep) in enumerate(zip(self.autopilots, self.endpoints, strict=True))
-        ]
+        store = Path(config.signing_dir) if config.signing_dir is not None else None
+        try:
+            self.links = [
+                VehicleLink(index=i, sysid=i + 1, autopilot=ap, endpoint=ep, home=config.home,
+                            max_rate_hz=config.rate_hz, link_kind=config.link,
+                            signing_store=None if store is None
+                            else store / f"vehicle{i + 1}.json")
+                for i, (ap, ep) in enumerate(zip(self.autopilots, self.endpoints, strict=True))
+            ]
+        except SigningError as exc:
+            self.close()
+            raise SimError(str(exc)) from None
         for link in self.links:
             link.stagger(rng)
         self._wall_epoch = time.time()
@@ -252,6 +267,10 @@ class Server:
             self.tick()
 
     def close(self) -> None:
+        for link in getattr(self, "links", ()):
+            if link.signing.active or link.signing.refused:
+                link.save_signing_timestamp(self.time_s)
+                log.warning("%s", link.signing_report())
         for ep in self.endpoints:
             ep.close()
         self.selector.close()

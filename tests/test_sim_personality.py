@@ -942,3 +942,79 @@ def test_px4_operator_mode_change_ends_the_offboard_fallback() -> None:
     assert not h.ap.failsafe_active
     assert h.setpoint(pos=(0.0, 1000.0, 150.0))
     assert h.ap.mode.name == "POSCTL"
+
+
+# ---------------------------------------------------------------------------
+# start mode and the airframe preset's boot parameters
+
+
+@pytest.mark.parametrize(("pers", "mode"), [("px4", "POSCTL"), ("px4", "STABILIZED"),
+                                            ("ardupilot-plane", "CRUISE"),
+                                            ("ardupilot-plane", "FBWB")])
+def test_start_mode_boots_straight_and_level_on_the_initial_course(pers: str,
+                                                                   mode: str) -> None:
+    h = Harness(pers, (50.0, 50.0, 150.0, 100.0, 0.0, 0.3), start_mode=mode)
+    assert h.ap.mode.name == mode and h.ap.armed
+    h.fly(20.0)
+    # no loiter circle (its radius is 80-200 m): 20 s at 100 m/s along chi = 0.3 rad
+    assert h.ap.mode.name == mode
+    assert h.x[0, 5] == pytest.approx(0.3, abs=math.radians(0.5))
+    assert h.x[0, 2] == pytest.approx(150.0, abs=1.0)
+    along = (h.x[0, 0] - 50.0) * math.cos(0.3) + (h.x[0, 1] - 50.0) * math.sin(0.3)
+    assert along == pytest.approx(2000.0, rel=0.02)
+
+
+def test_default_start_mode_is_the_loiter_and_bad_start_modes_are_refused() -> None:
+    assert Harness("px4").ap.mode.name == "AUTO.LOITER"
+    assert Harness("ardupilot-plane").ap.mode.name == "LOITER"
+    with pytest.raises(SimError, match="not a px4 mode"):
+        Harness("px4", start_mode="CRUISE")
+    with pytest.raises(SimError, match="does not hold or loiter"):
+        Harness("ardupilot-plane", start_mode="GUIDED")
+    with pytest.raises(SimError, match="does not hold or loiter"):
+        Harness("px4", start_mode="OFFBOARD")
+
+
+def test_init_file_mode_and_preset_params(tmp_path: object) -> None:
+    import json
+    from pathlib import Path
+
+    from sim_vehicle.scenario import load_init, paper_init
+    path = Path(str(tmp_path)) / "init.json"
+    path.write_text(json.dumps({"vehicles": [
+        {"position_m": [0, 0, 150], "mode": "CRUISE"}, {"position_m": [0, 50, 150]}]}))
+    a, b = load_init(path)
+    assert a.mode == "CRUISE" and b.mode is None
+    assert a.preset_params == {"ROLL_LIMIT_DEG": 70.0} == paper_init()[0].preset_params
+    path.write_text(json.dumps({"vehicles": [{"position_m": [0, 0, 150], "mode": 7}]}))
+    with pytest.raises(SimError, match="mode must be"):
+        load_init(path)
+
+
+def _max_turn_rate(**config: object) -> float:
+    h = Harness("ardupilot-plane", **config)
+    assert h.command(SET_MODE, *GUIDED) is MavResult.ACCEPTED
+    h.fly(0.5)
+    # a 120 deg right turn, lateral-acceleration limit g tan(70 deg) = 26.95 m/s^2
+    assert h.command(Cmd.GUIDED_CHANGE_HEADING, 0, (90.0 - h.course_deg() + 120.0) % 360,
+                     26.95) is MavResult.ACCEPTED
+    rates: list[float] = []
+    last = [h.x[0, 5]]
+
+    def each(h: Harness) -> None:
+        rates.append(abs(wrap_pi(h.x[0, 5] - last[0])) / DT)
+        last[0] = h.x[0, 5]
+    h.fly(6.0, each)
+    return max(rates)
+
+
+def test_paper_preset_rolls_70_deg_so_guided_turns_at_the_guidance_rate() -> None:
+    # bank limit min(atan(p3 / g), ROLL_LIMIT_DEG); at 100 m/s the turn rate is
+    # g tan(bank) / v: 0.27 rad/s at 70 deg (the guidance's 0.25 rad/s fits), 0.098 at 45
+    paper = dict(AIRFRAME_PRESETS["paper"].params)
+    h = Harness("ardupilot-plane", preset_params=paper)
+    assert h.ap.values["ROLL_LIMIT_DEG"] == 70.0
+    assert Harness("ardupilot-plane").ap.values["ROLL_LIMIT_DEG"] == 45.0
+    assert Harness("px4", preset_params=paper).ap.values.get("ROLL_LIMIT_DEG") is None
+    assert 0.25 <= _max_turn_rate(preset_params=paper) <= 0.28
+    assert _max_turn_rate() <= 0.11
