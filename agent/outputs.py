@@ -214,12 +214,19 @@ class ArduPlaneParams:
     min_altitude_step_m: float = 0.0
     """An altitude target closer than this to the current altitude is moved to it, m."""
     lateral_accel_max_m_s2: float = G_M_S2
-    """Largest lateral-acceleration limit sent (45 degrees of bank), m/s^2."""
+    """Largest lateral-acceleration limit sent while the autopilot's bank limit is unknown
+    (g: 45 degrees of bank, ArduPlane's ROLL_LIMIT_DEG default), m/s^2; once read, the limit
+    is g tan(ROLL_LIMIT_DEG) (:func:`lateral_accel_max_for_roll_limit`)."""
     lateral_accel_min_m_s2: float = 1.0
     """Smallest one sent (p3 = 0 barely turns the plane: AUTOPILOT_FACTS), m/s^2."""
+    heading_p_rad_per_rad: float = math.radians(50.0)
+    """ArduPlane GUIDED's heading gain, bank per radian of course error (``GUIDED_P``
+    default 5000 centidegrees / rad, the simulator's model): :func:`ardupilot_heading_lead`
+    inverts it so the plane turns at the rate eq. (3) asks for."""
 
     def __post_init__(self) -> None:
-        for name in ("altitude_lead_s", "lateral_accel_max_m_s2", "lateral_accel_min_m_s2"):
+        for name in ("altitude_lead_s", "lateral_accel_max_m_s2", "lateral_accel_min_m_s2",
+                     "heading_p_rad_per_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ArduPlaneParams.{name} must be finite and > 0, got {v}")
@@ -242,29 +249,52 @@ class ArduPlaneTargets(NamedTuple):
     """GUIDED_CHANGE_ALTITUDE z (relative to the autopilot's home), m; rate p3 = 0."""
 
 
+ROLL_LIMIT_RANGE_DEG = (1.0, 89.0)
+"""Bank limits taken from the autopilot (ArduPlane's ROLL_LIMIT_DEG range is 0-90; tan
+stays finite below 90)."""
+
+
+def lateral_accel_max_for_roll_limit(roll_limit_deg: float) -> float:
+    """a_max = g tan(phi_max): the lateral acceleration of a coordinated turn at the
+    autopilot's bank limit (ArduPlane GUIDED banks at most min(atan(p3 / g), ROLL_LIMIT_DEG),
+    so a larger p3 is never flown). ``roll_limit_deg`` is clipped to
+    :data:`ROLL_LIMIT_RANGE_DEG`; a non-finite value is refused."""
+    if not math.isfinite(roll_limit_deg):
+        raise ValueError(f"roll limit must be finite, got {roll_limit_deg}")
+    phi = min(max(roll_limit_deg, ROLL_LIMIT_RANGE_DEG[0]), ROLL_LIMIT_RANGE_DEG[1])
+    return float(G_M_S2 * math.tan(math.radians(phi)))
+
+
 def lateral_accel_for_turn_rate(v_m_s: float, turn_rate_rad_s: float,
-                                params: ArduPlaneParams) -> float:
+                                params: ArduPlaneParams,
+                                accel_max_m_s2: float | None = None) -> float:
     """a_lat = v omega: the lateral acceleration of a coordinated turn at ``turn_rate``,
-    clipped to [a_min, a_max] (a_max = g: 45 degrees of bank)."""
+    clipped to [a_min, a_max]: a_max = ``accel_max_m_s2`` (g tan of the autopilot's bank
+    limit, when read) or ``params.lateral_accel_max_m_s2`` (g: 45 degrees of bank)."""
+    hi = params.lateral_accel_max_m_s2 if accel_max_m_s2 is None else \
+        _finite(accel_max_m_s2, "lateral acceleration limit")
     a = abs(v_m_s * turn_rate_rad_s)
-    return float(min(max(a, params.lateral_accel_min_m_s2), params.lateral_accel_max_m_s2))
+    return float(min(max(a, params.lateral_accel_min_m_s2), max(hi, params.lateral_accel_min_m_s2)))
 
 
 def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: float,
                             v_max_m_s: float, turn_rate_max_rad_s: float,
                             params: ArduPlaneParams,
                             airspeed_minus_groundspeed_m_s: float = 0.0,
-                            altitude_change_m: float | None = None) -> ArduPlaneTargets:
+                            altitude_change_m: float | None = None,
+                            lateral_accel_max_m_s2: float | None = None) -> ArduPlaneTargets:
     """Airspeed, course, lateral-acceleration limit and altitude target::
 
         airspeed = clip(v_g^c cos gamma^c + (airspeed - groundspeed), band)
         heading  = (90 - deg chi^c) mod 360                 (course over ground)
-        a_lat    = clip(v_max omega_max, a_min, a_max)      (turn at the airframe's rate)
+        a_lat    = clip(v_max omega_max, a_min, a_max)      (turn at the airframe's rate;
+                                                             a_max = g tan(ROLL_LIMIT_DEG))
         h^c      = h + T_alt v_g^c sin gamma^c               (relative altitude ahead)
 
     ``altitude_rel_m`` is the vehicle's altitude above the autopilot's home (the frame
     GLOBAL_RELATIVE_ALT the command is sent in). ``altitude_change_m``, when given,
-    replaces the climb term T_alt v_g^c sin gamma^c (see :func:`altitude_change`). The
+    replaces the climb term T_alt v_g^c sin gamma^c (see :func:`altitude_change`);
+    ``lateral_accel_max_m_s2`` (None: ``params``') the autopilot's bank limit as g tan. The
     altitude target never equals 0 or -1 (ArduPlane's "no change" values): it is kept
     >= 1 m.
     """
@@ -278,8 +308,35 @@ def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: 
     if abs(climb) < params.min_altitude_step_m:
         climb = 0.0
     alt = max(altitude_rel_m + climb, 1.0)
-    a_lat = lateral_accel_for_turn_rate(v_max_m_s, turn_rate_max_rad_s, params)
+    a_lat = lateral_accel_for_turn_rate(v_max_m_s, turn_rate_max_rad_s, params,
+                                        lateral_accel_max_m_s2)
     return ArduPlaneTargets(float(airspeed), heading_deg_from_chi(c), a_lat, float(alt))
+
+
+def ardupilot_heading_lead(chi_rad: float, chi_c_rad: float, v_m_s: float, c3_per_s: float,
+                           accel_max_m_s2: float, params: ArduPlaneParams) -> float:
+    """The course to send so ArduPlane's GUIDED heading loop turns at the model's rate.
+
+    The track model turns at chi_dot = c3 (chi^c - chi) (eq. (3)); conversion (21) makes
+    chi^c a small step ahead of chi (|c3 (chi^c - chi)| <= chi_rate_max), which ArduPlane,
+    banking P (psi - chi) and turning at g tan(bank) / v, would barely fly at 100 m/s
+    (3 degrees of error: 3 degrees of bank, 0.005 rad/s). So::
+
+        omega = clip(c3 wrap(chi^c - chi), +-a_max / v)      (the wanted turn, bank-limited)
+        psi   = chi + atan(v omega / g) / P                   (the course ArduPlane turns by)
+
+    ``chi_rad`` the vehicle's course over ground, ``v_m_s`` its ground speed; returns psi
+    wrapped to (-pi, pi].
+    """
+    for x, what in ((chi_rad, "course"), (chi_c_rad, "commanded course"),
+                    (v_m_s, "speed"), (c3_per_s, "c3"), (accel_max_m_s2, "a_max")):
+        _finite(x, what)
+    v = max(abs(v_m_s), 1.0)
+    err = math.remainder(chi_c_rad - chi_rad, 2.0 * math.pi)
+    w_max = abs(accel_max_m_s2) / v
+    omega = min(max(c3_per_s * err, -w_max), w_max)
+    psi = chi_rad + math.atan(v * omega / G_M_S2) / params.heading_p_rad_per_rad
+    return float(math.remainder(psi, 2.0 * math.pi))
 
 
 def _finite(x: float, what: str) -> float:
@@ -351,6 +408,8 @@ __all__ = [
     "enu_to_ned",
     "heading_deg_from_chi",
     "lateral_accel_for_turn_rate",
+    "lateral_accel_max_for_roll_limit",
+    "ardupilot_heading_lead",
     "ned_to_enu",
     "px4_plane_setpoint",
     "px4_trim_airspeed",

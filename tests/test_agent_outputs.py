@@ -110,6 +110,32 @@ def test_ardupilot_plane_targets() -> None:
     assert a_max == pytest.approx(outputs.G_M_S2)
 
 
+def test_ardupilot_plane_lateral_limit_is_the_autopilots_bank_limit() -> None:
+    # ArduPlane GUIDED banks at most min(atan(p3 / g), ROLL_LIMIT_DEG): the agent sends
+    # v_max omega_max clipped to g tan(ROLL_LIMIT_DEG) once read (g: 45 deg before)
+    p = outputs.ArduPlaneParams()
+    af = AIRFRAME_PRESETS["paper-100"]
+    w = math.radians(af.turn_rate_max_deg_s)
+    a70 = outputs.lateral_accel_max_for_roll_limit(70.0)
+    assert a70 == pytest.approx(9.80665 * math.tan(math.radians(70.0)))
+    # the guidance's 0.25 rad/s at 100 m/s needs 25 m/s^2 (68.6 deg): 70 deg allows it
+    assert a70 >= 100.0 * 0.25 > outputs.G_M_S2
+    cmd = TrackCmd(100.0, 0.0, 0.0)
+    tg = outputs.ardupilot_plane_targets(cmd, altitude_rel_m=150.0, v_min_m_s=40,
+                                         v_max_m_s=160, turn_rate_max_rad_s=w, params=p,
+                                         lateral_accel_max_m_s2=a70)
+    assert tg.lateral_accel_m_s2 == pytest.approx(a70)
+    unknown = outputs.ardupilot_plane_targets(cmd, altitude_rel_m=150.0, v_min_m_s=40,
+                                              v_max_m_s=160, turn_rate_max_rad_s=w, params=p)
+    assert unknown.lateral_accel_m_s2 == pytest.approx(outputs.G_M_S2)
+    slow = outputs.lateral_accel_for_turn_rate(10.0, 0.2, p, a70)
+    assert slow == pytest.approx(2.0)  # below the limit: the airframe's turn
+    assert outputs.lateral_accel_max_for_roll_limit(95.0) == pytest.approx(
+        outputs.lateral_accel_max_for_roll_limit(89.0))
+    with pytest.raises(ValueError, match="finite"):
+        outputs.lateral_accel_max_for_roll_limit(math.nan)
+
+
 @pytest.mark.parametrize("bad", [TrackCmd(math.nan, 0, 0), TrackCmd(10, 0, math.inf),
                                  TrackCmd(0.0, 0, 0), TrackCmd(10, 1.6, 0)])
 def test_bad_commands_are_refused(bad: TrackCmd) -> None:
@@ -317,3 +343,43 @@ def test_follower_estimate_corrects_by_the_time_that_passed_not_the_period() -> 
     assert out.estimate is not None
     moved = float(out.estimate[1])  # the estimate's north position, pulled towards 10 m
     assert moved == pytest.approx(gains.kappa_per_s * 0.001 * 10.0, rel=1e-6)
+
+
+def test_ardupilot_plane_sink_reads_the_bank_limit_at_prepare() -> None:
+    from agent.autopilot.sinks import ArduPlaneSink
+
+    class _Link:
+        def __init__(self, params: dict[str, tuple[float, int]]) -> None:
+            self.params = params
+            self.requested: list[str] = []
+
+        def param_request(self, name: str) -> None:
+            self.requested.append(name)
+
+    sink = ArduPlaneSink(v_min_m_s=40.0, v_max_m_s=160.0, turn_rate_max_rad_s=0.6, ack_s=1.0)
+    link = _Link({"ROLL_LIMIT_DEG": (70.0, 9)})
+    sink.prepare(link, 0.0)  # type: ignore[arg-type]
+    assert {"ROLL_LIMIT_DEG", "LIM_ROLL_CD"} <= set(link.requested)
+    assert sink.lateral_accel_max(link) == pytest.approx(  # type: ignore[arg-type]
+        outputs.lateral_accel_max_for_roll_limit(70.0))
+    old = _Link({"LIM_ROLL_CD": (6500.0, 4)})  # before 4.5: centidegrees
+    assert sink.lateral_accel_max(old) == pytest.approx(  # type: ignore[arg-type]
+        outputs.lateral_accel_max_for_roll_limit(65.0))
+    assert sink.lateral_accel_max(_Link({})) is None  # type: ignore[arg-type]
+
+
+def test_ardupilot_heading_lead_turns_at_the_rate_eq3_asks_for() -> None:
+    # ArduPlane banks P (psi - chi) and turns at g tan(bank) / v: the course sent makes that
+    # the model's c3 (chi^c - chi), within the bank limit
+    p = outputs.ArduPlaneParams()
+    a70 = outputs.lateral_accel_max_for_roll_limit(70.0)
+    for chi, dchi, v in ((0.3, 0.025, 100.0), (-3.1, -0.02, 80.0), (3.13, 0.02, 120.0)):
+        psi = outputs.ardupilot_heading_lead(chi, chi + dchi, v, 10.0, a70, p)
+        bank = p.heading_p_rad_per_rad * math.remainder(psi - chi, 2 * math.pi)
+        assert outputs.G_M_S2 * math.tan(bank) / v == pytest.approx(10.0 * dchi, rel=1e-9)
+    # beyond the bank limit: the limit's bank (70 deg), never more
+    psi = outputs.ardupilot_heading_lead(0.0, 1.0, 100.0, 10.0, a70, p)
+    assert p.heading_p_rad_per_rad * psi == pytest.approx(math.radians(70.0))
+    assert outputs.ardupilot_heading_lead(0.5, 0.5, 100.0, 10.0, a70, p) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="finite"):
+        outputs.ardupilot_heading_lead(math.nan, 0.0, 100.0, 10.0, a70, p)

@@ -224,9 +224,14 @@ class ArduPlaneSink:
 
     def __init__(self, *, v_min_m_s: float, v_max_m_s: float, turn_rate_max_rad_s: float,
                  ack_s: float, keepalive_s: float = 2.0,
-                 params: outputs.ArduPlaneParams | None = None) -> None:
+                 params: outputs.ArduPlaneParams | None = None,
+                 c3_per_s: float | None = None) -> None:
         self.v_min, self.v_max = v_min_m_s, v_max_m_s
         self.turn_rate = turn_rate_max_rad_s
+        self.c3 = c3_per_s
+        """The airframe's course bandwidth: the course sent leads ArduPlane's heading loop
+        so it turns at c3 (chi^c - chi) (:func:`agent.outputs.ardupilot_heading_lead`);
+        None: chi^c is sent as it is."""
         self.ack_s = ack_s
         self.params = params or outputs.ArduPlaneParams()
         self.rules = {
@@ -242,12 +247,26 @@ class ArduPlaneSink:
 
     LIMITS = (("AIRSPEED_MIN", "AIRSPEED_MAX"), ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX"))
     """The airspeed band's parameters: 4.6+ names, then the older ones."""
+    ROLL_LIMITS = (("ROLL_LIMIT_DEG", 1.0), ("LIM_ROLL_CD", 0.01))
+    """The bank limit's parameter and its scale to degrees: 4.5+ (degrees), then the older
+    one (centidegrees)."""
 
     def prepare(self, link: Link, now_s: float) -> None:
         self.last.clear()  # a new GUIDED session: send everything at once
         for pair in self.LIMITS:
             for name in pair:
                 link.param_request(name)
+        for name, _ in self.ROLL_LIMITS:
+            link.param_request(name)
+
+    def lateral_accel_max(self, link: Link) -> float | None:
+        """g tan(the autopilot's bank limit), when read (None: not known yet)."""
+        for name, scale in self.ROLL_LIMITS:
+            if name in link.params:
+                value = link.params[name][0] * scale
+                if math.isfinite(value) and value > 0.0:
+                    return outputs.lateral_accel_max_for_roll_limit(value)
+        return None
 
     def _band(self, link: Link) -> tuple[float, float]:
         """The config's band within the autopilot's (GUIDED_CHANGE_SPEED outside it FAILS)."""
@@ -261,6 +280,15 @@ class ArduPlaneSink:
 
     def emit(self, link: Link, cmd: TrackCmd, inp: SinkInput) -> None:
         v_min, v_max = self._band(link)
+        a_max = self.lateral_accel_max(link)
+        vel = link.telemetry.velocity_enu_m_s
+        ground = math.hypot(float(vel[0]), float(vel[1]))
+        if self.c3 is not None and ground > 1.0:
+            chi = math.atan2(float(vel[1]), float(vel[0]))
+            lead = outputs.ardupilot_heading_lead(
+                chi, cmd[2], ground, self.c3,
+                self.params.lateral_accel_max_m_s2 if a_max is None else a_max, self.params)
+            cmd = TrackCmd(cmd[0], cmd[1], lead)
         dz = None if inp.altitude_target_m is None else outputs.altitude_change(
             inp.altitude_target_m, inp.altitude_target_rate_m_s, float(inp.position_enu_m[2]),
             self.params.altitude_lead_s)
@@ -268,7 +296,7 @@ class ArduPlaneSink:
             cmd, altitude_rel_m=inp.relative_alt_m, v_min_m_s=v_min,
             v_max_m_s=v_max, turn_rate_max_rad_s=self.turn_rate, params=self.params,
             airspeed_minus_groundspeed_m_s=inp.airspeed_minus_groundspeed_m_s,
-            altitude_change_m=dz)
+            altitude_change_m=dz, lateral_accel_max_m_s2=a_max)
         now = inp.now_s
         values = {"speed": tg.airspeed_m_s, "heading": tg.heading_deg,
                   "altitude": tg.altitude_rel_m}
@@ -309,15 +337,18 @@ class ArduPlaneSink:
 
 
 def make_sink(kind: str, *, home: Home, v_min_m_s: float, v_max_m_s: float,
-              turn_rate_max_rad_s: float, ack_s: float) -> SetpointSink:
-    """The sink of an output kind (the mission config's ``output``)."""
+              turn_rate_max_rad_s: float, ack_s: float,
+              c3_per_s: float | None = None) -> SetpointSink:
+    """The sink of an output kind (the mission config's ``output``); ``c3_per_s`` the
+    airframe's course bandwidth (``ardupilot-plane``: the heading lead; None: none)."""
     if kind == "velocity":
         return VelocitySink()
     if kind == "px4-plane":
         return Px4PlaneSink(home=home, v_min_m_s=v_min_m_s, v_max_m_s=v_max_m_s, ack_s=ack_s)
     if kind == "ardupilot-plane":
         return ArduPlaneSink(v_min_m_s=v_min_m_s, v_max_m_s=v_max_m_s,
-                             turn_rate_max_rad_s=turn_rate_max_rad_s, ack_s=ack_s)
+                             turn_rate_max_rad_s=turn_rate_max_rad_s, ack_s=ack_s,
+                             c3_per_s=c3_per_s)
     raise ValueError(f"unknown output kind {kind!r}")
 
 
