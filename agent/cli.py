@@ -17,7 +17,11 @@ Subcommands so far:
   loiter mode), 1 on a runtime failure, 2 for a bad config or bad arguments;
 - ``swarm-agent identify --mavlink URL --output KIND [--config FILE --id I] [--json FILE]``:
   fly speed, course and climb steps in the guided mode and print the fitted airframe block
-  (:mod:`agent.identify`); exit 1 when the flight fails, 2 for bad arguments.
+  (:mod:`agent.identify`); exit 1 when the flight fails, 2 for bad arguments;
+- ``swarm-agent provision-signing --mavlink URL --config FILE --id I``: give the autopilot
+  vehicle I's MAVLink 2 signing key (``signing_key_file``) with SETUP_SIGNING and check a
+  signed exchange (:func:`agent.autopilot.link.provision_signing`); exit 0 confirmed, 1 not
+  confirmed, 2 bad config or arguments.
 """
 
 from __future__ import annotations
@@ -126,6 +130,13 @@ def _run(args: argparse.Namespace) -> int:
             return bad(f"{ep!r} is not a Zenoh endpoint (e.g. tcp/127.0.0.1:7447)")
     if args.takeoff is not None and not 1.0 <= args.takeoff <= 1000.0:
         return bad(f"--takeoff {args.takeoff}: the height must be within 1-1000 m")
+    from agent.autopilot.link import vehicle_signing_key
+
+    try:
+        key = vehicle_signing_key(cfg, vehicle, args.config, warn=lambda w: print(
+            f"swarm-agent run: warning: {w}", file=sys.stderr))
+    except ConfigError as exc:
+        return bad(f"{args.config}: {exc}")
     try:
         bus_config = BusConfig.from_section(cfg.bus, listen=args.zenoh_listen,
                                             connect=args.zenoh_connect,
@@ -135,9 +146,52 @@ def _run(args: argparse.Namespace) -> int:
     print(f"swarm-agent run: vehicle {vehicle.id} ({vehicle.role}, output {vehicle.output}) "
           f"on {args.mavlink}, swarm {cfg.swarm!r}", file=sys.stderr, flush=True)
     with _vehicle_session(args.log_level) as stop:
-        return run_agent(cfg, RunOptions(vehicle_id=vehicle.id, takeoff_alt_m=args.takeoff),
+        return run_agent(cfg, RunOptions(vehicle_id=vehicle.id, takeoff_alt_m=args.takeoff,
+                                         signing_key=key),
                          mavlink_url=args.mavlink, bus_config=bus_config,
                          should_stop=stop.is_set)
+
+
+def _provision_signing(args: argparse.Namespace) -> int:
+    from agent.autopilot.link import Link, LinkError, provision_signing, vehicle_signing_key
+    from agent.config import ConfigError, load_config
+
+    def bad(message: str) -> int:
+        print(f"swarm-agent provision-signing: {message}", file=sys.stderr)
+        return 2
+
+    try:
+        cfg = load_config(args.config)
+        vehicle = cfg.vehicle(args.id)
+        key = vehicle_signing_key(cfg, vehicle, args.config, warn=lambda w: print(
+            f"swarm-agent provision-signing: warning: {w}", file=sys.stderr))
+    except ConfigError as exc:
+        return bad(f"{args.config}: {exc}")
+    except KeyError:
+        return bad(f"--id {args.id}: the mission has no such vehicle")
+    if key is None:
+        return bad(f"{args.config}: vehicle {args.id} has no signing_key_file")
+    if not _MAVLINK_URL.match(args.mavlink):
+        return bad(f"--mavlink {args.mavlink!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
+                   "tcp:HOST:PORT or a serial device")
+    try:
+        link = Link(args.mavlink, target_system=vehicle.sysid, home=cfg.home)
+    except LinkError as exc:
+        print(f"swarm-agent provision-signing: {exc}", file=sys.stderr)
+        return 1
+    try:
+        result = provision_signing(link, key, timeout_s=args.timeout)
+    finally:
+        link.close()
+    if not result.ok:
+        print(f"swarm-agent provision-signing: vehicle {vehicle.id} (sysid {vehicle.sysid}): "
+              f"{result.detail}", file=sys.stderr)
+        return 1
+    refused = {True: "refused", False: "STILL ANSWERED (a USB / channel 0 link?)",
+               None: "not tried"}[result.unsigned_refused]
+    print(f"swarm-agent provision-signing: vehicle {vehicle.id} (sysid {vehicle.sysid}): "
+          f"{result.detail}; an unsigned command: {refused}")
+    return 0
 
 
 def _identify(args: argparse.Namespace) -> int:
@@ -265,6 +319,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default="warning",
                    choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=_identify)
+    p = sub.add_parser("provision-signing",
+                       help="give the autopilot its MAVLink 2 signing key (SETUP_SIGNING)")
+    p.add_argument("--mavlink", required=True, help="autopilot endpoint (as for run)")
+    p.add_argument("--config", required=True, help="mission config with signing_key_file")
+    p.add_argument("--id", type=int, required=True, help="mission id of the vehicle")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="wait this long for the HEARTBEAT and for the signed answer, s")
+    p.set_defaults(func=_provision_signing)
     return parser
 
 

@@ -173,6 +173,9 @@ class Vehicle(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How the agent steers the autopilot, see :data:`OutputKind`."""
     airframe: str | Airframe
     """A preset name of :data:`AIRFRAME_PRESETS` or a full airframe table."""
+    signing_key_file: Annotated[str, msgspec.Meta(min_length=1)] | None = None
+    """MAVLink 2 signing: a file holding the 32-byte key as 64 hex digits (relative to the
+    config file; mode 600), read and checked at start; ``None``: unsigned link."""
 
     def __post_init__(self) -> None:
         if isinstance(self.airframe, str) and self.airframe not in AIRFRAME_PRESETS:

@@ -104,6 +104,8 @@ class RunOptions:
     """A control period that starts this late is reported as a loop stall, s."""
     safe_mode_timeout_s: float = 5.0
     """How long shutdown tries to confirm the safe mode, s."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key of the link (``vehicles[].signing_key_file``); None: unsigned."""
     max_setpoint_hz: float = 50.0
     """At most this many input-triggered setpoints (and steps on arrival) per second: an
     arrival less than ``1 / max_setpoint_hz`` after the previous input-triggered setpoint
@@ -824,7 +826,8 @@ def run_agent(config: MissionConfig, options: RunOptions, *, mavlink_url: str,
             bus.listen_mission()
         try:
             link = Link(mavlink_url, target_system=config.vehicle(options.vehicle_id).sysid,
-                        home=config.home, clock=time.time)
+                        home=config.home, clock=time.time,
+                        signing_key=options.signing_key)
         except Exception as exc:
             log.error("%s", describe_exception(exc))
             return 1

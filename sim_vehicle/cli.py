@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per wall second (inf: as fast as possible)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rate-hz", type=_positive, default=100.0, help="dynamics rate, Hz")
+    p.add_argument("--signing-dir", metavar="DIR",
+                   help="MAVLink signing key stores of the vehicles (vehicle<sysid>.json, "
+                        "written by SETUP_SIGNING, loaded at start)")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -84,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         inits = resolve_init(args.init, args.vehicles, preset=preset)
         config = ServerConfig(url=url, personality=args.personality, firmware=args.firmware,
                               link=args.link, home=args.home,
-                              speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed)
+                              speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed,
+                              signing_dir=args.signing_dir)
         server = Server(config, inits)
     except (SimError, EndpointError) as exc:
         print(f"swarm-sim: error: {exc}", file=sys.stderr)

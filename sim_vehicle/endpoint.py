@@ -14,6 +14,11 @@ UDP is parsed per datagram with a fresh parser, so a truncated or corrupt datagr
 never swallow the start of the next one; TCP is parsed per connection as a stream. The
 endpoint owns its sockets: nothing else reads or writes them. Frames out are packed with
 the vehicle's one :class:`MAVLink` instance (its system id, component 1, its sequence).
+
+Signing (:mod:`sim_vehicle.signing`): every parser and the packer of one endpoint share its
+:attr:`Endpoint.signing` state, so a vehicle's streams and timestamps are one table for all
+its clients (as ArduPilot shares ``signing_streams`` between its channels); a frame refused
+by it comes out as a bad-data record and never takes a ``udpin`` link.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from sim_vehicle.signing import SignedMAVLink, Signing
 
 log = logging.getLogger(__name__)
 
@@ -84,15 +91,16 @@ class EndpointUrl:
 Frames = list[mav.MAVLink_message]
 
 
-def _parser() -> mav.MAVLink:
-    p = mav.MAVLink(None)
+def _parser(signing: Signing | None = None) -> mav.MAVLink:
+    p = SignedMAVLink(None, signing=signing)
     p.robust_parsing = True  # bad frames come back as MAVLink_bad_data, never raise
     return p
 
 
-def parse_datagram(data: bytes) -> Frames:
-    """All messages (and bad-data records) in one datagram, parsed on their own."""
-    return _parse_into(_parser(), data)
+def parse_datagram(data: bytes, signing: Signing | None = None) -> Frames:
+    """All messages (and bad-data records) in one datagram, parsed on their own (checked
+    against ``signing`` when it holds a key)."""
+    return _parse_into(_parser(signing), data)
 
 
 def _parse_into(parser: mav.MAVLink, data: bytes) -> Frames:
@@ -111,7 +119,10 @@ class Endpoint:
     def __init__(self, url: EndpointUrl, sysid: int) -> None:
         self.url = url
         self.sysid = sysid
-        self.packer = mav.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.signing = Signing()
+        """The vehicle's signing state (inactive until a key is set)."""
+        self.packer = SignedMAVLink(None, srcSystem=sysid, srcComponent=1,
+                                    signing=self.signing)
         self.inbox: Frames = []
         self.sent = 0
         self.send_errors = 0
@@ -159,7 +170,7 @@ class Endpoint:
                 return
             except OSError:  # ICMP port unreachable of an earlier udpout send, etc.
                 return
-            frames = parse_datagram(data)
+            frames = parse_datagram(data, self.signing)
             if self.url.kind == "udpin" and self._speaks_to_us(frames):
                 self._peer = addr  # only a real client takes the link, never garbage
             self.inbox.extend(frames)
@@ -186,7 +197,7 @@ class Endpoint:
             return
         conn.setblocking(False)
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._clients[conn] = (_parser(), bytearray())
+        self._clients[conn] = (_parser(self.signing), bytearray())
         if self._selector is not None:
             self._selector.register(conn, selectors.EVENT_READ, self)
         log.info("%s: client %s connected", self.url, addr)

@@ -11,6 +11,15 @@ and the pure :class:`~sim_vehicle.personality.Autopilot`. Conversions at this ed
 Receive loop habits (STYLE.md): a dispatch table by message type that also names the
 types ignored on purpose; a handler that raises is logged and the loop goes on; unknown
 types and bad frames are logged once per kind; messages for other systems are ignored.
+
+MAVLink 2 signing as ArduPilot (``GCS_Signing.cpp``; the checks in
+:mod:`sim_vehicle.signing`): SETUP_SIGNING sets the key (refused while armed, as ArduPilot
+4.5+: "Won't setup signing when armed"; an all-zero key with timestamp 0 turns signing off;
+no ACK exists for it), stored in the vehicle's key store when it has one and loaded from it
+at start with the timestamp 60 s ahead; once a key is set the vehicle signs everything it
+sends (link id :data:`VEHICLE_LINK_ID`) and refuses unsigned or badly signed frames but the
+autopilot's accept-unsigned ids. A SETUP_SIGNING that changes a key must itself pass the
+check, i.e. be signed with the current key.
 """
 
 from __future__ import annotations
@@ -18,14 +27,17 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sim_vehicle import signing as sig
 from sim_vehicle.dynamics import Fleet, FloatArray, clip_command, track_rates, velocity
 from sim_vehicle.endpoint import Endpoint
 from sim_vehicle.personality import (
@@ -53,6 +65,7 @@ from sim_vehicle.personality import (
     Frame,
     MavResult,
     Setpoint,
+    Severity,
 )
 
 log = logging.getLogger(__name__)
@@ -68,6 +81,10 @@ CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_PROTOCOL_VERSION = 519
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+VEHICLE_LINK_ID = 1
+"""Link id of the vehicle's signed frames: ArduPilot's channel number, SITL's SERIAL1 (the
+port a companion uses, 5762; SERIAL0 / channel 0 accepts unsigned frames on ArduPilot)."""
 
 LINK_KINDS = ("onboard", "gcs")
 """Stream-rate tables of a link: PX4's onboard link (SITL port 14540 + i) or a GCS link."""
@@ -182,7 +199,9 @@ class VehicleLink:
     """Message types a ground station or companion sends that this autopilot ignores."""
 
     def __init__(self, *, index: int, sysid: int, autopilot: Autopilot, endpoint: Endpoint,
-                 home: Home, max_rate_hz: float, link_kind: str = "onboard") -> None:
+                 home: Home, max_rate_hz: float, link_kind: str = "onboard",
+                 signing_store: Path | None = None,
+                 wall_clock: Callable[[], float] = time.time) -> None:
         if link_kind not in LINK_KINDS:
             raise ValueError(f"link kind must be one of {LINK_KINDS}, got {link_kind!r}")
         self.index = index
@@ -224,7 +243,19 @@ class VehicleLink:
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
             "TIMESYNC": self._on_timesync,
             "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
+        self.signing = endpoint.signing
+        self.signing_store = signing_store
+        """Where the key and timestamp are kept (``None``: in memory only)."""
+        self.wall_clock = wall_clock
+        self._accept_unsigned = (sig.ACCEPT_UNSIGNED_PX4
+                                 if self.pers.autopilot == mav.MAV_AUTOPILOT_PX4
+                                 else sig.ACCEPT_UNSIGNED_ARDUPILOT)
+        self._signing_saved_s = 0.0
+        stored = sig.load_store(signing_store) if signing_store is not None else None
+        if stored is not None:
+            self._activate(stored)
 
     # -- receive ------------------------------------------------------------
 
@@ -232,6 +263,60 @@ class VehicleLink:
         """Handle every frame the endpoint has received."""
         for msg in self.endpoint.take():
             self._dispatch(msg, now_s)
+        if self.signing.active and now_s - self._signing_saved_s >= sig.SAVE_EVERY_S:
+            self.save_signing_timestamp(now_s)
+
+    # -- signing ------------------------------------------------------------
+
+    def _activate(self, stored: sig.StoredKey) -> None:
+        """ArduPilot ``load_signing_key``: the stored timestamp + 60 s, raised to the
+        clock's (``update_signing_timestamp`` on GPS lock); all zeros: signing off."""
+        if stored.disables:
+            self.signing.disable()
+            return
+        now = sig.timestamp_of(self.wall_clock())
+        self.signing.enable(stored.secret_key, link_id=VEHICLE_LINK_ID,
+                            timestamp=max(stored.timestamp + sig.RESTORE_AHEAD, now),
+                            accept_unsigned=self._accept_unsigned)
+
+    def save_signing_timestamp(self, now_s: float) -> None:
+        """Keep the current timestamp in the store (every 30 s, and at exit)."""
+        self._signing_saved_s = now_s
+        key = self.signing.secret_key
+        if self.signing_store is None or key is None:
+            return
+        try:
+            sig.save_store(self.signing_store, sig.StoredKey(key, self.signing.timestamp))
+        except OSError as exc:
+            self.once("sign-save", f"cannot save the signing key store: {exc}", logging.ERROR)
+
+    def _on_setup_signing(self, msg: mav.MAVLink_message, now_s: float) -> None:
+        if self.ap.armed:
+            self.ap.texts.append((Severity.WARNING, "Won't setup signing when armed"))
+            return
+        raw = msg.secret_key
+        key = bytes(raw) if not isinstance(raw, str) else raw.encode("latin-1")
+        key = (key + bytes(sig.KEY_BYTES))[:sig.KEY_BYTES]  # trailing zeros were cut
+        stored = sig.StoredKey(key, int(msg.initial_timestamp) & (2**48 - 1))
+        if self.signing_store is not None:
+            try:
+                sig.save_store(self.signing_store, stored)
+            except OSError as exc:  # ArduPilot: "Failed to save signing key", no change
+                self.once("sign-store", f"cannot save the signing key: {exc}", logging.ERROR)
+                return
+        self._activate(stored)
+        self._signing_saved_s = now_s
+        log.info("vehicle %d: signing %s by %d/%d", self.sysid,
+                 "off" if stored.disables else "on", msg.get_srcSystem(),
+                 msg.get_srcComponent())
+
+    def signing_report(self) -> str:
+        """One line: signed frames accepted and frames refused by reason."""
+        s = self.signing
+        refused = " ".join(f"{r}={s.refused[r]}" for r in sig.REASONS)
+        return (f"vehicle {self.sysid}: signing {'on' if s.active else 'off'}: "
+                f"accepted signed={s.goodsig_count} unsigned={s.accepted_unsigned}; "
+                f"refused {refused}; handled={self.handled}")
 
     def _dispatch(self, msg: mav.MAVLink_message, now_s: float) -> None:
         kind = msg.get_type()

@@ -12,6 +12,12 @@ and returns a :class:`PendingCommand` that the caller checks on later polls
 decision (``retries``), so a refusal is reported, never silently repeated.
 
 Heartbeats are sent by the loop (:meth:`Link.heartbeat`), so they stop when the loop stops.
+
+MAVLink 2 signing (``signing_key``; the checks of :mod:`sim_vehicle.signing`, the MAVLink C
+library's): every frame sent is signed with link id :data:`AGENT_LINK_ID`; a frame from the
+autopilot that is unsigned, badly signed or replayed is dropped before dispatch (RADIO_STATUS
+excepted, as the autopilots accept it from a radio) and counted in :attr:`Link.signing`
+(``refused`` by reason). :func:`provision_signing` gives an autopilot its key.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from struct import error as struct_error
 from typing import Any
 
@@ -32,13 +39,20 @@ import pymap3d
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from agent.config import Home
+from agent.config import ConfigError, Home, MissionConfig, Vehicle
+from sim_vehicle import signing as sig
 
 LOG = logging.getLogger("swarmlink.agent.link")
 FloatArray = npt.NDArray[np.float64]
 
 COMPANION_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 """Our MAVLink component id (191); the system id is the vehicle's own."""
+
+AGENT_LINK_ID = 191
+"""Link id of the agent's signed frames (streams are told apart by link id, system and
+component: the companion's component id keeps it distinct from a ground station's)."""
+ACCEPT_UNSIGNED_FROM_AUTOPILOT = frozenset({mav.MAVLINK_MSG_ID_RADIO_STATUS})
+"""Unsigned frames the agent still takes when signing: a telemetry radio's status."""
 
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
                 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
@@ -136,7 +150,7 @@ class Link:
 
     def __init__(self, url: str, *, target_system: int, home: Home,
                  clock: Callable[[], float] = time.monotonic,
-                 log: logging.Logger = LOG) -> None:
+                 log: logging.Logger = LOG, signing_key: bytes | None = None) -> None:
         self.url = url
         self.target_system = target_system
         self.home = home
@@ -158,12 +172,16 @@ class Link:
             raise LinkError(url, str(exc)) from None
         # MAVLink 2 from the first frame, explicitly (pymavlink would otherwise start in
         # MAVLink 1 and switch by setting an environment variable when it hears a v2 frame)
-        self.conn.mav = mav.MAVLink(self.conn, srcSystem=target_system,
-                                    srcComponent=COMPANION_COMPONENT)
+        self.conn.mav = sig.SignedMAVLink(self.conn, srcSystem=target_system,
+                                          srcComponent=COMPANION_COMPONENT)
         self.conn.mav.robust_parsing = True
         self.conn.WIRE_PROTOCOL_VERSION = "2.0"
         self.conn.first_byte = False
         self.mav = self.conn.mav
+        self.signing: sig.Signing = self.mav.signing
+        """Signing state: ``refused`` frames by reason, ``goodsig_count`` accepted."""
+        if signing_key is not None:
+            self.enable_signing(signing_key)
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._on_global_position,
@@ -174,7 +192,18 @@ class Link:
             "STATUSTEXT": self._on_statustext,
         }
 
+    def enable_signing(self, key: bytes) -> None:
+        """Sign from now on, and take only signed frames from the autopilot."""
+        self.signing.enable(key, link_id=AGENT_LINK_ID, timestamp=sig.timestamp_of(time.time()),
+                            accept_unsigned=ACCEPT_UNSIGNED_FROM_AUTOPILOT)
+
     def close(self) -> None:
+        s = self.signing
+        if s.active:
+            refused = " ".join(f"{r}={s.refused[r]}" for r in sig.REASONS)
+            self.log.log(logging.WARNING if s.refused else logging.INFO,
+                         "link: signing: accepted signed=%d; refused %s", s.goodsig_count,
+                         refused)
         try:
             self.conn.close()
         except OSError:
@@ -368,4 +397,84 @@ class Link:
             float(yaw_rad), 0.0)
 
 
-__all__ = ["COMPANION_COMPONENT", "Link", "LinkError", "PendingCommand", "Telemetry"]
+def vehicle_signing_key(cfg: MissionConfig, vehicle: Vehicle, config_path: str | Path,
+                        *, warn: Callable[[str], None] = LOG.warning) -> bytes | None:
+    """The vehicle's key from its ``signing_key_file`` (relative to the config file), or
+    None without one; ConfigError (key path, reason) when it cannot be used, ``warn`` when
+    the file is readable by others."""
+    if vehicle.signing_key_file is None:
+        return None
+    where = f"vehicles[{cfg.vehicles.index(vehicle)}].signing_key_file"
+    path = Path(config_path).parent / Path(vehicle.signing_key_file).expanduser()
+    try:
+        key, warning = sig.read_key_file(path)
+    except sig.SigningError as exc:
+        raise ConfigError(where, str(exc)) from None
+    if warning is not None:
+        warn(f"{where}: {warning}")
+    return key
+
+
+@dataclass
+class ProvisionResult:
+    """What :func:`provision_signing` found."""
+
+    ok: bool
+    detail: str
+    unsigned_refused: bool | None = None
+    """Whether an unsigned command went unanswered afterwards (None: not tried)."""
+
+
+def provision_signing(link: Link, key: bytes, *, timeout_s: float = 10.0,
+                      sleep: Callable[[float], None] = time.sleep) -> ProvisionResult:
+    """SETUP_SIGNING to the autopilot, then check a signed exchange and that an unsigned
+    command goes unanswered.
+
+    The SETUP_SIGNING frame is signed with the new key: an autopilot without a key takes any
+    frame, one keyed with the same key takes it too, one keyed with another refuses it
+    (change it over USB, or with the old key). No ACK exists for SETUP_SIGNING, so success
+    is a COMMAND_ACK to a signed REQUEST_MESSAGE (AUTOPILOT_VERSION), which the link only
+    delivers when it carries a good signature from the autopilot.
+    """
+    def wait(pred: Callable[[], bool], span_s: float) -> bool:
+        end = time.monotonic() + span_s
+        while time.monotonic() < end:
+            link.poll()
+            if pred():
+                return True
+            sleep(0.02)
+        return False
+
+    if not wait(lambda: link.telemetry.heartbeat_t is not None, timeout_s):
+        return ProvisionResult(False, f"no HEARTBEAT from system {link.target_system}")
+    texts = len(link.telemetry.statustext)
+    link.enable_signing(key)
+    # our own timestamp: the autopilot starts 60 s past it (ArduPilot load_signing_key), so
+    # our next frames, newer than it, pass the new-stream window; a later one would not
+    link.mav.setup_signing_send(link.target_system, link.target_component, list(key),
+                                link.signing.timestamp)
+    pend = link.command_long(mav.MAV_CMD_REQUEST_MESSAGE,
+                             (float(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION),),
+                             label="REQUEST_MESSAGE AUTOPILOT_VERSION", timeout_s=timeout_s)
+    wait(lambda: pend.result is not None, timeout_s)
+    said = [t for t in list(link.telemetry.statustext)[texts:] if "sign" in t.lower()]
+    if pend.result is None:
+        why = said[0] if said else ("no signed answer: the autopilot may hold another key, "
+                                    "not support signing, or be armed")
+        return ProvisionResult(False, f"key not confirmed: {why}")
+    # an unsigned command must now go unanswered (ArduPilot's channel 0 / USB takes it)
+    plain = mav.MAVLink(None, srcSystem=link.target_system, srcComponent=COMPANION_COMPONENT)
+    msg = plain.command_long_encode(link.target_system, link.target_component,
+                                    mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                    float(mav.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0)
+    probe = link._register(mav.MAV_CMD_REQUEST_MESSAGE, "unsigned probe", 1.5)
+    link.conn.write(msg.pack(plain))
+    answered = wait(lambda: probe.result is not None, 1.5)
+    link._pending.pop(mav.MAV_CMD_REQUEST_MESSAGE, None)
+    return ProvisionResult(True, f"signed exchange confirmed ({RESULT_NAMES.get(pend.result)})",
+                           unsigned_refused=not answered)
+
+
+__all__ = ["ACCEPT_UNSIGNED_FROM_AUTOPILOT", "AGENT_LINK_ID", "COMPANION_COMPONENT", "Link",
+           "LinkError", "PendingCommand", "ProvisionResult", "Telemetry", "provision_signing",
+           "vehicle_signing_key"]
