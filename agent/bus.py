@@ -608,7 +608,7 @@ class SwarmBus:
                     self._log.debug("bus: undeclare failed: %s", exc)
             group.clear()
         if self._owns:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]
 
     def _check_open(self) -> None:
         if self._closed:

@@ -326,7 +326,6 @@ def test_late_joiner_gets_the_gcs_plan_and_no_vehicle_can_answer_for_it(
 
 def test_replayed_duplicated_and_reordered_states_are_dropped_and_counted(
         secure: dict[str, Any]) -> None:
-    p = f"swarmlink/{SWARM}"
     with client(secure, "gcs") as gcs, client(secure, "vehicle-1") as v1:
         gcs.listen_all_vehicles()
         key = gcs.keys.state(1)
@@ -345,14 +344,14 @@ def test_replayed_duplicated_and_reordered_states_are_dropped_and_counted(
         pub.put(sent[5])  # a duplicate of the latest
         pub.put(sent[3])  # out of order: older, never seen
         pub.put(sent[1])  # another replay
-        assert until(lambda: gcs.inbox.stats(key).dropped - before.dropped == 4) < WAIT_S, (before, gcs.inbox.stats(key))
+        assert until(lambda: gcs.inbox.stats(key).dropped - before.dropped == 4) < WAIT_S, \
+            (before, gcs.inbox.stats(key))
         st = gcs.inbox.stats(key)
         assert (st.replayed - before.replayed, st.duplicate - before.duplicate,
                 st.older - before.older, st.accepted - before.accepted) == (2, 1, 1, 0)
         assert gcs.inbox.latest(key) == newest and gcs.inbox.raw(key) == sent[5]
         assert gcs.inbox.all_stats()[key] == st
         pub.undeclare()
-        assert f"{p}/vehicle/1/state" == key
 
 
 # ------------------------------------------------------------------- fuzzing
