@@ -676,6 +676,11 @@ def _feed_forward(
     return pb * scale, m / np.linalg.norm(m), y, yd, ydd
 
 
+FILTER_STEP_MAX_S = 0.1
+"""Longest step of the command filter, s: the period of the slowest control rate the
+mission config allows (10 Hz). A longer gap is integrated in sub-steps of at most this."""
+
+
 def command(
     state: GuidanceState, r: FloatArray, t: float, params: GuidanceParams
 ) -> tuple[FloatArray, FloatArray, GuidanceState]:
@@ -721,17 +726,26 @@ def command(
     if abs(u[1]) >= params.gamma_max_rad:  # the target sits on the limit
         u[1] = math.copysign(params.gamma_max_rad, u[1])
         ud[1] = udd[1] = 0.0
-    y, yd = state.cmd, state.cmd_rate
-    err = u - (y + yd * dt)  # against the filter carried to t: no one-period lead
-    err[2] = float(wrap_angle(err[2]))
+    # A gap longer than FILTER_STEP_MAX_S (a stalled loop) is integrated in equal sub-steps
+    # towards the same target: one explicit step of w dt >> 1 overshoots, and a speed
+    # command went negative after a 1-2 s stall. Periods up to it (every control rate the
+    # config allows) take exactly one step, as before.
+    n = max(1, math.ceil(dt / FILTER_STEP_MAX_S - 1e-9))
+    h_step = dt / n
+    y_new, yd_new = state.cmd, state.cmd_rate
     w = params.bandwidth_rad_s
-    ydd = np.clip(udd + w * w * err + 2.0 * w * (ud - yd), -params.accel_max, params.accel_max)
-    yd_new = np.clip(yd + ydd * dt, -params.rate_max, params.rate_max)
-    y_new = y + yd_new * dt
-    if abs(y_new[1]) > params.gamma_max_rad:  # clamped: the command stops moving
-        y_new[1] = math.copysign(params.gamma_max_rad, y_new[1])
-        yd_new[1] = 0.0
-    y_new[2] = float(wrap_angle(y_new[2]))
+    for _ in range(n):
+        y, yd = y_new, yd_new
+        err = u - (y + yd * h_step)  # against the filter carried on: no one-period lead
+        err[2] = float(wrap_angle(err[2]))
+        ydd = np.clip(udd + w * w * err + 2.0 * w * (ud - yd), -params.accel_max,
+                      params.accel_max)
+        yd_new = np.clip(yd + ydd * h_step, -params.rate_max, params.rate_max)
+        y_new = y + yd_new * h_step
+        if abs(y_new[1]) > params.gamma_max_rad:  # clamped: the command stops moving
+            y_new[1] = math.copysign(params.gamma_max_rad, y_new[1])
+            yd_new[1] = 0.0
+        y_new[2] = float(wrap_angle(y_new[2]))
     new = replace(
         state,
         progress_m=max(track.polyline_progress(s), state.progress_m, 0.0),

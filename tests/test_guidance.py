@@ -413,3 +413,25 @@ def test_bound_terms_sum_to_the_bound_and_bad_arguments_are_refused() -> None:
         GuidanceParams(turn_rate_max_rad_s=0.2)
     with pytest.raises(PathError, match="S-turns"):
         GuidanceParams(turn_accel_max_rad_s2=0.2)
+
+
+@pytest.mark.parametrize("gap_s", [0.5, 2.0, 7.0])
+def test_a_stalled_loop_gap_is_integrated_in_sub_steps_without_overshoot(gap_s: float) -> None:
+    """A copter leader starting from the hover (command speed 0) whose loop stalls: one
+    call over the whole gap must bring the speed command towards cruise as the filter does
+    in small steps, never past the limits (one explicit step of w dt >> 1 once gave -7 m/s
+    after a stall and killed the agent)."""
+    from agent.config import AIRFRAME_PRESETS
+    from agent.roles import guidance_params_for
+
+    af = AIRFRAME_PRESETS["copter"]
+    params = guidance_params_for(af.to_params(), af.cruise_m_s, 3.0, 0.02)
+    path = Polyline.of(np.array([[0.0, 0, 50], [2000.0, 0, 50]]))
+    state = guidance.start(path, np.array([0.0, 0, 50]), np.array([0.0, 0.0, 0.0]), 0.0)
+    cmd, _, one = guidance.command(state, np.array([0.0, 0, 50]), gap_s, params)
+    small = state
+    for k in range(1, int(round(gap_s / 0.01)) + 1):
+        ref, _, small = guidance.command(small, np.array([0.0, 0, 50]), k * 0.01, params)
+    assert 0.0 <= cmd[0] <= params.cruise_speed_m_s + 1e-6, cmd
+    assert abs(cmd[0] - ref[0]) <= 0.1 * params.cruise_speed_m_s, (cmd, ref)
+    assert one.t == gap_s
