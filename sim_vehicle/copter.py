@@ -27,11 +27,14 @@ Equations (per vehicle; h = horizontal components e, n)::
     a_h     = (v^c_h - v_h) / tau_xy + a^ff_h            first order + feed-forward
     a_u     = (v^c_u - v_u) / tau_z + a^ff_u
     v_dot_h = a_h min(1, A_xy / |a_h|)                   acceleration (tilt) limits
+    v_dot_h <- v_dot_h - max(0, v_dot_h . e_v) e_v       at |v_h| >= V_xy, e_v = v_h / |v_h|
     v_dot_u = clip(a_u, -A_z, A_z)
     psi_dot = clip(wrap(psi^c - psi) / tau_yaw, +-Psi_rate)
 
 so a step of the velocity command is followed as ``1 - exp(-t / tau)`` once the
-acceleration is below its limit, and a vehicle commanded to zero velocity hovers.
+acceleration is below its limit, and a vehicle commanded to zero velocity hovers. V_xy is
+also the top speed: a feed-forward can shape the approach to it but not push past it (a
+target at V_xy plus a feed-forward along it once flew 18-24 m/s on a 12 m/s copter).
 Integrated with classic RK4, the command held over the step (ZOH).
 """
 
@@ -145,6 +148,13 @@ def acceleration(x: FloatArray, u: FloatArray, fleet: CopterFleet) -> FloatArray
     out = np.empty_like(a)
     out[:, 0:2] = _scale_to(a[:, 0:2], fleet.a_xy_max)
     out[:, 2] = np.clip(a[:, 2], -fleet.a_z_max, fleet.a_z_max)
+    vh = x[:, 3:5]
+    speed = np.linalg.norm(vh, axis=1)
+    at_top = speed >= fleet.v_xy_max
+    if at_top.any():  # the top speed: no acceleration along the velocity beyond it
+        e = vh[at_top] / speed[at_top, None]
+        along = np.maximum(np.einsum("ij,ij->i", out[at_top, 0:2], e), 0.0)
+        out[at_top, 0:2] -= along[:, None] * e
     return out
 
 

@@ -122,6 +122,24 @@ def test_acceleration_feed_forward_removes_the_ramp_lag() -> None:
     assert abs(lag[0.5]) < 0.01
 
 
+def test_a_feed_forward_does_not_push_past_the_top_speed() -> None:
+    """A target at V_xy (12 m/s) with a 2 m/s^2 feed-forward along it: the copter reaches
+    12 m/s and stays there (steady state of the bare model: 12 + tau a = 13 m/s); a
+    feed-forward across the velocity still turns it, and braking is never limited."""
+    fleet = _fleet(tau_xy_s=0.5, v_xy_max_m_s=12.0, a_xy_max_m_s2=5.0)
+    x = np.array([[0.0, 0.0, 50.0, 11.0, 0.0, 0.0, 0.0]])
+    u = np.array([[12.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0]])
+    xs = _simulate(x, copter.clip_command(u, fleet), fleet, 20.0)
+    speeds = [math.hypot(s[0, 3], s[0, 4]) for s in xs]
+    assert max(speeds) <= 12.0 + 0.05 and speeds[-1] == pytest.approx(12.0, abs=0.05)
+    at_top = np.array([[0.0, 0.0, 50.0, 12.0, 0.0, 0.0, 0.0]])
+    turn = copter.acceleration(at_top, np.array([[12.0, 0.0, 0.0, 2.0, 3.0, 0.0, 0.0]]),
+                               fleet)
+    assert turn[0, 0] == pytest.approx(0.0, abs=1e-12) and turn[0, 1] == pytest.approx(3.0)
+    brake = copter.acceleration(at_top, np.zeros((1, 7)), fleet)
+    assert brake[0, 0] == pytest.approx(-5.0)  # -12 / 0.5 within A_xy
+
+
 def test_attitude_is_the_tilt_of_the_thrust() -> None:
     """Accelerating north at 2.5 m/s^2 facing north: pitch nose down atan(2.5 / g)."""
     fleet = _fleet(a_xy_max_m_s2=2.5)
