@@ -81,6 +81,17 @@ def _check_config(args: argparse.Namespace) -> int:
     r = cfg.rates
     print(f"  rates: control {r.control_hz:g} Hz, setpoints {r.setpoint_hz:g} Hz, "
           f"state {r.state_hz:g} Hz")
+    from agent.autopilot.link import vehicle_signing_key
+
+    for v in cfg.vehicles:
+        try:
+            key = vehicle_signing_key(cfg, v, args.file, warn=lambda w: print(
+                f"swarm-agent check-config: warning: {w}", file=sys.stderr))
+        except ConfigError as exc:
+            print(f"swarm-agent check-config: {args.file}: {exc}", file=sys.stderr)
+            return 2
+        if key is not None:
+            print(f"  vehicle {v.id}: MAVLink signing key {v.signing_key_file} (ok)")
     return 0
 
 

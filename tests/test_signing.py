@@ -337,6 +337,8 @@ def test_bad_signing_key_in_the_config_exits_2(tmp_path: Path,
             assert main([*cmd, "--config", str(cfg)]) == 2, (name, cmd)
             err = capsys.readouterr().err
             assert "vehicles[0].signing_key_file" in err and reason in err, err
+        assert main(["check-config", str(cfg)]) == 2
+        assert reason in capsys.readouterr().err
     # the real process: exit code 2, the reason on stderr
     done = agent_cli("run", "--id", "0", "--mavlink", "udpin:127.0.0.1:1", "--config",
                      str(signed_mission(tmp_path, "bad", "short.key")), timeout=60)
