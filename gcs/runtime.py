@@ -642,6 +642,10 @@ class GroundStation:
             "link": self.tel.link_stats(),
             "bus_rejected": {k: self.bus.inbox.stats(k).rejected for k in self.bus.inbox.keys()
                              if self.bus.inbox.stats(k).rejected},
+            "bus_dropped": {k: {"older": st.older, "duplicate": st.duplicate,
+                                "replayed": st.replayed, "future": st.future}
+                            for k, st in self.bus.inbox.all_stats().items()
+                            if st.older or st.duplicate or st.replayed or st.future},
             "degraded_events": [e for e in self.vehicle_events if e["kind"] in DEGRADED_KINDS],
             "vehicle_events": self.vehicle_events,
             "gcs_events": self.gcs_events,

@@ -130,7 +130,8 @@ class FakeSwarm:
                 wire.VehicleState, vehicle_id=vid, time_s=now, seq=self.seq,
                 position_enu_m=p.tolist(), velocity_enu_m_s=self.vel.tolist(),
                 acceleration_enu_m_s2=[0.0, 0.0, 0.0], v_g_m_s=self.speed,
-                gamma_rad=float(x0[4]), chi_rad=float(x0[5]), mode="OFFBOARD", armed=True))
+                gamma_rad=float(x0[4]), chi_rad=float(x0[5]), mode="OFFBOARD", armed=True,
+                setpoint_rate_hz=20.0 if self.plan_id > 0 else None))
         if self.plan_id > 0 and IDS[0] in self.ids:
             self.bus.publish_rho(wire.build(
                 wire.LeaderReference, vehicle_id=IDS[0], source="leader", time_s=now,
@@ -283,13 +284,14 @@ def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[in
 
 def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
                                                                tmp_path: Path) -> None:
-    """The leader (as a loitering autopilot would) flies north at 100 m/s from 150 m south
-    of the box: no plan while it is outside (a ``launch_wait`` event instead), then plan 1
-    from a state inside the box on its track (where the planner first finds a clear
-    lead-in along its velocity)."""
+    """The leader flies east at 100 m/s along the launch's kept-clear departure line from
+    150 m west of the box: no plan while it is outside (a ``launch_wait`` event instead),
+    then plan 1 from a state inside the box on its track (where the planner first finds a
+    clear lead-in along its velocity; with the online track margin of ``px4-plane``'s
+    measured slot error, states off the departure line find none)."""
     swarm = FakeSwarm(ports[0], hold_until_plan=False)
-    swarm.pos = np.array([300.0, -150.0, 150.0])
-    swarm.vel = np.array([0.0, 100.0, 0.0])
+    swarm.pos = np.array([-150.0, 50.0, 150.0])
+    swarm.vel = np.array([100.0, 0.0, 0.0])
     mon = Monitor(ports[2], ports[0])
     events: list[wire.Event] = []
     gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
@@ -302,8 +304,8 @@ def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
         swarm.close()
     assert code == EXIT_OK, gcs.err.getvalue()
     start = mon.plans[0].path_array()[0]
-    assert mon.plans[0].plan_id == 1 and 0.0 <= start[1] <= 2500.0
-    assert abs(start[0] - 300.0) < 1e-6
+    assert mon.plans[0].plan_id == 1 and 0.0 <= start[0] <= 2500.0
+    assert abs(start[1] - 50.0) < 1e-6
     assert any(e.source == "gcs" and e.kind == "launch_wait" for e in events)
 
 
@@ -352,6 +354,13 @@ def test_record_has_the_offline_keys_latency_link_stats_and_events(ports: list[i
     try:
         assert until(lambda: 1 in swarm.taken, 15.0), gcs.err.getvalue()
         swarm.event(IDS[2], "degraded", "leader rho stale")
+        # an old state of vehicle 1 (a replay from an attacker or a late duplicate): dropped
+        old = wire.build(wire.VehicleState, vehicle_id=IDS[1], time_s=time.time() - 60.0,
+                         seq=0, position_enu_m=[0.0, 0.0, 100.0],
+                         velocity_enu_m_s=[100.0, 0.0, 0.0], acceleration_enu_m_s2=[0.0] * 3,
+                         v_g_m_s=100.0, gamma_rad=0.0, chi_rad=0.0)
+        for _ in range(3):
+            swarm.bus.publish_state(old)
         gcs.thread.join(40.0)
     finally:
         swarm.close()
@@ -367,6 +376,9 @@ def test_record_has_the_offline_keys_latency_link_stats_and_events(ports: list[i
         st = report["link"][str(v)]
         assert st["states_received"] > 50 and st["seq_lost"] <= st["states_received"] // 10
     assert [e["kind"] for e in report["degraded_events"]] == ["degraded"]
+    assert report["setpoint_rate_min_hz"] == 20.0  # what the (fake) agents reported
+    dropped = report["bus_dropped"][swarm.bus.keys.state(IDS[1])]
+    assert dropped["older"] + dropped["replayed"] + dropped["duplicate"] == 3, dropped
     assert report["degraded_events"][0]["vehicle_id"] == IDS[2]
     for name in (*rec.FILES, *rec.ONLINE_FILES, "fig14_flight_3d.png", "fig17_clearance.png",
                  "fig21_spacing_distributed.png"):
