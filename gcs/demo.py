@@ -83,8 +83,10 @@ def register(sub: Any) -> None:
                    help="run folder: config, logs, record/ (default out/demo)")
     p.add_argument("--autopilot", choices=("builtin",), default="builtin",
                    help="the vehicles: builtin = swarm-sim (real SITL is not launched yet)")
-    p.add_argument("--personality", choices=sorted(PERSONALITY_OUTPUT), default="px4",
-                   help="the simulator's autopilot personality (default px4: px4-plane output)")
+    p.add_argument("--personality", choices=sorted(PERSONALITY_OUTPUT),
+                   default="ardupilot-plane",
+                   help="the simulator's autopilot personality (default ardupilot-plane: "
+                        "ardupilot-plane output; README Demo status: why)")
     p.add_argument("--airframe", choices=sorted(AIRFRAME_PRESETS), default=None,
                    help="airframe preset (default: paper-100 for planes, copter for copters)")
     p.add_argument("--zenoh", choices=("peer", "router"), default="peer",
@@ -97,7 +99,7 @@ def register(sub: Any) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     from agent.config import ConfigError
-    from gcs.mission_config import MissionConfigError, mission_vehicles
+    from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
 
     if args.vehicles < 2:
         print("swarm-gcs demo: error: --vehicles needs a leader and at least one follower",
@@ -117,7 +119,8 @@ def run_demo(args: argparse.Namespace) -> int:
                                     law_mode=args.mode, output=output, airframe=airframe,
                                     **extra)
         cfg = lch.write_mission(out / "mission.json", cfg_dict)
-        states = mission_vehicles(cfg).initial
+        mission_vehicles(cfg)  # refuses what the ground station cannot plan for
+        states = handover_states(cfg)
     except (ConfigError, MissionConfigError, ValueError) as exc:
         print(f"swarm-gcs demo: error: {exc}", file=sys.stderr)
         return 2

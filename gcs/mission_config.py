@@ -35,7 +35,9 @@ from agent.formation import SHAPES
 from agent.roles import LeaderCore, OwnState, guidance_params_for
 from gcs.clearance import ObstacleSet, segment_clearance
 from gcs.mission_flight import (
+    FOLLOWER_SLOT_ERROR_M,
     MissionConfig,
+    guidance_bound_m,
     guidance_turn_radius_m,
     loiter_path,
     mission_departure,
@@ -52,6 +54,15 @@ FloatArray = npt.NDArray[np.float64]
 
 class MissionConfigError(ValueError):
     """A mission config the ground station cannot fly (with the reason)."""
+
+
+ARDUPILOT_PLANE_SLOT_ERROR_M = 20.0
+"""Largest follower slot error measured online with the ``ardupilot-plane`` output on the
+``paper-100`` airframe (README **Demo status**: simple 0, 19.7 m after the 10 s join),
+rounded up, m."""
+PX4_PLANE_SLOT_ERROR_M = 60.0
+"""Largest follower slot error measured online with the ``px4-plane`` output on the
+``paper-100`` airframe (simple 0: 57.3 m; trim-airspeed speed channel), rounded up, m."""
 
 
 # ------------------------------------------------------------------ config -> mission
@@ -73,6 +84,27 @@ def initial_states(slots: FloatArray, spacing_m: float) -> FloatArray:
     lead = PAPER_TABLE1[0]
     out = np.tile(lead, (s.shape[0] + 1, 1))
     out[1:, :3] = lead[:3] + spacing_m * (s @ leader_frame(lead).T)
+    return out
+
+
+def handover_states(config: AgentMission) -> FloatArray:
+    """(1 + N, 6) launch states of an online mission [x, y, z, v_g, gamma, chi], leader
+    first: the leader's launch state (table 1's, the departure the scene keeps clear) and
+    every follower on its slot at the middle of the spacing band, (d_min + d_max) / 2 (62.5
+    m for 25-100 m; the first plans' d_FR measured 52-60 m, so the join starts a few metres
+    off, and the departure is kept clear for d_max), in the leader's frame, at the leader's
+    speed and course: the swarm handed to its companions in loose formation on a common
+    course, straight and level (the simulator boots them in a cruise mode).
+
+    Not table 1's own follower states: their courses (-0.2..0.3 rad) and speeds (80-110
+    m/s) cross within seconds, before every agent has engaged (measured online: 2.0 m at
+    t = 0.95 s, UAV3 joining its slot 65 m away across the leader)."""
+    slots = np.asarray(config.slots, dtype=np.float64).reshape(-1, 3)
+    lim = config.formation.spacing.to_limits()
+    d = 0.5 * (lim.d_min_m + lim.d_max_m)
+    lead = initial_states(slots, lim.d_max_m)[0]
+    out = np.tile(lead, (slots.shape[0] + 1, 1))
+    out[1:, :3] = lead[:3] + d * (slots @ leader_frame(lead).T)
     return out
 
 
@@ -110,15 +142,39 @@ def mission_vehicles(config: AgentMission) -> OfflineScenario:
     )
 
 
+SLOT_ERROR_ALLOWANCE_M: dict[str, float] = {
+    "velocity": FOLLOWER_SLOT_ERROR_M,
+    "ardupilot-plane": ARDUPILOT_PLANE_SLOT_ERROR_M,
+    "px4-plane": PX4_PLANE_SLOT_ERROR_M,
+}
+"""Follower slot-error allowance of an online mission by the followers' output, m: the
+largest distance from its slot a follower was measured at online (README "swarm-gcs demo",
+**Demo status**), rounded up. The track margin the ground station plans with is the
+guidance's bound + this (offline: :data:`gcs.mission_flight.FOLLOWER_SLOT_ERROR_M`, 1 m,
+what the in-process flight measured), so a follower keeps >= R / 2 from every obstacle with
+the slot error its output really flies. ``velocity`` (copters): the 1 + 4 swarm's steady
+error < 1 m over Zenoh."""
+
+
+def slot_error_allowance_m(config: AgentMission) -> float:
+    """The largest :data:`SLOT_ERROR_ALLOWANCE_M` over the followers' outputs, m."""
+    return max(SLOT_ERROR_ALLOWANCE_M[v.output] for v in config.followers)
+
+
 def derive_mission(config: AgentMission, *, algorithm: str = "improved", dynamic: bool = True,
                    block_every_s: float | None = None, time_limit_s: float = 150.0,
                    planner: PlannerParams | None = None) -> MissionConfig:
-    """The offline :class:`MissionConfig` of the agents' mission (its ``vehicles`` from
-    :func:`mission_vehicles`; planner parameters from them unless ``planner`` is given)."""
+    """The online :class:`MissionConfig` of the agents' mission (its ``vehicles`` from
+    :func:`mission_vehicles`; planner parameters from them unless ``planner`` is given, with
+    the track margin = the guidance's bound + :func:`slot_error_allowance_m` of the
+    followers' output instead of the offline flight's 1 m)."""
     vehicles = mission_vehicles(config)
+    if planner is None:
+        planner = mission_planner_params(vehicles)
+        planner = replace(planner, track_margin_m=guidance_bound_m(vehicles.guidance)
+                          + slot_error_allowance_m(config))
     return MissionConfig(algorithm=algorithm, dynamic=dynamic, block_every_s=block_every_s,
-                         time_limit_s=time_limit_s, vehicles=vehicles,
-                         planner=planner or mission_planner_params(vehicles))
+                         time_limit_s=time_limit_s, vehicles=vehicles, planner=planner)
 
 
 def mission_scene(env: str, seed: int, mission: MissionConfig) -> Scene:
@@ -304,6 +360,8 @@ __all__ = [
     "EndPlan",
     "MissionConfigError",
     "derive_mission",
+    "slot_error_allowance_m",
+    "handover_states",
     "end_plan",
     "formation_message",
     "formation_version",

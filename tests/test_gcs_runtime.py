@@ -8,6 +8,7 @@ agents and the simulator is the launcher's test (tests/test_swarm.py)."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -22,6 +23,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -36,7 +38,12 @@ from tests.sim_fixtures import free_port_block
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG_PATH = ROOT / "examples" / "paper_swarm.toml"
-PAPER = load_config(CONFIG_PATH)
+PAPER = dataclasses.replace(load_config(CONFIG_PATH), vehicles=tuple(
+    msgspec.structs.replace(v, output="ardupilot-plane")
+    for v in load_config(CONFIG_PATH).vehicles))
+"""The example's swarm flying the demo's ``ardupilot-plane`` output: the ground station plans
+with the track margin of its followers' measured slot error (20 m; ``px4-plane``'s 60 m
+leaves the simple scene without a first plan from the departure)."""
 IDS = [PAPER.leader.id] + [v.id for v in PAPER.followers]
 START = np.array([50.0, 50.0, 150.0])
 """The leader's launch (the mission scenes keep its departure along +x clear)."""
