@@ -149,6 +149,24 @@ def test_core_checks_the_signature_before_the_timestamp_and_keeps_the_window() -
     assert rx.signing.refused["too_many_streams"] == 1
 
 
+def test_a_sender_behind_the_receivers_timestamp_catches_up_by_listening() -> None:
+    """ArduPilot boots 60 s past its stored timestamp (more after several reboots): a peer
+    whose clock is further behind is refused until it has heard a signed frame, whose
+    timestamp its own then follows (as pymavlink's)."""
+    vehicle = signer(KEY, link_id=1, sysid=1, compid=1,
+                     timestamp=now_ts() + 300 * sig.UNITS_PER_S)
+    vehicle.robust_parsing = True
+    agent = signer(KEY, link_id=191, sysid=1, compid=191)
+    agent.robust_parsing = True
+    assert [m.get_type() for m in vehicle.parse_buffer(packed(request(), agent))] == \
+        ["BAD_DATA"]
+    assert vehicle.signing.refused["old_timestamp"] == 1
+    hb = mav.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3)
+    assert [m.get_type() for m in agent.parse_buffer(packed(hb, vehicle))] == ["HEARTBEAT"]
+    assert [m.get_type() for m in vehicle.parse_buffer(packed(request(), agent))] == \
+        ["COMMAND_LONG"]
+
+
 def test_key_file_parsing_and_permissions(tmp_path: Path) -> None:
     path = tmp_path / "k.hex"
     path.write_text(KEY.hex() + "\n")
