@@ -144,6 +144,10 @@ class RunOptions:
     flies its autopilot's loiter."""
     plots: bool = True
     """Write fig. 14-21."""
+    scene_scale: float | None = 1.0
+    """Scale k of the scene for a smaller / slower airframe (``gcs.sitl_scene``: positions,
+    radii, box, goal, heights k times, clearances kept absolute); None: derived from the
+    config's airframe (:func:`gcs.sitl_scene.scaling_for`); 1: the scene unchanged."""
     status: str = "auto"
     """``auto`` (rich on a terminal, else a line), ``rich``, ``line``, ``none``."""
 
@@ -695,6 +699,15 @@ def run_gcs(config: AgentMission, opts: RunOptions, *, bus_config: BusConfig,
         mission = derive_mission(config, algorithm=opts.algorithm, dynamic=opts.dynamic,
                                  block_every_s=opts.block_every_s, time_limit_s=opts.timeout_s)
         scene = mission_scene(opts.env, opts.seed, mission)
+        if opts.scene_scale != 1.0:
+            from gcs.sitl_scene import scale_scene, scaling_for
+
+            scaling = scaling_for(config, opts.scene_scale)
+            scene, dropped = scale_scene(scene, scaling)
+            if not scaling.identity:
+                print(f"swarm-gcs run: scene scaled by k = {scaling.k:.3f} (dz "
+                      f"{scaling.dz_m:.1f} m, clearance {scaling.clearance_m:.1f} m; "
+                      f"{dropped} obstacle(s) dropped)", file=err)
     except (MissionConfigError, ValueError) as exc:
         print(f"swarm-gcs run: {exc}", file=err)
         return EXIT_BAD_INPUT
@@ -811,13 +824,28 @@ def command(args: argparse.Namespace) -> int:
                           algorithm=args.algorithm, dynamic=not args.static,
                           block_every_s=args.block_every, timeout_s=args.timeout,
                           wait_agents_s=args.wait_agents, plots=not args.no_plots,
-                          status=args.status)
+                          status=args.status,
+                          scene_scale=None if args.scene_scale == "auto"
+                          else float(args.scene_scale))
     except (BusError, ValueError) as exc:
         return bad(str(exc))
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     with stop_on_signals() as stop:
         return run_gcs(cfg, opts, bus_config=bus_config, should_stop=stop.is_set)
+
+
+def _scene_scale(text: str) -> str:
+    if text == "auto":
+        return text
+    try:
+        k = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}") \
+            from None
+    if not (math.isfinite(k) and k > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}")
+    return text
 
 
 def register(sub: Any) -> None:
@@ -849,6 +877,9 @@ def register(sub: Any) -> None:
     p.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto",
                    help="live status: rich on a terminal, else a line every 5 s")
     p.add_argument("--no-plots", action="store_true", help="skip fig. 14-21")
+    p.add_argument("--scene-scale", type=_scene_scale, default="1", metavar="K|auto",
+                   help="scale the scene for a smaller airframe (auto: from the config's "
+                        "airframe; README swarm-gcs demo: SITL)")
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"))
     p.set_defaults(func=command)
