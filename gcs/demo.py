@@ -3,6 +3,7 @@
     swarm-gcs demo [--env complex] [--seed N] [--vehicles 5] [--mode paper|distributed]
                    [--speedup X] [--out DIR] [--autopilot builtin] [--personality P]
                    [--airframe PRESET] [--zenoh peer|router] [--timeout S] [--static]
+                   [--secure]
 
 Starts, through :mod:`gcs.launcher`, on real loopback sockets and a real Zenoh network:
 
@@ -32,6 +33,11 @@ arguments.
 ``--speedup`` is passed to the simulator only: the agents and the ground station run on
 the wall clock, so any value but 1 changes the closed loop (the vehicles move X times
 faster than the controllers think); the demo says so when X ≠ 1.
+
+``--secure`` (:mod:`gcs.secure`): the same mission through a TLS + mTLS + access-control
+router (``DIR/keys/``, every process with its own certificate) and with MAVLink 2 signing
+between each agent and its simulated autopilot (``DIR/signing/``); implies
+``--zenoh router``.
 """
 
 from __future__ import annotations
@@ -81,8 +87,12 @@ def register(sub: Any) -> None:
                    help="the simulator's speed-up (agents stay on the wall clock: keep 1)")
     p.add_argument("--out", default="out/demo", metavar="DIR",
                    help="run folder: config, logs, record/ (default out/demo)")
-    p.add_argument("--autopilot", choices=("builtin",), default="builtin",
-                   help="the vehicles: builtin = swarm-sim (real SITL is not launched yet)")
+    p.add_argument("--autopilot", choices=("builtin", "arduplane-sitl", "px4-sitl",
+                                            "arducopter-sitl"), default="builtin",
+                   help="the vehicles: builtin = swarm-sim; else one real SITL per vehicle "
+                        "(gcs/sitl.py; needs --sitl-bin)")
+    p.add_argument("--sitl-bin", metavar="PATH",
+                   help="the SITL binary (arduplane, arducopter, px4) or its build directory")
     p.add_argument("--personality", choices=sorted(PERSONALITY_OUTPUT),
                    default="ardupilot-plane",
                    help="the simulator's autopilot personality (default ardupilot-plane: "
@@ -94,6 +104,9 @@ def register(sub: Any) -> None:
     p.add_argument("--timeout", type=positive_seconds, default=150.0, metavar="S",
                    help="the ground station's mission time limit (default 150 s)")
     p.add_argument("--static", action="store_true", help="no obstacle changes in flight")
+    p.add_argument("--secure", action="store_true",
+                   help="TLS + mTLS + ACL router (keys in DIR/keys) and MAVLink 2 signing "
+                        "(DIR/signing); implies --zenoh router")
     p.set_defaults(func=run_demo)
 
 
@@ -101,6 +114,10 @@ def run_demo(args: argparse.Namespace) -> int:
     from agent.config import ConfigError
     from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
 
+    if args.autopilot != "builtin":
+        from gcs.sitl import run_sitl_demo
+
+        return run_sitl_demo(args)
     if args.vehicles < 2:
         print("swarm-gcs demo: error: --vehicles needs a leader and at least one follower",
               file=sys.stderr)
@@ -110,18 +127,28 @@ def run_demo(args: argparse.Namespace) -> int:
     output, default_af = PERSONALITY_OUTPUT[args.personality]
     airframe = args.airframe or default_af
     extra: dict[str, Any] = {}
+    secure = getattr(args, "secure", False)
+    if secure:
+        args.zenoh = "router"
     zport = lch.free_port_block(1)
-    hub = f"tcp/127.0.0.1:{zport}"
+    hub = f"{'tls' if secure else 'tcp'}/127.0.0.1:{zport}"
     if args.zenoh == "router":
         extra["bus"] = {"mode": "client", "listen": [], "connect": [hub]}
     try:
         cfg_dict = lch.mission_dict(n_followers=args.vehicles - 1, swarm=f"demo{os.getpid()}",
                                     law_mode=args.mode, output=output, airframe=airframe,
                                     **extra)
+        layout = None
+        if secure:
+            from gcs import secure as sec
+
+            cfg_dict, layout = sec.prepare(cfg_dict, out)
         cfg = lch.write_mission(out / "mission.json", cfg_dict)
         mission_vehicles(cfg)  # refuses what the ground station cannot plan for
         states = handover_states(cfg)
-    except (ConfigError, MissionConfigError, ValueError) as exc:
+        if layout is not None:
+            sec.write_zenoh_keys(cfg, layout, hub=hub)
+    except (ConfigError, MissionConfigError, ValueError, OSError) as exc:
         print(f"swarm-gcs demo: error: {exc}", file=sys.stderr)
         return 2
     if args.speedup != 1.0:
@@ -135,13 +162,19 @@ def run_demo(args: argparse.Namespace) -> int:
         "gcs", "run", "--config", str(out / "mission.json"), "--env", args.env,
         "--seed", str(args.seed), "--zenoh-connect", hub, "--out", str(record),
         "--timeout", f"{args.timeout:g}", "--status", "line", "--log-level", "info",
-        *(["--static"] if args.static else []))
+        *(["--static"] if args.static else []),
+        *(["--zenoh-config", str(layout.gcs_config)] if layout is not None else []))
     spec = lch.SwarmSpec(config=cfg, config_path=out / "mission.json", init=init,
                          personality=args.personality, speedup=args.speedup,
                          zenoh=args.zenoh, zenoh_port=zport, ground_station=tuple(gcs_argv),
-                         ground_station_sigint_s=GCS_SIGINT_S)
+                         ground_station_sigint_s=GCS_SIGINT_S,
+                         **({} if layout is None else {
+                             "sim_args": ("--signing-dir", str(layout.sim_signing_dir)),
+                             "zenoh_configs": layout.zenoh_configs(
+                                 [v.id for v in cfg.vehicles])}))
     print(f"swarm-gcs demo: {args.vehicles} vehicles ({args.personality}, {output}, "
           f"{airframe}, {args.mode}), {args.env} seed {args.seed}, Zenoh {args.zenoh} "
+          f"{'(TLS + ACL, MAVLink signed) ' if secure else ''}"
           f"{hub}; logs in {out}", flush=True)
     try:
         with lch.launch_swarm(spec, out) as sw:
@@ -180,7 +213,7 @@ def _follow(sw: lch.Swarm, gcs: lch.Proc, *, echo: bool = True) -> int:
             code = gcs.popen.returncode
             print(f"swarm-gcs demo: the ground station ended with exit code {code}", flush=True)
             return int(code) if code is not None and code >= 0 else 1
-        for p in (sw.sim, sw.router):
+        for p in (sw.sim, sw.router, *sw.extra.values()):
             if p is not None and not p.running():
                 raise lch.LaunchError(f"{p.name} exited with code {p.popen.returncode} "
                                       f"mid-mission; its log ({p.log_path}):\n{p.log_tail()}")

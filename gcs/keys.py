@@ -73,6 +73,30 @@ def router_cn(swarm: str) -> str:
     return f"{swarm}-router"
 
 
+def monitor_cn(swarm: str) -> str:
+    """Common name of the read-only monitor's certificate (``write_keys(monitor=True)``)."""
+    return f"{swarm}-monitor"
+
+
+#: What the read-only monitor identity may send (ingress): subscriptions and liveliness
+#: interest only. Everything it may be fed (egress) is in :data:`MONITOR_RECEIVE`.
+MONITOR_SEND = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+MONITOR_RECEIVE = ("put", "liveliness_token", "reply")
+
+
+def monitor_rules(swarm: str) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any]]:
+    """(rules, subject, policy) of the read-only monitor: it may subscribe to everything
+    under ``swarmlink/<swarm>/`` and watch the liveliness tokens, and put, query, answer or
+    declare nothing (a launcher or dashboard that only listens needs no more)."""
+    prefix = f"{Keys(swarm).prefix}/**"
+    rules = [{"id": "monitor-send", "permission": "allow", "flows": ["ingress"],
+              "messages": list(MONITOR_SEND), "key_exprs": [prefix]},
+             {"id": "monitor-receive", "permission": "allow", "flows": ["egress"],
+              "messages": list(MONITOR_RECEIVE), "key_exprs": [prefix]}]
+    return (rules, {"id": "monitor", "cert_common_names": [monitor_cn(swarm)]},
+            {"id": "monitor", "rules": [r["id"] for r in rules], "subjects": ["monitor"]})
+
+
 @dataclass(frozen=True)
 class VehicleAccess:
     """What one vehicle may do on the bus (the rows of the ACL table)."""
@@ -104,8 +128,9 @@ def vehicle_access(config: Any, vehicle_id: int) -> VehicleAccess:
         token=keys.alive(vehicle_id), receive=receive, query=mission)
 
 
-def access_control(config: Any) -> dict[str, Any]:
-    """The router's ``access_control`` section (Zenoh 1.x) for the mission ``config``.
+def access_control(config: Any, *, monitor: bool = False) -> dict[str, Any]:
+    """The router's ``access_control`` section (Zenoh 1.x) for the mission ``config``
+    (``monitor``: also the read-only monitor identity, :func:`monitor_rules`).
 
     Rules are per flow as the router sees them: *ingress* = what a client sends to the
     router, *egress* = what the router forwards to it. Default deny, so what no rule allows
@@ -150,6 +175,11 @@ def access_control(config: Any) -> dict[str, Any]:
         rules.extend(own)
         subjects.append({"id": name, "cert_common_names": [vehicle_cn(config.swarm, v.id)]})
         policies.append({"id": name, "rules": [r["id"] for r in own], "subjects": [name]})
+    if monitor:
+        m_rules, m_subject, m_policy = monitor_rules(config.swarm)
+        rules.extend(m_rules)
+        subjects.append(m_subject)
+        policies.append(m_policy)
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -162,7 +192,8 @@ class Credential:
     private_key: str
 
 
-def router_config(config: Any, *, listen: str, ca: str, cred: Credential) -> dict[str, Any]:
+def router_config(config: Any, *, listen: str, ca: str, cred: Credential,
+                  monitor: bool = False) -> dict[str, Any]:
     """The router's Zenoh config: TLS listen, mutual TLS, the mission's ACL."""
     return {
         "mode": "router",
@@ -174,7 +205,7 @@ def router_config(config: Any, *, listen: str, ca: str, cred: Credential) -> dic
             "tls": {"root_ca_certificate": ca, "listen_private_key": cred.private_key,
                     "listen_certificate": cred.certificate, "enable_mtls": True,
                     "close_link_on_expiration": True}}},
-        "access_control": access_control(config),
+        "access_control": access_control(config, monitor=monitor),
     }
 
 
@@ -285,10 +316,12 @@ def _key_pem(key: Any) -> bytes:
                                    serialization.NoEncryption()))
 
 
-def planned_files(config: Any, out: Path) -> list[Path]:
+def planned_files(config: Any, out: Path, *, monitor: bool = False) -> list[Path]:
     """Every file :func:`write_keys` writes (none may exist yet)."""
     names = ["ca.pem", "ca/ca.key", "router.json5", "router/cert.pem", "router/key.pem",
              "gcs.json5", "gcs/cert.pem", "gcs/key.pem"]
+    if monitor:
+        names += ["monitor.json5", "monitor/cert.pem", "monitor/key.pem"]
     for v in config.vehicles:
         names += [f"vehicle-{v.id}.json5", f"vehicle-{v.id}/cert.pem",
                   f"vehicle-{v.id}/key.pem"]
@@ -297,9 +330,11 @@ def planned_files(config: Any, out: Path) -> list[Path]:
 
 def write_keys(config: Any, out: str | Path, *, listen: str = DEFAULT_LISTEN,
                connect: str | None = None, days: int = 365,
-               now: dt.datetime | None = None) -> list[Path]:
+               now: dt.datetime | None = None, monitor: bool = False) -> list[Path]:
     """Issue the CA and every certificate of ``config``'s mission and write them with the
-    Zenoh configs under ``out`` (module docstring). Refuses to overwrite anything."""
+    Zenoh configs under ``out`` (module docstring). Refuses to overwrite anything.
+    ``monitor``: also a read-only monitor identity (``monitor.json5``, CN
+    ``<swarm>-monitor``, :func:`monitor_rules`)."""
     if not 1 <= days <= 3650:
         raise KeysError(f"--days {days}: 1-3650")
     connect = connect or listen
@@ -309,7 +344,7 @@ def write_keys(config: Any, out: str | Path, *, listen: str = DEFAULT_LISTEN,
         raise KeysError(f"--router-connect {connect!r}: clients cannot connect to an "
                         "unspecified address; give the router's address")
     root = Path(out).resolve()
-    files = planned_files(config, root)
+    files = planned_files(config, root, monitor=monitor)
     existing = [str(p) for p in files if p.exists()]
     if existing:
         raise KeysError(f"refusing to overwrite {', '.join(existing[:3])}"
@@ -337,13 +372,17 @@ def write_keys(config: Any, out: str | Path, *, listen: str = DEFAULT_LISTEN,
 
     config_file("router.json5", router_config(
         config, listen=listen, ca=ca_path,
-        cred=identity("router", router_cn(config.swarm), server=True)))
+        cred=identity("router", router_cn(config.swarm), server=True), monitor=monitor))
     config_file("gcs.json5", client_config(
         connect=connect, ca=ca_path, cred=identity("gcs", gcs_cn(config.swarm), server=False)))
     for v in config.vehicles:
         config_file(f"vehicle-{v.id}.json5", client_config(
             connect=connect, ca=ca_path,
             cred=identity(f"vehicle-{v.id}", vehicle_cn(config.swarm, v.id), server=False)))
+    if monitor:
+        config_file("monitor.json5", client_config(
+            connect=connect, ca=ca_path,
+            cred=identity("monitor", monitor_cn(config.swarm), server=False)))
     return files
 
 
@@ -399,6 +438,7 @@ def run_keys(args: argparse.Namespace) -> int:
 
 
 __all__ = ["ALL_MESSAGES", "DEFAULT_LISTEN", "Credential", "KeysError", "VehicleAccess",
-           "access_control", "client_config", "gcs_cn", "planned_files", "register",
+           "MONITOR_RECEIVE", "MONITOR_SEND", "access_control", "client_config", "gcs_cn",
+           "monitor_cn", "monitor_rules", "planned_files", "register",
            "router_cn", "router_config", "run_keys", "tls_host", "vehicle_access",
            "vehicle_cn", "write_keys"]

@@ -224,9 +224,10 @@ class ProcessSet:
         self.close()
 
     def start(self, name: str, argv: Sequence[str], *,
-              env: Mapping[str, str] | None = None, sigint_s: float | None = None) -> Proc:
+              env: Mapping[str, str] | None = None, sigint_s: float | None = None,
+              cwd: Path | None = None) -> Proc:
         """Start ``argv`` in a new session (its own process group), stdout and stderr to
-        ``<run_dir>/<name>.log``, stdin closed."""
+        ``<run_dir>/<name>.log``, stdin closed, in ``cwd`` (default: the repository)."""
         if self.closed:
             raise LaunchError("this process set is closed")
         log_path = self.run_dir / f"{name}.log"
@@ -235,7 +236,7 @@ class ProcessSet:
         if env:
             full_env.update(env)
         with log_path.open("wb") as out:
-            popen = subprocess.Popen(list(argv), cwd=REPO, stdin=subprocess.DEVNULL,
+            popen = subprocess.Popen(list(argv), cwd=cwd or REPO, stdin=subprocess.DEVNULL,
                                      stdout=out, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=full_env)
         proc = Proc(name=name, argv=tuple(argv), log_path=log_path, popen=popen,
@@ -522,6 +523,11 @@ class SwarmSpec:
     agents still fly)."""
     ground_station_sigint_s: float = 60.0
     """How long the ground station may take after SIGINT (end plan, record, plots), s."""
+    zenoh_configs: Mapping[str, Path] | None = None
+    """TLS (``zenoh="router"`` only): the Zenoh config files by role, ``router``,
+    ``monitor`` (the launcher's own session) and ``vehicle-<id>`` (each agent's
+    ``--zenoh-config``), as :meth:`gcs.secure.SecureLayout.zenoh_configs`; the hub is then
+    ``tls/127.0.0.1:PORT``. None: plain TCP."""
 
 
 @dataclass(eq=False)
@@ -572,15 +578,22 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
     n = len(cfg.vehicles)
     with ProcessSet(run_dir, deadlines=deadlines) as procs:
         zport = spec.zenoh_port or free_port_block(1)
-        hub = f"tcp/127.0.0.1:{zport}"
+        zc = spec.zenoh_configs
+        hub = f"{'tls' if zc else 'tcp'}/127.0.0.1:{zport}"
         router = None
+        if zc and spec.zenoh != "router":
+            raise LaunchError("zenoh_configs (TLS) need zenoh='router'")
         if spec.zenoh == "router":
             if cfg.bus.mode != "client":
                 raise LaunchError("zenoh='router' needs the mission's bus.mode = 'client'")
-            router = procs.start("router", python_cmd("gcs", "router", "--listen", hub))
+            router = procs.start("router", python_cmd(
+                "gcs", "router", *(["--zenoh-config", str(zc["router"])] if zc else []),
+                "--listen", hub))
             wait_until(lambda: tcp_open(zport), spec.ready_timeout_s,
                        what="the Zenoh router's port", watch=[router])
-            bus_cfg = BusConfig(mode="client", listen=(), connect=(hub,))
+            bus_cfg = (BusConfig.with_file(zc["monitor"], mode="client", listen=(),
+                                           connect=(hub,)) if zc else
+                       BusConfig(mode="client", listen=(), connect=(hub,)))
         else:
             bus_cfg = BusConfig(listen=(hub,))
         with SwarmBus.open(bus_cfg, cfg.swarm) as bus:
@@ -607,8 +620,10 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
                           sim=sim, router=router, gcs=gcs)
             for v in cfg.vehicles:
                 swarm.agents[v.id] = procs.start(
-                    f"agent{v.id}", agent_argv(spec.config_path, v.id, port, hub,
-                                               *spec.agent_args, log_level=spec.log_level))
+                    f"agent{v.id}", agent_argv(
+                        spec.config_path, v.id, port, hub, *spec.agent_args,
+                        *(["--zenoh-config", str(zc[f"vehicle-{v.id}"])] if zc else []),
+                        log_level=spec.log_level))
             want = {str(v.id) for v in cfg.vehicles}
             wait_until(lambda: want <= bus.present(), spec.ready_timeout_s,
                        what=f"liveliness of agents {sorted(want - bus.present())}",
