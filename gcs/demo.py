@@ -114,6 +114,10 @@ def run_demo(args: argparse.Namespace) -> int:
     from agent.config import ConfigError
     from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
 
+    if getattr(args, "secure", False) and args.autopilot != "builtin":
+        print("swarm-gcs demo: error: --secure flies the builtin simulator only (its "
+              "signing key stores are generated; real SITL is not keyed yet)", file=sys.stderr)
+        return 2
     if args.autopilot != "builtin":
         from gcs.sitl import run_sitl_demo
 
