@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-dir", metavar="DIR",
                    help="MAVLink signing key stores of the vehicles (vehicle<sysid>.json, "
                         "written by SETUP_SIGNING, loaded at start)")
+    p.add_argument("--sysid", type=int, default=1,
+                   help="system id of vehicle 0 (vehicle i: SYSID + i; default 1)")
     p.add_argument("--log-level", default="WARNING")
     return p
 
@@ -88,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         config = ServerConfig(url=url, personality=args.personality, firmware=args.firmware,
                               link=args.link, home=args.home,
                               speedup=args.speedup, rate_hz=args.rate_hz, seed=args.seed,
-                              signing_dir=args.signing_dir)
+                              signing_dir=args.signing_dir, sysid_base=args.sysid)
         server = Server(config, inits)
     except (SimError, EndpointError) as exc:
         print(f"swarm-sim: error: {exc}", file=sys.stderr)
@@ -103,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     last = url.for_vehicle(len(inits) - 1).port
     print(f"swarm-sim: {len(inits)} vehicle(s), {args.personality}, {url.kind}:{url.host}:"
-          f"{url.port}..{last}, sysid 1..{len(inits)}, speedup {args.speedup:g}", flush=True)
+          f"{url.port}..{last}, sysid {args.sysid}..{args.sysid + len(inits) - 1}, "
+          f"speedup {args.speedup:g}", flush=True)
     try:
         server.run(lambda: stop)
     finally:

@@ -65,6 +65,9 @@ class ServerConfig:
     signing_dir: str | None = None
     """Directory of the vehicles' MAVLink signing key stores (``vehicle<sysid>.json``,
     mode 600: written by SETUP_SIGNING, read at start); ``None``: keys live in memory."""
+    sysid_base: int = 1
+    """System id of vehicle 0 (vehicle i: ``sysid_base + i``), e.g. to stand in for one SITL
+    instance started with ``--sysid N``."""
 
     def __post_init__(self) -> None:
         if not (self.speedup > 0 and not math.isnan(self.speedup)):
@@ -74,6 +77,8 @@ class ServerConfig:
             raise SimError(f"link must be onboard or gcs, got {self.link!r}")
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 2000.0):
             raise SimError(f"rate must be within [1, 2000] Hz, got {self.rate_hz}")
+        if not 1 <= self.sysid_base <= 255:
+            raise SimError(f"sysid must be within 1-255, got {self.sysid_base}")
         if self.signing_dir is not None and not Path(self.signing_dir).is_dir():
             raise SimError(f"signing directory {self.signing_dir!r} does not exist")
 
@@ -112,7 +117,8 @@ class Server:
         self.uq[:, 6] = self.xq[:, 6]
         self.autopilots = [
             Autopilot(
-                VehicleConfig(sysid=i + 1, airframe=v.airframe, cruise_m_s=v.cruise_m_s,
+                VehicleConfig(sysid=config.sysid_base + i, airframe=v.airframe,
+                              cruise_m_s=v.cruise_m_s,
                               home_alt_m=config.home.alt_m, param_overrides=v.params,
                               firmware=v.firmware or config.firmware, copter=v.copter,
                               start_mode=v.mode, preset_params=v.preset_params),
@@ -133,7 +139,7 @@ class Server:
         self.endpoints: list[Endpoint] = []
         try:
             for i in range(len(inits)):
-                ep = Endpoint(config.url.for_vehicle(i), sysid=i + 1)
+                ep = Endpoint(config.url.for_vehicle(i), sysid=config.sysid_base + i)
                 ep.attach(self.selector)
                 self.endpoints.append(ep)
         except Exception:
@@ -143,10 +149,11 @@ class Server:
         store = Path(config.signing_dir) if config.signing_dir is not None else None
         try:
             self.links = [
-                VehicleLink(index=i, sysid=i + 1, autopilot=ap, endpoint=ep, home=config.home,
+                VehicleLink(index=i, sysid=config.sysid_base + i, autopilot=ap, endpoint=ep,
+                            home=config.home,
                             max_rate_hz=config.rate_hz, link_kind=config.link,
                             signing_store=None if store is None
-                            else store / f"vehicle{i + 1}.json")
+                            else store / f"vehicle{config.sysid_base + i}.json")
                 for i, (ap, ep) in enumerate(zip(self.autopilots, self.endpoints, strict=True))
             ]
         except SigningError as exc:

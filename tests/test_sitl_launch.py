@@ -6,6 +6,16 @@ default), a short demo with the user's binaries."""
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,6 +24,8 @@ from gcs import launcher as lch
 from gcs.clearance import point_clearance
 from gcs.mission_config import derive_mission, mission_scene
 from gcs.sitl_scene import SceneScaling, scale_factor, scale_point, scale_scene, scaling_for
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _cfg(output: str, airframe: str):  # type: ignore[no-untyped-def]
@@ -118,3 +130,121 @@ def test_bad_scaling_input_is_refused() -> None:
     with pytest.raises(ValueError, match="clearances"):
         scale_factor(turn_radius_m=300.0, turn_radius_ref_m=400.0, clearance_m=-1.0,
                      clearance_ref_m=50.0)
+
+
+# --------------------------------------------------------------- the launch, end to end
+
+STANDIN = REPO / "tests" / "sitl_standin.py"
+BINARY = {"arduplane-sitl": "arduplane", "px4-sitl": "px4", "arducopter-sitl": "arducopter"}
+REAL_ENV = {"arduplane-sitl": "SWARMLINK_ARDUPILOT_SITL", "px4-sitl": "SWARMLINK_PX4_SITL",
+            "arducopter-sitl": "SWARMLINK_ARDUCOPTER_SITL"}
+
+
+def _standin_dir(tmp_path: Path, kind: str) -> Path:
+    """A build directory with the stand-in under the real binary's name (PX4 layout:
+    ``bin/px4`` and ``etc/``), so ``--sitl-bin DIR`` resolution is exercised too."""
+    d = tmp_path / "build"
+    (d / "bin").mkdir(parents=True)
+    (d / "etc").mkdir()
+    exe = d / "bin" / BINARY[kind]
+    exe.write_text(f"#!/bin/sh\nexec {sys.executable} {STANDIN} \"$@\"\n")
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    return d
+
+
+def _fly_demo_until_flying(tmp_path: Path, kind: str, sitl_bin: str,
+                           timeout_s: float) -> tuple[str, list[int]]:
+    """``swarm-gcs demo --autopilot KIND`` with 3 vehicles until the ground station reports
+    the swarm flying a plan, then SIGINT; returns the demo's output and the pids it named."""
+    out = tmp_path / "demo"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "demo", "--autopilot", kind, "--sitl-bin", sitl_bin,
+         "--vehicles", "3", "--env", "simple", "--out", str(out)], cwd=REPO,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines: list[str] = []
+    assert proc.stdout is not None
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")),
+                              daemon=True)
+    reader.start()
+    end = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < end and proc.poll() is None:
+            if any("flying: plan 1" in ln for ln in lines):
+                break
+            time.sleep(0.2)
+        assert any("flying: plan 1" in ln for ln in lines), "\n".join(lines[-40:])
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+        reader.join(timeout=5)
+        assert proc.returncode == 130, "\n".join(lines[-30:])
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    lines = [ln.rstrip("\n") for ln in lines]
+    text = "\n".join(lines)
+    named = [ln for ln in lines if "processes" in ln][0]
+    pids = [int(w.strip(",")) for w in named.split("processes", 1)[1].split()
+            if w.strip(",").isdigit()]
+    return text, pids
+
+
+def _check_run(out: Path, text: str, pids: list[int], kind: str) -> None:
+    assert len(pids) == 7  # 3 SITLs, 3 agents, the ground station
+    time.sleep(0.5)
+    assert [p for p in pids if lch.group_members(p)] == [], "process groups left"
+    # every agent took off from the ground to its --takeoff height
+    for i in range(3):
+        log = (out / f"agent{i}.log").read_text()
+        assert "takeoff_done" in log, log[-2000:]
+    # the ground station flew the scaled scene: the box is 2500 k
+    k = scaling_for(parse_config(json.loads((out / "mission.json").read_text()))).k
+    scene = json.loads((out / "record" / "scene.json").read_text())
+    assert scene["bounds"]["max"][0] == pytest.approx(2500.0 * k)
+    assert "scaled by k" in text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["arduplane-sitl", "px4-sitl"])
+def test_demo_launches_standin_sitl_takes_off_and_leaves_no_process(
+        tmp_path: Path, kind: str) -> None:
+    """Stand-ins on the real ports: ArduPlane instances K0..K0+2 (SERIAL0 5760 + 10 K read by
+    the launcher, the agents on SERIAL1 5762 + 10 K, sysid 1..3), PX4 instances N0..N0+2
+    (agents on UDP 14540 + N, sysid N + 1); distinct homes at the launch points."""
+    text, pids = _fly_demo_until_flying(tmp_path, kind, str(_standin_dir(tmp_path, kind)),
+                                        timeout_s=240.0)
+    out = tmp_path / "demo"
+    _check_run(out, text, pids, kind)
+    given = [json.loads((out / f"sitl{i}" / "standin.json").read_text()) for i in range(3)]
+    sysids = [g["sysid"] for g in given]
+    assert len(set(sysids)) == 3 and sysids == list(range(sysids[0], sysids[0] + 3))
+    cfg = json.loads((out / "mission.json").read_text())
+    assert [v["sysid"] for v in cfg["vehicles"]] == sysids
+    if kind == "arduplane-sitl":
+        ks = [int(g["argv"][g["argv"].index("-I") + 1]) for g in given]
+        assert sysids == [1, 2, 3]
+        assert [g["url"] for g in given] == [f"tcpin:127.0.0.1:{5762 + 10 * k}" for k in ks]
+    else:
+        ns = [int(g["argv"][g["argv"].index("-i") + 1]) for g in given]
+        assert sysids == [n + 1 for n in ns]
+        assert [g["url"] for g in given] == [f"udpout:127.0.0.1:{14540 + n}" for n in ns]
+    homes = {tuple(g["home"][:2]) for g in given}
+    assert len(homes) == 3  # each vehicle takes off from its own launch point
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", [
+    pytest.param("arduplane-sitl", marks=pytest.mark.real_sitl),
+    pytest.param("px4-sitl", marks=pytest.mark.real_sitl),
+    pytest.param("arducopter-sitl", marks=pytest.mark.real_sitl),
+])
+def test_demo_with_real_sitl_takes_off_and_flies_plan_1(tmp_path: Path, kind: str) -> None:
+    """The short real version: the user's binary (SWARMLINK_ARDUPILOT_SITL /
+    SWARMLINK_PX4_SITL / SWARMLINK_ARDUCOPTER_SITL), 1 + 2 vehicles, until the swarm flies
+    the first plan (ArduPlane arms ~23 s after boot, then climbs), then Ctrl-C."""
+    binary = os.environ.get(REAL_ENV[kind])
+    if not binary or not Path(binary).is_file():
+        pytest.fail(f"real_sitl needs {REAL_ENV[kind]} to name the SITL binary (got "
+                    f"{binary!r}); README 'Conformance suite and real SITL'")
+    text, pids = _fly_demo_until_flying(tmp_path, kind, binary, timeout_s=600.0)
+    _check_run(tmp_path / "demo", text, pids, kind)
