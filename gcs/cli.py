@@ -9,7 +9,8 @@
 - ``swarm-gcs run --config FILE [--env ENV --seed N] [--zenoh-connect EP ...] [--out DIR]
   [--timeout S] [--wait-agents S]``: the ground station over the swarm bus (gcs.runtime)
 - ``swarm-gcs demo [--env ENV] [--seed N] [--vehicles 5] [--mode M] [--out DIR] ...``:
-  simulator + agents + ground station on loopback (gcs.demo)
+  simulator + agents + ground station on loopback (gcs.demo); ``--secure``: through a TLS
+  + ACL router, MAVLink 2 signed (gcs.secure)
 - ``swarm-gcs router [--listen EP ...]``: a Zenoh router (gcs.router)
 - ``swarm-gcs bench mission [--envs ...] [--seeds N] [--scale N ...] [--json FILE]``
 """
