@@ -4,6 +4,8 @@
                    [--speedup X] [--out DIR] [--autopilot builtin] [--personality P]
                    [--airframe PRESET] [--zenoh peer|router] [--timeout S] [--static]
                    [--secure]
+    swarm-gcs demo --autopilot arduplane-sitl|px4-sitl|arducopter-sitl --sitl-bin PATH …
+                   (one real SITL per vehicle instead of the simulator: :mod:`gcs.sitl`)
 
 Starts, through :mod:`gcs.launcher`, on real loopback sockets and a real Zenoh network:
 

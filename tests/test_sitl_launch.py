@@ -248,3 +248,43 @@ def test_demo_with_real_sitl_takes_off_and_flies_plan_1(tmp_path: Path, kind: st
                     f"{binary!r}); README 'Conformance suite and real SITL'")
     text, pids = _fly_demo_until_flying(tmp_path, kind, binary, timeout_s=600.0)
     _check_run(tmp_path / "demo", text, pids, kind)
+
+
+def test_bad_sitl_arguments_exit_2_and_start_nothing(tmp_path: Path) -> None:
+    def demo(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "gcs", "demo", "--out",
+                               str(tmp_path / "d"), *extra], cwd=REPO, capture_output=True,
+                              text=True, timeout=60)
+
+    r = demo("--autopilot", "px4-sitl")
+    assert r.returncode == 2 and "needs --sitl-bin" in r.stderr
+    r = demo("--autopilot", "px4-sitl", "--sitl-bin", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "no such file or directory" in r.stderr
+    (tmp_path / "empty").mkdir()
+    r = demo("--autopilot", "arduplane-sitl", "--sitl-bin", str(tmp_path / "empty"))
+    assert r.returncode == 2 and "no arduplane-sitl binary there" in r.stderr
+    r = demo("--autopilot", "arduplane-sitl", "--sitl-bin", str(STANDIN), "--speedup", "2")
+    assert r.returncode == 2 and "real time" in r.stderr
+    assert not (tmp_path / "d" / "mission.json").exists()
+
+
+def test_instances_and_homes() -> None:
+    from gcs.sitl import instance_ports, plan_vehicles, sitl_argv
+
+    assert instance_ports("arduplane-sitl", 3) == [(5790, 1), (5792, 1), (5793, 1)]
+    assert [p for p, _ in instance_ports("px4-sitl", 2)] == [14542, 14582, 18572]
+    pts = np.array([[37.5, 37.5, 127.0], [100.0, 37.5, 127.0]])
+    px4 = plan_vehicles("px4-sitl", 4, pts, 0.0, lch.HOME)
+    assert [(v.instance, v.sysid) for v in px4] == [(4, 5), (5, 6)]
+    assert px4[0].agent_url("px4-sitl") == "udpin:0.0.0.0:14544"
+    ap = plan_vehicles("arduplane-sitl", 7, pts, 0.0, lch.HOME)
+    assert [(v.instance, v.sysid) for v in ap] == [(7, 1), (8, 2)]
+    assert ap[1].agent_url("arduplane-sitl") == "tcp:127.0.0.1:5842"
+    assert ap[0].home[3] == pytest.approx(90.0)  # ENU course 0 = east = compass 90
+    # 62.5 m east of the leader's launch point: the longitude differs, the latitude not
+    assert ap[1].home[1] > ap[0].home[1] and ap[1].home[0] == pytest.approx(ap[0].home[0])
+    argv, env = sitl_argv("arduplane-sitl", Path("/x/arduplane"), ap[1], defaults="")
+    assert argv[argv.index("-I") + 1] == "8" and argv[argv.index("--sysid") + 1] == "2"
+    argv, env = sitl_argv("px4-sitl", Path("/b/bin/px4"), px4[0])
+    assert argv == ["/b/bin/px4", "-i", "4", "-d", "/b/etc"]
+    assert env["PX4_SIM_MODEL"] == "sihsim_airplane"
