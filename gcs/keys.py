@@ -409,6 +409,8 @@ def register(sub: Any) -> None:
     p.add_argument("--router-connect", metavar="EP",
                    help="the endpoint clients connect to (default: --router-listen)")
     p.add_argument("--days", type=positive_int, default=365, help="validity (default 365)")
+    p.add_argument("--monitor", action="store_true",
+                   help="also a read-only monitor identity (monitor.json5: may only subscribe)")
     p.set_defaults(func=run_keys)
 
 
@@ -422,7 +424,8 @@ def run_keys(args: argparse.Namespace) -> int:
         return 2
     try:
         files = write_keys(cfg, args.out, listen=args.router_listen,
-                           connect=args.router_connect, days=args.days)
+                           connect=args.router_connect, days=args.days,
+                           monitor=args.monitor)
     except (KeysError, OSError) as exc:
         print(f"swarm-gcs keys: {exc}", file=sys.stderr)
         return 2
@@ -433,6 +436,8 @@ def run_keys(args: argparse.Namespace) -> int:
     for v in cfg.vehicles:
         print(f"  vehicle {v.id}: swarm-agent run --id {v.id} … --zenoh-config "
               f"{out / f'vehicle-{v.id}.json5'}  (copy vehicle-{v.id}/, ca.pem)")
+    if args.monitor:
+        print(f"  monitor (read-only): --zenoh-config {out / 'monitor.json5'}")
     print(f"  keep {out / 'ca' / 'ca.key'} on the ground station only")
     return 0
 

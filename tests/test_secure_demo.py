@@ -211,3 +211,18 @@ def test_secure_demo_flies_signed_through_the_tls_router(tmp_path: Path) -> None
         if p.is_file():
             assert stat.S_IMODE(p.stat().st_mode) == 0o600, p
     assert os.path.exists(out / "keys" / "monitor.json5")
+
+
+def test_keys_cli_writes_the_monitor_only_when_asked(tmp_path: Path) -> None:
+    paper = str(REPO / "examples" / "paper_swarm.toml")
+    for flag, out in (([], tmp_path / "plain"), (["--monitor"], tmp_path / "mon")):
+        r = subprocess.run([sys.executable, "-m", "gcs", "keys", "--config", paper, "--out",
+                            str(out), *flag], cwd=REPO, capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert (out / "monitor.json5").exists() == bool(flag), r.stdout
+    assert stat.S_IMODE((tmp_path / "mon" / "monitor.json5").stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "mon" / "monitor" / "key.pem").stat().st_mode) == 0o600
+    router = json.loads((tmp_path / "mon" / "router.json5").read_text().split("\n", 1)[1])
+    assert {"id": "monitor", "cert_common_names": [monitor_cn(SWARM)]} in \
+        router["access_control"]["subjects"]
