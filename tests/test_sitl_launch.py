@@ -288,3 +288,14 @@ def test_instances_and_homes() -> None:
     argv, env = sitl_argv("px4-sitl", Path("/b/bin/px4"), px4[0])
     assert argv == ["/b/bin/px4", "-i", "4", "-d", "/b/etc"]
     assert env["PX4_SIM_MODEL"] == "sihsim_airplane"
+
+
+def test_gcs_run_refuses_a_bad_scene_scale(tmp_path: Path) -> None:
+    cfg = tmp_path / "mission.json"
+    lch.write_mission(cfg, lch.mission_dict(n_followers=1, swarm="t"))
+    for bad in ("0", "-1", "nan", "big"):
+        r = subprocess.run([sys.executable, "-m", "gcs", "run", "--config", str(cfg),
+                            "--scene-scale", bad, "--out", str(tmp_path / "rec")], cwd=REPO,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "expected a number > 0 or auto" in r.stderr, r.stderr
+    assert not (tmp_path / "rec").exists()
