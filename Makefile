@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= out
 JOBS   ?= 2
 
-.PHONY: demo test test-quick lint typecheck bench clean venv
+.PHONY: demo demo-offline test test-quick lint typecheck bench clean venv
 
 venv: $(STAMP)
 
@@ -17,7 +17,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[all,dev]'
 	touch $(STAMP)
 
+# The SITL loopback mission: simulator + 5 agents + ground station over MAVLink and Zenoh.
 demo: $(STAMP)
+	$(BIN)/swarm-gcs demo --env complex --seed 0 --out $(OUT)/demo
+
+# The same mission flown offline (direct function calls), and the formation on the
+# scripted path (fig. 19-21).
+demo-offline: $(STAMP)
 	$(BIN)/swarm-gcs formation --out $(OUT)/formation --mode both
 	$(BIN)/swarm-gcs formation --env complex --seed 0 --dynamic --mode both --out $(OUT)/mission
 
