@@ -158,7 +158,8 @@ def _run(args: argparse.Namespace) -> int:
           f"on {args.mavlink}, swarm {cfg.swarm!r}", file=sys.stderr, flush=True)
     with _vehicle_session(args.log_level) as stop:
         return run_agent(cfg, RunOptions(vehicle_id=vehicle.id, takeoff_alt_m=args.takeoff,
-                                         signing_key=key),
+                                         signing_key=key,
+                                         max_setpoint_hz=cfg.rates.max_setpoint_hz),
                          mavlink_url=args.mavlink, bus_config=bus_config,
                          should_stop=stop.is_set)
 

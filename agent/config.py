@@ -271,8 +271,15 @@ class Rates(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Rate setpoints are streamed to the autopilot, Hz (never below 10)."""
     state_hz: Annotated[float, msgspec.Meta(ge=1.0, le=1000.0)] = 50.0
     """Rate the vehicle's state (and rho) is published on the bus, Hz."""
+    max_setpoint_hz: Annotated[float, msgspec.Meta(ge=SETPOINT_HZ_MIN, le=1000.0)] = 50.0
+    """Cap of the setpoints a follower sends on input arrivals, Hz (each arrival is stepped
+    and sent at once unless the last such setpoint is younger than 1 / this; the link's
+    bandwidth decides it: 50 Hz of 65-78 B setpoints is ~3.9 kB/s)."""
 
     def __post_init__(self) -> None:
+        if self.max_setpoint_hz < self.setpoint_hz:
+            raise ValueError(f"max_setpoint_hz: {self.max_setpoint_hz} is below setpoint_hz "
+                             f"{self.setpoint_hz}, the floor")
         if self.state_hz > self.control_hz:
             raise ValueError(f"state_hz: {self.state_hz} exceeds control_hz {self.control_hz}: "
                              "a state is published at most once per control step")

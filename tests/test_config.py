@@ -133,6 +133,8 @@ BAD = [
     (["gains", "lambda_x"], -1.0, "gains.lambda_x", "> 0"),
     (["rates", "setpoint_hz"], 5.0, "rates.setpoint_hz", ">= 10"),
     (["rates", "state_hz"], 60.0, "rates.state_hz", "exceeds control_hz"),
+    (["rates", "max_setpoint_hz"], 15.0, "rates.max_setpoint_hz", "below setpoint_hz"),
+    (["rates", "max_setpoint_hz"], 5.0, "rates.max_setpoint_hz", ">= 10"),
     (["timeouts", "leader_s"], 0.0, "timeouts.leader_s", "> 0"),
     (["bus", "connect"], ["localhost:7447"], "bus.connect", "not a Zenoh endpoint"),
     (["bus", "mode"], "client", "bus.connect", "needs connect endpoints"),
