@@ -48,6 +48,7 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -113,9 +114,6 @@ def register(sub: Any) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from agent.config import ConfigError
-    from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
-
     if getattr(args, "secure", False) and args.autopilot != "builtin":
         print("swarm-gcs demo: error: --secure flies the builtin simulator only (its "
               "signing key stores are generated; real SITL is not keyed yet)", file=sys.stderr)
@@ -128,6 +126,71 @@ def run_demo(args: argparse.Namespace) -> int:
         print("swarm-gcs demo: error: --vehicles needs a leader and at least one follower",
               file=sys.stderr)
         return 2
+    try:
+        setup = demo_setup(args)
+    except DemoSetupError as exc:
+        print(f"swarm-gcs demo: error: {exc}", file=sys.stderr)
+        return 2
+    spec, out, record = setup.spec, setup.out, setup.record
+    output, airframe, hub, secure = setup.output, setup.airframe, setup.hub, setup.secure
+    if args.speedup != 1.0:
+        print(f"swarm-gcs demo: warning: --speedup {args.speedup:g} speeds up the simulator "
+              "only; agents and ground station run on the wall clock, so the closed loop "
+              "is not the real one", file=sys.stderr)
+    print(f"swarm-gcs demo: {args.vehicles} vehicles ({args.personality}, {output}, "
+          f"{airframe}, {args.mode}), {args.env} seed {args.seed}, Zenoh {args.zenoh} "
+          f"{'(TLS + ACL, MAVLink signed) ' if secure else ''}"
+          f"{hub}; logs in {out}", flush=True)
+    try:
+        with lch.launch_swarm(spec, out) as sw:
+            gcs = sw.gcs
+            assert gcs is not None
+            print("swarm-gcs demo: processes " + ", ".join(
+                f"{p.name} {p.pid}" for p in sw.procs.procs), flush=True)
+            code = _follow(sw, gcs, echo=not getattr(args, "quiet", False))
+    except lch.LaunchError as exc:
+        print(f"swarm-gcs demo: failed: {exc}", file=sys.stderr)
+        _where(record)
+        return 1
+    except KeyboardInterrupt:
+        _where(record)  # everything is stopped by now (the ground station wrote its record)
+        raise
+    _where(record)
+    return code
+
+
+class DemoSetupError(ValueError):
+    """A demo that cannot be set up (bad arguments or config): nothing was started."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class DemoSetup:
+    """What :func:`demo_setup` prepared for :func:`gcs.launcher.launch_swarm`."""
+
+    spec: lch.SwarmSpec
+    """Simulator, agents and ground station (its argv included) to start."""
+    out: Path
+    """The run folder (mission.json, sim_init.json, logs)."""
+    record: Path
+    """Where the ground station writes its record."""
+    hub: str
+    """The Zenoh endpoint every process connects to."""
+    output: str
+    """The agents' output."""
+    airframe: str
+    """The airframe preset."""
+    secure: bool
+    """TLS router and MAVLink signing."""
+
+
+def demo_setup(args: argparse.Namespace) -> DemoSetup:
+    """The builtin-simulator demo's files (mission.json, keys when ``--secure``) and its
+    :class:`gcs.launcher.SwarmSpec`, from ``swarm-gcs demo``'s arguments; nothing started
+    (the live mission tests start it themselves to kill or restart processes).
+    Raises :class:`DemoSetupError`."""
+    from agent.config import ConfigError
+    from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
+
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     output, default_af = PERSONALITY_OUTPUT[args.personality]
@@ -155,12 +218,7 @@ def run_demo(args: argparse.Namespace) -> int:
         if layout is not None:
             sec.write_zenoh_keys(cfg, layout, hub=hub)
     except (ConfigError, MissionConfigError, ValueError, OSError) as exc:
-        print(f"swarm-gcs demo: error: {exc}", file=sys.stderr)
-        return 2
-    if args.speedup != 1.0:
-        print(f"swarm-gcs demo: warning: --speedup {args.speedup:g} speeds up the simulator "
-              "only; agents and ground station run on the wall clock, so the closed loop "
-              "is not the real one", file=sys.stderr)
+        raise DemoSetupError(str(exc)) from exc
     init = lch.sim_init_from_states(cfg, np.asarray(states),
                                     mode=START_MODE.get(args.personality))
     record = out / "record"
@@ -178,26 +236,8 @@ def run_demo(args: argparse.Namespace) -> int:
                              "sim_args": ("--signing-dir", str(layout.sim_signing_dir)),
                              "zenoh_configs": layout.zenoh_configs(
                                  [v.id for v in cfg.vehicles])}))
-    print(f"swarm-gcs demo: {args.vehicles} vehicles ({args.personality}, {output}, "
-          f"{airframe}, {args.mode}), {args.env} seed {args.seed}, Zenoh {args.zenoh} "
-          f"{'(TLS + ACL, MAVLink signed) ' if secure else ''}"
-          f"{hub}; logs in {out}", flush=True)
-    try:
-        with lch.launch_swarm(spec, out) as sw:
-            gcs = sw.gcs
-            assert gcs is not None
-            print("swarm-gcs demo: processes " + ", ".join(
-                f"{p.name} {p.pid}" for p in sw.procs.procs), flush=True)
-            code = _follow(sw, gcs, echo=not getattr(args, "quiet", False))
-    except lch.LaunchError as exc:
-        print(f"swarm-gcs demo: failed: {exc}", file=sys.stderr)
-        _where(record)
-        return 1
-    except KeyboardInterrupt:
-        _where(record)  # everything is stopped by now (the ground station wrote its record)
-        raise
-    _where(record)
-    return code
+    return DemoSetup(spec=spec, out=out, record=record, hub=hub, output=output,
+                     airframe=airframe, secure=secure)
 
 
 def _follow(sw: lch.Swarm, gcs: lch.Proc, *, echo: bool = True) -> int:

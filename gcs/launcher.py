@@ -555,6 +555,37 @@ class Swarm:
                 raise LaunchError(f"{p.name} exited with code {p.popen.returncode}; its log "
                                   f"({p.log_path}):\n{p.log_tail()}")
 
+    def kill_agent(self, vehicle_id: int, sig: signal.Signals = signal.SIGKILL) -> int:
+        """Send ``sig`` to vehicle ``vehicle_id``'s agent's process group (SIGKILL: a crash,
+        nothing undone) and reap it; returns its exit code (negative: the signal)."""
+        proc = self.agents[vehicle_id]
+        os.killpg(proc.pid, sig)
+        proc.popen.wait(timeout=10.0)
+        wait_until(lambda: not group_members(proc.pid), 5.0, what=f"{proc.name}'s group gone")
+        proc.exit_code = proc.popen.returncode
+        proc.stopped_by = sig.name
+        return proc.exit_code
+
+    def restart_gcs(self, argv: Sequence[str] | None = None, *,
+                    sig: signal.Signals = signal.SIGKILL) -> Proc:
+        """Stop the ground station with ``sig`` (SIGKILL: a crash, no end plan, no record;
+        SIGINT / SIGTERM: its orderly end, within its deadline) and start a new one with
+        ``argv`` (default: the same command line), logging to ``gcs<k>.log``; it becomes
+        :attr:`gcs` (stopped first at teardown). The caller waits for the old one's
+        liveliness token to go before starting, or the new one refuses the bus."""
+        old = self.gcs
+        if old is None:
+            raise LaunchError("this swarm has no ground station to restart")
+        if old.running():
+            os.killpg(old.pid, sig)
+            old.popen.wait(timeout=10.0 if sig == signal.SIGKILL else
+                           old.sigint_s or self.procs.deadlines.sigint_s)
+            old.stopped_by = sig.name
+            old.exit_code = old.popen.returncode
+        k = sum(p.name.startswith("gcs") for p in self.procs.procs) + 1
+        self.gcs = self.procs.start(f"gcs{k}", tuple(argv or old.argv), sigint_s=old.sigint_s)
+        return self.gcs
+
 
 def agent_argv(config_path: Path, vehicle_id: int, mavlink_port: int, hub: str,
                *extra: str, log_level: str = "info") -> list[str]:
@@ -633,8 +664,8 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
             finally:
                 # stop the processes while the launcher's session (maybe the hub) lives;
                 # the ground station first, then newest first
-                if gcs is not None:
-                    procs.stop(gcs)
+                if swarm.gcs is not None:  # the current one (restart_gcs)
+                    procs.stop(swarm.gcs)
                 procs.close()
 
 

@@ -6,6 +6,7 @@ launch states the demo boots the simulator in."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -16,11 +17,35 @@ import numpy as np
 import pytest
 
 from agent.config import parse_config
+from gcs import demo
 from gcs import launcher as lch
 from gcs.launcher import pid_alive
 from gcs.mission_config import handover_states, mission_vehicles, slot_error_allowance_m
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def demo_args(out: Path, *extra: str) -> argparse.Namespace:
+    """``swarm-gcs demo``'s parsed arguments for the simple environment, seed 0 (this
+    file's mission), with ``extra`` options; through the demo's own parser, so the live
+    mission tests (tests/test_mission_live.py) fly exactly the demo's setup."""
+    parser = argparse.ArgumentParser()
+    demo.register(parser.add_subparsers())
+    return parser.parse_args(["demo", "--env", "simple", "--seed", "0", "--out", str(out),
+                              *extra])
+
+
+def assert_spec6(report: dict[str, object]) -> None:
+    """SPEC §6 on a ``swarm-gcs run`` record: leader >= 50 m, followers >= 25 m from every
+    obstacle in force at every instant, no two vehicles closer than 10 m, the leader in
+    the target (over the vehicles the ground station heard)."""
+    assert report["success"] is True, report["failures"]
+    assert report["reached_target"] is True
+    clearance = report["min_obstacle_clearance_m"]
+    assert isinstance(clearance, dict)
+    assert clearance["leader"] >= 50.0
+    assert clearance["followers"] >= 25.0
+    assert float(report["min_separation_m"]) >= 10.0  # type: ignore[arg-type]
 
 
 def test_handover_states_keep_the_departure_and_put_followers_on_slots(tmp_path: Path) -> None:
@@ -60,13 +85,7 @@ def test_demo_simple_seed_0_succeeds_with_the_formation_held(tmp_path: Path) -> 
         assert proc.returncode == 0, (stdout[-3000:], stderr[-2000:])
         assert pids and lch.missing_after_teardown(pids) == []
         report = json.loads((out / "record" / "report.json").read_text())
-        # SPEC §6: leader >= 50 m, followers >= 25 m from every obstacle in force at every
-        # instant, no two vehicles closer than 10 m, the leader in the target
-        assert report["success"] is True, report["failures"]
-        assert report["reached_target"] is True
-        assert report["min_obstacle_clearance_m"]["leader"] >= 50.0
-        assert report["min_obstacle_clearance_m"]["followers"] >= 25.0
-        assert report["min_separation_m"] >= 10.0
+        assert_spec6(report)
         # the formation is held: after the 10 s join every follower stayed within the slot
         # error the ground station's track margin allows for its output (safety depends
         # on it), and every agent streamed at >= 10 Hz

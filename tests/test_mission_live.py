@@ -1,0 +1,172 @@
+"""Issue 10 item 4's live-mission tests: the demo's 1 + 4 mission (simple environment, seed
+0: ``tests/test_demo_mission.py``'s setup, through :func:`gcs.demo.demo_setup`) with the
+simulator, five ``swarm-agent run`` processes and ``swarm-gcs run`` as real processes over
+loopback MAVLink and Zenoh, and something going wrong mid-flight:
+
+1. one follower's agent is SIGKILLed (a crash: nothing undone, no loiter set);
+2. the ground station is SIGKILLed and a new one started with the same config.
+
+Both ``slow`` (~60-90 s each on this 2-core machine). The launcher's own Zenoh session
+(the hub) listens to every state, rho, event and mission key; it does not answer the
+mission queries (``serve=False``), so what a new ground station finds on the bus is what
+the agents hold.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from gcs import launcher as lch
+from gcs.demo import demo_setup
+from tests.test_demo_mission import assert_spec6, demo_args
+
+pytestmark = pytest.mark.slow
+
+MISSION_TIMEOUT_S = 90.0
+"""The ground station's mission-time limit (the demo test's; the flight takes ~36 s)."""
+KILL_AFTER_S = 15.0
+"""From the leader first reporting plan 1 to the fault: past the 10 s join, ~20 s before
+the leader reaches the target."""
+LEASE_S = 10.0
+"""Zenoh's default lease: the longest a dead process's liveliness token may outlive it
+(a SIGKILL closes its TCP links, so it normally goes at once)."""
+ARDUPLANE_GUIDED = 15
+"""ArduPlane's GUIDED custom mode (AUTOPILOT_FACTS)."""
+
+
+def _wait_plan_flown(sw: lch.Swarm, rec: lch.StateRecorder, timeout_s: float = 60.0) -> float:
+    """Wait until the leader's rho reports a plan (the mission is in flight); returns the
+    monotonic time it did."""
+    bus = sw.bus
+
+    def flown() -> bool:
+        rec.poll()
+        rho = bus.inbox.latest(bus.keys.rho(0))
+        return rho is not None and rho.source == "leader" and rho.plan_id >= 1
+
+    lch.wait_until(flown, timeout_s, what="the leader flying plan 1",
+                   watch=[sw.sim, *sw.agents.values(), *([sw.gcs] if sw.gcs else [])],
+                   poll_s=0.01)
+    return time.monotonic()
+
+
+def _poll_for(rec: lch.StateRecorder, seconds: float, *, also: Any = None) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rec.poll()
+        if also is not None:
+            also()
+        time.sleep(0.01)
+
+
+def _wait_gcs(sw: lch.Swarm, rec: lch.StateRecorder, timeout_s: float) -> int:
+    assert sw.gcs is not None
+    end = time.monotonic() + timeout_s
+    while sw.gcs.running() and time.monotonic() < end:
+        rec.poll()
+        time.sleep(0.02)
+    assert not sw.gcs.running(), f"the ground station did not end: {sw.gcs.log_tail()}"
+    return int(sw.gcs.popen.returncode)
+
+
+def _mission_end_s(report: dict[str, Any]) -> float:
+    """The ground station's ``mission_end`` event's Unix time."""
+    ends = [e["time_s"] for e in report["gcs_events"] if e["kind"] == "mission_end"]
+    assert ends, [e["kind"] for e in report["gcs_events"]]
+    return float(ends[0])
+
+
+def _course_deg(vn: float, ve: float) -> float:
+    return math.degrees(math.atan2(ve, vn))
+
+
+def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_target(
+        tmp_path: Path) -> None:
+    """Vehicle 3's agent is SIGKILLed ``KILL_AFTER_S`` after the leader took plan 1.
+
+    Thresholds, a priori:
+
+    - the vehicle itself (read from the simulator over its MAVLink port, as the agent was):
+      the agent could not set a safe mode, and ArduPlane's GCS failsafe is off by default
+      (FS_GCS_ENABL 0) while its heading override never times out (AUTOPILOT_FACTS), so
+      the plane stays armed in GUIDED and flies the last heading: its course over ground
+      from 3 s to 10 s after the kill spreads < 3 degrees (straight, wings level). This is
+      the default personality's real behaviour — no failsafe ever acts — not a safe mode;
+    - its liveliness token is gone within the Zenoh lease (+ 1 s) of the kill, and the
+      ground station's record names it: a ``vehicle_lost`` event for vehicle 3 (within
+      the lease + 2 s: its 0.1 s tick), never a ``vehicle_back``; no state of it is
+      received after the kill (the launcher's session and the record's link stats);
+    - the others fly on: every other vehicle's states keep arriving to the end (the last
+      within 1 s, the ground station's "not heard" limit, of the mission's end), and the
+      mission meets SPEC §6 over the vehicles heard (``assert_spec6``), exit code 0.
+    """
+    setup = demo_setup(demo_args(tmp_path / "demo", "--timeout", f"{MISSION_TIMEOUT_S:g}"))
+    victim = 3
+    with lch.launch_swarm(setup.spec, setup.out) as sw:
+        bus = sw.bus
+        rec = lch.StateRecorder(bus, [v.id for v in setup.spec.config.vehicles])
+        t_plan = _wait_plan_flown(sw, rec)
+        _poll_for(rec, KILL_AFTER_S - (time.monotonic() - t_plan))
+        t_kill_unix = time.time()
+        t_kill = time.monotonic()
+        code = sw.kill_agent(victim)
+        assert code == -signal.SIGKILL
+        # the vehicle as the simulator flies it
+        mav = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sw.mavlink_port + victim}",
+                                         source_system=254, source_component=190)
+        modes: list[tuple[int, bool]] = []
+        courses: list[tuple[float, float]] = []
+        token_gone: float | None = None
+
+        def read() -> None:
+            nonlocal token_gone
+            if token_gone is None and str(victim) not in bus.present():
+                token_gone = time.monotonic() - t_kill
+            while (m := mav.recv_match(blocking=False)) is not None:
+                if m.get_srcSystem() != victim + 1:
+                    continue
+                if m.get_type() == "HEARTBEAT":
+                    armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                    modes.append((m.custom_mode, armed))
+                elif m.get_type() == "GLOBAL_POSITION_INT":
+                    courses.append((time.monotonic() - t_kill, _course_deg(m.vx, m.vy)))
+
+        try:
+            _poll_for(rec, 10.0, also=read)
+        finally:
+            mav.close()
+        code = _wait_gcs(sw, rec, MISSION_TIMEOUT_S + 30.0)
+    report = json.loads((setup.record / "report.json").read_text())
+    assert code == 0, (report.get("failures"), sw.gcs.log_tail() if sw.gcs else "")
+    # the vehicle: still GUIDED, armed, on a straight course (no failsafe acts)
+    assert modes and all(m == (ARDUPLANE_GUIDED, True) for m in modes[-5:]), modes[-5:]
+    late = [c for t, c in courses if t >= 3.0]
+    assert len(late) > 10, courses
+    spread = max(abs(math.remainder(c - late[0], 360.0)) for c in late)
+    assert spread < 3.0, late
+    # the bus and the ground station's record
+    assert token_gone is not None and token_gone <= LEASE_S + 1.0, token_gone
+    lost = [e for e in report["gcs_events"] if e["kind"] == "vehicle_lost"]
+    assert [e["vehicle_id"] for e in lost] == [victim], lost
+    assert lost[0]["time_s"] - t_kill_unix <= LEASE_S + 2.0
+    assert not [e for e in report["gcs_events"] if e["kind"] == "vehicle_back"]
+    assert all(s.time_s <= t_kill_unix for s in rec.states[victim])
+    assert report["link"][str(victim)]["last_s"] <= t_kill_unix + 0.5  # the record's silence
+    t_end = _mission_end_s(report)
+    for vid, rows in rec.states.items():
+        if vid != victim:
+            assert rows and max(s.time_s for s in rows) >= t_end - 1.0, vid
+    assert_spec6(report)
+    print(f"live kill: token gone after {token_gone:.2f} s, vehicle_lost after "
+          f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} course spread "
+          f"{spread:.2f} deg in GUIDED; separation {report['min_separation_m']:.1f} m, "
+          f"clearance {report['min_obstacle_clearance_m']}, link {report['link'].get(str(victim))}")
+
