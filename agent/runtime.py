@@ -15,8 +15,9 @@ clock), and for a follower also on the arrival of the input it steers by (below)
 3. the degraded policy on stale inputs (:class:`agent.roles.DegradedPolicy`);
 4. the phase machine: ``connect`` (autopilot HEARTBEAT) -> ``setup`` (streams, a fresh
    position) -> ``takeoff`` (only with ``--takeoff``) -> ``wait`` (inputs fresh) ->
-   ``engage`` (the guided mode: PX4 OFFBOARD after a setpoint, ArduPilot GUIDED, confirmed
-   from HEARTBEAT, retried) -> ``fly`` (setpoints: rule below) ->
+   ``engage`` (the guided mode: PX4 OFFBOARD after a setpoint, ArduPilot GUIDED, streaming
+   from its ACCEPTED answer on, confirmed from HEARTBEAT, retried) -> ``fly`` (setpoints:
+   rule below) ->
    ``loiter`` (the degraded policy's second stage: the autopilot's own loiter, no
    streaming), ``recover`` (the autopilot's own setpoint-loss failsafe after the agent's
    own streaming gap: streaming again, the guided mode re-selected if the autopilot does
@@ -473,8 +474,18 @@ class Runtime:
             self._enter("fly", now)
             self._emit(now, own)
             return
-        if fl.needs_setpoint_before_guided:
-            # PX4: OFFBOARD needs a setpoint younger than COM_OF_LOSS_T (one is enough)
+        streaming = self.setpoints_in_phase > 0
+        acked = streaming or (self.pending is not None and self.pending.accepted)
+        if acked and not streaming and not fl.needs_setpoint_before_guided:
+            self.sink.prepare(self.link, now)  # a new guided session
+        if fl.needs_setpoint_before_guided or acked:
+            # PX4: OFFBOARD needs a setpoint younger than COM_OF_LOSS_T (one is enough).
+            # Once the guided mode's DO_SET_MODE is ACCEPTED the autopilot is in it (the
+            # HEARTBEAT that confirms it comes up to 1 s later): stream from then on, or
+            # ArduPlane GUIDED flies its entry loiter (a full-bank turn about the entry
+            # point) until the confirmation; measured online: the leader 31 deg off the
+            # plan's straight lead-in in 0.95 s, the first plan's S-turn (README Demo
+            # status). A wrong ACK costs nothing: GUIDED_CHANGE_* outside GUIDED fail.
             due = self._setpoint_due(now)
             if due:
                 self._emit(now, own, due)
