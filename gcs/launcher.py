@@ -566,22 +566,29 @@ class Swarm:
         proc.stopped_by = sig.name
         return proc.exit_code
 
-    def restart_gcs(self, argv: Sequence[str] | None = None, *,
-                    sig: signal.Signals = signal.SIGKILL) -> Proc:
-        """Stop the ground station with ``sig`` (SIGKILL: a crash, no end plan, no record;
-        SIGINT / SIGTERM: its orderly end, within its deadline) and start a new one with
-        ``argv`` (default: the same command line), logging to ``gcs<k>.log``; it becomes
-        :attr:`gcs` (stopped first at teardown). The caller waits for the old one's
-        liveliness token to go before starting, or the new one refuses the bus."""
+    def stop_gcs(self, sig: signal.Signals = signal.SIGKILL) -> int:
+        """Stop the ground station with ``sig`` alone (SIGKILL: a crash, no end plan, no
+        record; SIGINT / SIGTERM: its orderly end, within its deadline) and reap it; returns
+        its exit code (negative: the signal). :meth:`start_gcs` starts another."""
+        gcs = self.gcs
+        if gcs is None:
+            raise LaunchError("this swarm has no ground station")
+        if gcs.running():
+            os.killpg(gcs.pid, sig)
+            gcs.popen.wait(timeout=10.0 if sig == signal.SIGKILL else
+                           gcs.sigint_s or self.procs.deadlines.sigint_s)
+            gcs.stopped_by = sig.name
+        gcs.exit_code = gcs.popen.returncode
+        return gcs.exit_code
+
+    def start_gcs(self, argv: Sequence[str] | None = None) -> Proc:
+        """Start a new ground station after :meth:`stop_gcs`, with ``argv`` (default: the
+        last one's command line), logging to ``gcs<k>.log``; it becomes :attr:`gcs` (stopped
+        first at teardown). Wait for the old one's liveliness token to go first (``"gcs"``
+        not in ``bus.present()``), or the new one refuses the bus."""
         old = self.gcs
-        if old is None:
-            raise LaunchError("this swarm has no ground station to restart")
-        if old.running():
-            os.killpg(old.pid, sig)
-            old.popen.wait(timeout=10.0 if sig == signal.SIGKILL else
-                           old.sigint_s or self.procs.deadlines.sigint_s)
-            old.stopped_by = sig.name
-            old.exit_code = old.popen.returncode
+        if old is None or old.running():
+            raise LaunchError("start_gcs needs a stopped ground station (stop_gcs)")
         k = sum(p.name.startswith("gcs") for p in self.procs.procs) + 1
         self.gcs = self.procs.start(f"gcs{k}", tuple(argv or old.argv), sigint_s=old.sigint_s)
         return self.gcs
@@ -664,7 +671,7 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
             finally:
                 # stop the processes while the launcher's session (maybe the hub) lives;
                 # the ground station first, then newest first
-                if swarm.gcs is not None:  # the current one (restart_gcs)
+                if swarm.gcs is not None:  # the current one (start_gcs)
                     procs.stop(swarm.gcs)
                 procs.close()
 

@@ -38,6 +38,8 @@ the leader reaches the target."""
 LEASE_S = 10.0
 """Zenoh's default lease: the longest a dead process's liveliness token may outlive it
 (a SIGKILL closes its TCP links, so it normally goes at once)."""
+GAP_S = 5.0
+"""The least time the swarm flies without a ground station."""
 ARDUPLANE_GUIDED = 15
 """ArduPlane's GUIDED custom mode (AUTOPILOT_FACTS)."""
 
@@ -170,3 +172,104 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
           f"{spread:.2f} deg in GUIDED; separation {report['min_separation_m']:.1f} m, "
           f"clearance {report['min_obstacle_clearance_m']}, link {report['link'].get(str(victim))}")
 
+
+
+def test_ground_station_restarted_mid_mission_resumes_from_the_bus(tmp_path: Path) -> None:
+    """The ground station is SIGKILLed ``KILL_AFTER_S`` after the leader took plan 1 (a
+    crash: no end plan, no record); once its liveliness token is gone (within the Zenoh
+    lease + 1 s) and at least ``GAP_S`` later, a new ``swarm-gcs run`` with the same config
+    and a new ``--out`` is started.
+
+    Thresholds, a priori:
+
+    - meanwhile the agents fly the last plan: every vehicle's states keep arriving (no gap
+      over 1 s, the ground station's "not heard" limit; at least 10 states/s, the SPEC's
+      setpoint floor, though agents publish at 50 Hz), the leader's rho reports only the
+      plan in force at the kill, no plan appears on the bus, and the leader stays healthy
+      (its degraded policy starts only ``timeouts.plan_s`` = 30 s after a plan's end);
+    - the new ground station picks the mission up from the bus (the agents' holdings: the
+      launcher's session does not answer): ``resumed_from_plan_id`` = that plan, a
+      ``mission_resumed`` event and no ``mission_start``, every plan it publishes above
+      it, its scene's obstacles the bus's at the restart (< 1e-6 m), and neither a plan
+      nor an obstacles version below the bus's (the launcher's inbox counts none
+      ``older``);
+    - the mission completes: exit 0, SPEC §6 over the new ground station's record."""
+    setup = demo_setup(demo_args(tmp_path / "demo", "--timeout", f"{MISSION_TIMEOUT_S:g}"))
+    out2 = setup.out / "record2"
+    with lch.launch_swarm(setup.spec, setup.out) as sw:
+        bus = sw.bus
+        bus.listen_mission(query_timeout_s=1.0, serve=False)
+        ids = [v.id for v in setup.spec.config.vehicles]
+        rec = lch.StateRecorder(bus, ids)
+        t_plan = _wait_plan_flown(sw, rec)
+        _poll_for(rec, KILL_AFTER_S - (time.monotonic() - t_plan))
+        assert sw.gcs is not None
+        argv = list(sw.gcs.argv)
+        argv[argv.index("--out") + 1] = str(out2)
+        assert sw.stop_gcs(signal.SIGKILL) == -signal.SIGKILL
+        t_kill_unix = time.time()
+        t_kill = time.monotonic()
+        plan = bus.inbox.latest(bus.keys.plan)
+        obstacles = bus.inbox.latest(bus.keys.obstacles)
+        assert plan is not None and obstacles is not None
+        rhos: set[int] = set()
+        plans: set[int] = set()
+        health: set[str] = set()
+        token_gone: float | None = None
+
+        def watch() -> None:
+            nonlocal token_gone
+            if token_gone is None and "gcs" not in bus.present():
+                token_gone = time.monotonic() - t_kill
+            rho = bus.inbox.latest(bus.keys.rho(0))
+            if rho is not None and rho.time_s > t_kill_unix:
+                rhos.add(rho.plan_id)
+            lead = bus.inbox.latest(bus.keys.state(0))
+            if lead is not None and lead.time_s > t_kill_unix:
+                health.add(lead.health)
+            p = bus.inbox.latest(bus.keys.plan)
+            plans.add(p.plan_id)
+
+        end = time.monotonic() + LEASE_S + 1.0
+        while (token_gone is None or time.monotonic() - t_kill < GAP_S) and \
+                time.monotonic() < end:
+            rec.poll()
+            watch()
+            time.sleep(0.01)
+        gap_s = time.monotonic() - t_kill
+        t_restart_unix = time.time()
+        assert token_gone is not None, "the killed ground station's token stayed"
+        assert rhos == {plan.plan_id} and plans == {plan.plan_id}, (rhos, plans)
+        assert health == {"ok"}, health
+        for vid in ids:
+            t = sorted(s.time_s for s in rec.states[vid] if s.time_s >= t_kill_unix)
+            assert len(t) >= 10.0 * (t_restart_unix - t_kill_unix - 1.0), (vid, len(t))
+            assert t[0] - t_kill_unix < 1.0 and t_restart_unix - t[-1] < 1.0, vid
+            assert max(b - a for a, b in zip(t, t[1:], strict=False)) < 1.0, vid
+        sw.start_gcs(argv)
+        code = _wait_gcs(sw, rec, MISSION_TIMEOUT_S + 60.0)
+        log2 = sw.gcs.log_tail() if sw.gcs else ""
+        older = {k: bus.inbox.stats(k).older for k in (bus.keys.plan, bus.keys.obstacles)}
+    assert not (setup.record / "report.json").exists()  # the killed one wrote nothing
+    report = json.loads((out2 / "report.json").read_text())
+    assert code == 0, (report.get("failures"), log2)
+    assert report["resumed_from_plan_id"] == plan.plan_id
+    kinds = [e["kind"] for e in report["gcs_events"]]
+    assert "mission_resumed" in kinds and "mission_start" not in kinds, kinds
+    published = [json.loads(line)["plan"]["plan_id"] for line in
+                 (out2 / "plans.jsonl").read_text().splitlines() if line.strip()]
+    assert plan.plan_id in published
+    new = [p for p in published if p != plan.plan_id]
+    assert new and min(new) > plan.plan_id, published
+    scene = json.loads((out2 / "scene.json").read_text())
+    assert len(scene["spheres"]) == len(obstacles.spheres)
+    for got, want in zip(scene["spheres"], obstacles.spheres, strict=True):
+        assert math.dist(got["center"], want.center_enu_m) < 1e-6
+        assert abs(got["radius"] - want.radius_m) < 1e-6
+    assert len(scene["cones"]) == len(obstacles.cones)
+    assert older == {bus.keys.plan: 0, bus.keys.obstacles: 0}, older
+    assert_spec6(report)
+    print(f"live restart: plan {plan.plan_id} obstacles v{obstacles.version} at the kill, "
+          f"token gone after {token_gone:.2f} s, restarted after {gap_s:.1f} s; new plans "
+          f"{new}; separation {report['min_separation_m']:.1f} m, clearance "
+          f"{report['min_obstacle_clearance_m']}, flight {report.get('flight_time_s')}")
