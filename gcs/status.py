@@ -89,14 +89,17 @@ def snapshot(*, t: float, now_s: float, ids: Sequence[int], states: Sequence[Any
              events: Sequence[str], phase: str) -> Status:
     """A :class:`Status` from the latest state per vehicle (``states[i]`` of ``ids[i]``,
     leader first, None if never heard; ``rx_s[i]`` when it arrived on the receiver's
-    clock ``now_s``)."""
+    clock ``now_s``). Positions, hence clearance, spacing error, separation and the
+    distance to the target, count only for vehicles heard within ``stale_s``: a lost
+    agent's last state would show its vehicle frozen where it was."""
     n = len(ids)
     pos = np.full((n, 3), np.nan)
     heard = np.zeros(n, dtype=bool)
     for i, (st, rx) in enumerate(zip(states, rx_s, strict=True)):
         if st is not None:
-            pos[i] = st.position_enu_m
             heard[i] = rx is not None and now_s - rx <= stale_s
+            if heard[i]:  # a lost vehicle's last position is no figure of now
+                pos[i] = st.position_enu_m
     known = ~np.isnan(pos).any(axis=1)
     clear = np.full(n, np.nan)
     if known.any():
@@ -146,6 +149,7 @@ def status_line(s: Status) -> str:
     clear = [v.clearance_m for v in s.vehicles if v.clearance_m is not None]
     errs = [v.spacing_error_m for v in s.vehicles if v.spacing_error_m is not None]
     bad = [f"{v.vehicle_id}:{v.health}" for v in s.vehicles if v.health not in ("ok", "-")]
+    lost = [v.vehicle_id for v in s.vehicles if not v.heard]
     pend = "" if s.pending_plan_id is None else f" (pending {s.pending_plan_id})"
     return (f"t={s.t:6.1f} s {s.phase}: plan {_f(s.plan_id, 'd')}{pend}, replans {s.replans}, "
             f"obstacle changes {s.obstacle_changes}, heard {heard}/{len(s.vehicles)}, "
@@ -153,7 +157,8 @@ def status_line(s: Status) -> str:
             f"max spacing error {_f(max(errs) if errs else None, '.1f')} m, "
             f"d_FR {_f(s.spacing_m, '.0f')} m, target {_f(s.target_distance_m, '.0f')} m "
             f"({_f(None if s.progress is None else 100 * s.progress, '.0f')} %)"
-            + (f", not ok: {' '.join(bad)}" if bad else ""))
+            + (f", not ok: {' '.join(bad)}" if bad else "")
+            + (f", not heard: {' '.join(map(str, lost))}" if lost else ""))
 
 
 def render(s: Status) -> Any:

@@ -105,7 +105,9 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
     - its liveliness token is gone within the Zenoh lease (+ 1 s) of the kill, and the
       ground station's record names it: a ``vehicle_lost`` event for vehicle 3 (within
       the lease + 2 s: its 0.1 s tick), never a ``vehicle_back``; no state of it is
-      received after the kill (the launcher's session and the record's link stats);
+      received after the kill (the launcher's session and the record's link stats), and
+      every progress line from 1 s (the status's staleness limit) after the event says
+      ``heard 4/5``, ``not heard: 3``;
     - the others fly on: every other vehicle's states keep arriving to the end (the last
       within 1 s, the ground station's "not heard" limit, of the mission's end), and the
       mission meets SPEC §6 over the vehicles heard (``assert_spec6``), exit code 0.
@@ -162,6 +164,13 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
     assert not [e for e in report["gcs_events"] if e["kind"] == "vehicle_back"]
     assert all(s.time_s <= t_kill_unix for s in rec.states[victim])
     assert report["link"][str(victim)]["last_s"] <= t_kill_unix + 0.5  # the record's silence
+    # the operator's progress lines name it from then on (and show no figure of its
+    # frozen last position)
+    log = (setup.out / "gcs.log").read_text().splitlines()
+    progress = [line for line in log if line.startswith("t=") and
+                float(line[2:].split()[0]) >= lost[0]["t"] + 1.0]  # its state 1 s stale
+    assert progress and all("heard 4/5" in line and f"not heard: {victim}" in line
+                            for line in progress), progress
     t_end = _mission_end_s(report)
     for vid, rows in rec.states.items():
         if vid != victim:
