@@ -26,6 +26,7 @@ from pymavlink import mavutil
 
 from gcs import launcher as lch
 from gcs.demo import demo_setup
+from sim_vehicle.link import Home as SimHome
 from tests.test_demo_mission import assert_spec6, demo_args
 
 pytestmark = pytest.mark.slow
@@ -86,6 +87,18 @@ def _mission_end_s(report: dict[str, Any]) -> float:
     return float(ends[0])
 
 
+def _nearest_m(rec: lch.StateRecorder, victim: int, t: float,
+               p: tuple[float, float, float]) -> float:
+    """Distance from ``p`` (at Unix time ``t``) to the nearest other vehicle's state
+    closest in time."""
+    out = math.inf
+    for vid, rows in rec.states.items():
+        if vid != victim and rows:
+            st = min(rows, key=lambda s: abs(s.time_s - t))
+            out = min(out, math.dist(p, st.position_enu_m))
+    return out
+
+
 def _course_deg(vn: float, ve: float) -> float:
     return math.degrees(math.atan2(ve, vn))
 
@@ -129,6 +142,9 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
         modes: list[tuple[int, bool]] = []
         courses: list[tuple[float, float]] = []
         token_gone: float | None = None
+        ghost: list[tuple[float, tuple[float, float, float]]] = []
+        h = setup.spec.config.home
+        home = SimHome(lat_deg=h.lat_deg, lon_deg=h.lon_deg, alt_m=h.alt_m)
 
         def read() -> None:
             nonlocal token_gone
@@ -142,6 +158,8 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
                     modes.append((m.custom_mode, armed))
                 elif m.get_type() == "GLOBAL_POSITION_INT":
                     courses.append((time.monotonic() - t_kill, _course_deg(m.vx, m.vy)))
+                    ghost.append((time.time(), home.enu(m.lat * 1e-7, m.lon * 1e-7,
+                                                       m.alt * 1e-3)))
 
         try:
             _poll_for(rec, 10.0, also=read)
@@ -176,6 +194,14 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
         if vid != victim:
             assert rows and max(s.time_s for s in rows) >= t_end - 1.0, vid
     assert_spec6(report)
+    # a figure, not a bound (nobody knows where the lost vehicle is): how near it passed
+    # the others while the simulator flew it on, unseen, for the 10 s read
+    near = min(_nearest_m(rec, victim, t, p) for t, p in ghost[::10])
+    print(f"live kill: lost vehicle {victim} at least {near:.0f} m from the others in "
+          f"the 10 s after the kill, {_nearest_m(rec, victim, *ghost[-1]):.0f} m at its end; "
+          f"first sample {ghost[0][0] - t_kill_unix:.2f} s after the kill "
+          f"{math.dist(ghost[0][1], rec.states[victim][-1].position_enu_m):.0f} m from its "
+          f"last state on the bus")
     print(f"live kill: token gone after {token_gone:.2f} s, vehicle_lost after "
           f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} course spread "
           f"{spread:.2f} deg in GUIDED; separation {report['min_separation_m']:.1f} m, "
