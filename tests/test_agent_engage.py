@@ -102,7 +102,11 @@ class PlaneBench:
                         and int(m.param2) == GUIDED:
                     self.set_mode_seen.append(self.t[0])
                     if answer is not None:
-                        ack = mav.MAVLink_command_ack_message(m.command, answer, 0, 0, 0, 0)
+                        # addressed back to the sender, as ArduPilot does (the agent
+                        # talks as its vehicle's system id)
+                        ack = mav.MAVLink_command_ack_message(m.command, answer, 0, 0,
+                                                              m.get_srcSystem(),
+                                                              m.get_srcComponent())
                         self.ap.send(self.ap.frame(ack))
                 elif kind == "COMMAND_INT" and m.command in GUIDED_CMDS:
                     self.guided_cmds.append((self.t[0], int(m.command)))
