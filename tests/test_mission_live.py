@@ -112,9 +112,14 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
     - the vehicle itself (read from the simulator over its MAVLink port, as the agent was):
       the agent could not set a safe mode, and ArduPlane's GCS failsafe is off by default
       (FS_GCS_ENABL 0) while its heading override never times out (AUTOPILOT_FACTS), so
-      the plane stays armed in GUIDED and flies the last heading: its course over ground
-      from 3 s to 10 s after the kill spreads < 3 degrees (straight, wings level). This is
-      the default personality's real behaviour — no failsafe ever acts — not a safe mode;
+      the plane stays armed in GUIDED and flies the last heading: no longer steered, its
+      course over ground settles on one heading — over the 9 s read it never turns back
+      (0.25 degrees of noise per half second) and its turn rate over the last 2 s is at
+      most that of the first 2 s (+ 0.25 deg/s) and below 3 deg/s (the formation turns
+      at up to 14 deg/s). This is the default personality's real behaviour — no failsafe
+      ever acts — not a safe mode. (The first version asked for a course straight within
+      3 degrees from 3 s on: wrong, the simulated ArduPlane heading loop was seen settling
+      from 60 to 42 degrees over those 10 s, toward the agent's last, led, heading.);
     - its liveliness token is gone within the Zenoh lease (+ 1 s) of the kill, and the
       ground station's record names it: a ``vehicle_lost`` event for vehicle 3 (within
       the lease + 2 s: its 0.1 s tick), never a ``vehicle_back``; no state of it is
@@ -166,14 +171,27 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
         finally:
             mav.close()
         code = _wait_gcs(sw, rec, MISSION_TIMEOUT_S + 30.0)
+    (setup.out / "live_kill.json").write_text(json.dumps({  # for a look at a failure
+        "modes": modes, "courses": courses, "token_gone_s": token_gone,
+        "t_kill_unix": t_kill_unix}))
     report = json.loads((setup.record / "report.json").read_text())
     assert code == 0, (report.get("failures"), sw.gcs.log_tail() if sw.gcs else "")
-    # the vehicle: still GUIDED, armed, on a straight course (no failsafe acts)
-    assert modes and all(m == (ARDUPLANE_GUIDED, True) for m in modes[-5:]), modes[-5:]
-    late = [c for t, c in courses if t >= 3.0]
-    assert len(late) > 10, courses
-    spread = max(abs(math.remainder(c - late[0], 360.0)) for c in late)
-    assert spread < 3.0, late
+    # the vehicle: still GUIDED and armed throughout (no failsafe acts)
+    assert len(modes) >= 5 and all(m == (ARDUPLANE_GUIDED, True) for m in modes), modes
+    # no longer steered: the course settles on one heading, the turn rate decays and
+    # never reverses (unwrapped course, half-second steps)
+    assert courses and courses[-1][0] >= 9.0, courses[-3:]
+    steps = [next((t, c) for t, c in courses if t >= 0.5 * k) for k in range(19)]
+    unwrapped = [steps[0][1]]
+    for (_, a), (_, b) in zip(steps, steps[1:], strict=False):
+        unwrapped.append(unwrapped[-1] + math.remainder(b - a, 360.0))
+    turn = [b - a for a, b in zip(unwrapped, unwrapped[1:], strict=False)]
+    sign = 1.0 if sum(turn) >= 0 else -1.0
+    assert all(sign * d >= -0.25 for d in turn), turn  # no reversal (0.25 deg: noise)
+    rate_first = abs(unwrapped[4] - unwrapped[0]) / 2.0
+    rate_last = abs(unwrapped[-1] - unwrapped[-5]) / 2.0
+    assert rate_last <= rate_first + 0.25 and rate_last < 3.0, (rate_first, rate_last)
+    spread = abs(unwrapped[-1] - unwrapped[0])
     # the bus and the ground station's record
     assert token_gone is not None and token_gone <= LEASE_S + 1.0, token_gone
     lost = [e for e in report["gcs_events"] if e["kind"] == "vehicle_lost"]
@@ -203,8 +221,9 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
           f"{math.dist(ghost[0][1], rec.states[victim][-1].position_enu_m):.0f} m from its "
           f"last state on the bus")
     print(f"live kill: token gone after {token_gone:.2f} s, vehicle_lost after "
-          f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} course spread "
-          f"{spread:.2f} deg in GUIDED; separation {report['min_separation_m']:.1f} m, "
+          f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} course change "
+          f"{spread:.2f} deg over 9 s (turn rate {rate_first:.2f} -> {rate_last:.2f} "
+          f"deg/s) in GUIDED; separation {report['min_separation_m']:.1f} m, "
           f"clearance {report['min_obstacle_clearance_m']}, link {report['link'].get(str(victim))}")
 
 
