@@ -252,7 +252,10 @@ class Runtime:
         te = self.link.telemetry
         if te.position_t is None or now - te.position_t > self.opt.own_stale_s:
             return None
-        return OwnState(t=now, position_m=te.position_enu_m.copy(),
+        # the position as of now: received at position_t (<= now), carried on at its
+        # velocity (2 m per 20 ms at 100 m/s: the state's stamp and the law's input agree)
+        age = max(now - te.position_t, 0.0)
+        return OwnState(t=now, position_m=te.position_enu_m + age * te.velocity_enu_m_s,
                         velocity_m_s=te.velocity_enu_m_s.copy())
 
     def _heard(self, msg: wire.LeaderReference | None, now: float) -> Heard | None:
@@ -334,9 +337,11 @@ class Runtime:
 
     def step(self) -> None:
         """One control period (or a step on an input's arrival: :func:`run_loop`)."""
-        now = self.clock()
         self.deferred_until = None
         self.link.poll()
+        # after the poll: a backlog drained after a stall must not carry positions newer
+        # than the step's time (a state once claimed a position 0.21 s ahead of its stamp)
+        now = self.clock()
         if now - self.last_heartbeat_sent >= 1.0:
             self.link.heartbeat()
             self.last_heartbeat_sent = now

@@ -527,3 +527,21 @@ def test_the_state_reports_the_setpoints_sent_over_the_last_second(
                 assert st.setpoint_rate_hz == want, (st.setpoint_rate_hz, want)
                 checked += 1
     assert rt.phase == "fly" and checked >= 40  # states at 20 Hz for the last seconds
+
+
+def test_own_state_is_the_position_carried_on_to_the_steps_time(
+        follower: FollowerBench) -> None:
+    """The state and the law use the position as of the step's time: received 0.1 s
+    earlier at velocity V, it is carried on by 0.1 V (not stamped as if it were new)."""
+    fb, rt = follower, follower.rt
+    fb.rho(+1)
+    fb.step(0.02)  # the autopilot's position of this instant arrives
+    got_at = fb.t[0]
+    te = rt.link.telemetry
+    assert te.position_t == pytest.approx(got_at)
+    sent = te.position_enu_m.copy()
+    fb.t[0] += 0.1
+    own = rt.own_state(fb.t[0])
+    assert own is not None and own.t == fb.t[0]
+    np.testing.assert_allclose(own.position_m, sent + 0.1 * te.velocity_enu_m_s, atol=1e-5)
+    np.testing.assert_allclose(te.velocity_enu_m_s, fb.V, atol=0.05)
