@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 
 # The SITL loopback mission: simulator + 5 agents + ground station over MAVLink and Zenoh.
 demo: $(STAMP)
-	$(BIN)/swarm-gcs demo --env complex --seed 0 --out $(OUT)/demo
+	$(BIN)/swarm-gcs demo --env complex --seed 0 --block-every 15 --out $(OUT)/demo
 
 # The same mission flown offline (direct function calls), and the formation on the
 # scripted path (fig. 19-21).

@@ -107,6 +107,9 @@ def register(sub: Any) -> None:
     p.add_argument("--timeout", type=positive_seconds, default=150.0, metavar="S",
                    help="the ground station's mission time limit (default 150 s)")
     p.add_argument("--static", action="store_true", help="no obstacle changes in flight")
+    p.add_argument("--block-every", type=positive_seconds, default=None, metavar="S",
+                   help="stress: a sphere moved onto the remaining path every S s "
+                        "(swarm-gcs run --block-every; not with --static)")
     p.add_argument("--secure", action="store_true",
                    help="TLS + mTLS + ACL router (keys in DIR/keys) and MAVLink 2 signing "
                         "(DIR/signing); implies --zenoh router")
@@ -114,6 +117,10 @@ def register(sub: Any) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    if getattr(args, "block_every", None) is not None and args.static:
+        print("swarm-gcs demo: error: --block-every needs the dynamic scene (drop --static)",
+              file=sys.stderr)
+        return 2
     if getattr(args, "secure", False) and args.autopilot != "builtin":
         print("swarm-gcs demo: error: --secure flies the builtin simulator only (its "
               "signing key stores are generated; real SITL is not keyed yet)", file=sys.stderr)
@@ -227,6 +234,7 @@ def demo_setup(args: argparse.Namespace) -> DemoSetup:
         "--seed", str(args.seed), "--zenoh-connect", hub, "--out", str(record),
         "--timeout", f"{args.timeout:g}", "--status", "line", "--log-level", "info",
         *(["--static"] if args.static else []),
+        *(["--block-every", f"{args.block_every:g}"] if args.block_every is not None else []),
         *(["--zenoh-config", str(layout.gcs_config)] if layout is not None else []))
     spec = lch.SwarmSpec(config=cfg, config_path=out / "mission.json", init=init,
                          personality=args.personality, speedup=args.speedup,

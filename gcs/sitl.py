@@ -488,7 +488,9 @@ def run_sitl_demo(args: Any) -> int:
         "gcs", "run", "--config", str(out / "mission.json"), "--env", args.env,
         "--seed", str(args.seed), "--zenoh-connect", hub, "--out", str(record),
         "--timeout", f"{timeout:.0f}", "--status", "line", "--log-level", "info",
-        "--scene-scale", "auto", *(["--static"] if args.static else []))
+        "--scene-scale", "auto", *(["--static"] if args.static else []),
+        *(["--block-every", f"{args.block_every:g}"]
+          if getattr(args, "block_every", None) is not None else []))
     defaults = os.environ.get("SWARMLINK_ARDUCOPTER_DEFAULTS" if kind == "arducopter-sitl"
                               else "SWARMLINK_ARDUPILOT_DEFAULTS")
     spec = SitlSpec(kind=kind, binary=binary, config=cfg, config_path=out / "mission.json",
