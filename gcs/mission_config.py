@@ -56,10 +56,12 @@ class MissionConfigError(ValueError):
     """A mission config the ground station cannot fly (with the reason)."""
 
 
-ARDUPILOT_PLANE_SLOT_ERROR_M = 20.0
+ARDUPILOT_PLANE_SLOT_ERROR_M = 25.0
 """Largest follower slot error measured online with the ``ardupilot-plane`` output on the
-``paper-100`` airframe (README **Demo status**: simple 0, 19.7 m after the 10 s join),
-rounded up, m."""
+``paper-100`` airframe after the 10 s join, rounded up, m: 19.7 m (simple 0, distributed),
+20.7 m (the demo test's run on the loaded CI machine), 18-24 m (paper mode in climbs, the
+rear follower above its slot: README **Demo status**). It was 20 m, which the 20.7 m run
+and the paper-mode climbs exceeded."""
 PX4_PLANE_SLOT_ERROR_M = 60.0
 """Largest follower slot error measured online with the ``px4-plane`` output on the
 ``paper-100`` airframe (simple 0: 57.3 m; trim-airspeed speed channel), rounded up, m."""

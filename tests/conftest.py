@@ -15,8 +15,16 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 from tests.conformance import Target
+
+# Property tests are reproducible like every other seeded run: the same examples on every
+# machine and run (no example database, no random seed); HYPOTHESIS_PROFILE=explore draws
+# new examples each run (as Hypothesis does by default) to hunt for counterexamples.
+settings.register_profile("repro", derandomize=True, database=None)
+settings.register_profile("explore", database=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repro"))
 
 REAL = pytest.param("real", marks=pytest.mark.real_sitl, id="real")
 ARDUPILOT_REAL_FIRMWARE = os.environ.get("SWARMLINK_ARDUPILOT_FIRMWARE", "4.7")

@@ -268,11 +268,17 @@ def test_spacing_does_not_narrow_needlessly_early(seed: int, legs: int) -> None:
         ahead = [i for i in range(len(half)) if half[i] < before and poly.cum[i + 1] > s0]
         assert ahead, "narrowed with no narrower segment ahead"
         i = ahead[0]
-        worst = (
-            limits.d_max_m
-            + speed * (change_duration_s(limits.d_max_m - after, limits) + 0.04)
-            + tan[i]
-        )
+        T = lambda delta: change_duration_s(delta, limits)  # noqa: E731
+        mid = float(half[i])
+        if mid > after:
+            # A step down merged with the next one (SpacingSchedule.plateaus: "a step down
+            # still running at the next"): the merged change must reach segment i's level
+            # by when the first step would have, so it may start earlier by the extra time
+            # the bigger change takes, T(before - after) - T(before - mid).
+            change = T(limits.d_max_m - mid) + T(before - after) - T(before - mid)
+        else:
+            change = T(limits.d_max_m - after)
+        worst = limits.d_max_m + speed * (change + 0.04) + tan[i]
         assert s0 >= poly.cum[i] - worst - speed * dt - 1e-6, (s0, i, poly.cum[i], worst)
 
 

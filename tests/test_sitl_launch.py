@@ -95,8 +95,17 @@ def test_configuration_space_is_the_paper_scaled() -> None:
         z = h * t + out * norm[1]
         pc = np.stack([o.cone_base_centers[i, 0] + r * np.cos(phi),
                        o.cone_base_centers[i, 1] + r * np.sin(phi), z], axis=1)
-        lhs = point_clearance(scale_point(pc, s), one2) - s.clearance_m
-        rhs = s.k * (point_clearance(pc, one) - s.clearance_ref_m)
+        qc = scale_point(pc, s)
+        # keep the points whose foot on the side lies inside the side in both cones (the
+        # precondition: the offset cone's tip sits lower for a larger clearance c)
+        a2, h2 = float(o2.cone_base_radii[i]), float(o2.cone_heights[i])
+        r2 = np.hypot(qc[:, 0] - o2.cone_base_centers[i, 0], qc[:, 1] - o2.cone_base_centers[i, 1])
+        u1 = ((r - a) * -a + z * h) / (a * a + h * h)
+        u2 = ((r2 - a2) * -a2 + qc[:, 2] * h2) / (a2 * a2 + h2 * h2)
+        side = (u1 > 0.02) & (u1 < 0.98) & (u2 > 0.02) & (u2 < 0.98)
+        assert side.sum() >= 50, side.sum()
+        lhs = point_clearance(qc[side], one2) - s.clearance_m
+        rhs = s.k * (point_clearance(pc[side], one) - s.clearance_ref_m)
         assert np.max(np.abs(lhs - rhs)) < 0.01  # the cone distance is solved to ~1 mm
     # start, goal, box
     assert np.allclose(scaled.start, scale_point(scene.start, s))
