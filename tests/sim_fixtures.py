@@ -20,41 +20,26 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from gcs.launcher import PORT_RANGE as LAUNCHER_PORT_RANGE
+from gcs.launcher import free_port_block as launcher_free_port_block
+
 REPO = Path(__file__).resolve().parents[1]
 GCS_SYSID = 255
 NAN = math.nan
 
 
-PORT_RANGE = (20000, 32000)
+PORT_RANGE = LAUNCHER_PORT_RANGE
 """Where test ports are probed: below the Linux ephemeral range (32768-60999), so a
 port found free is not handed out by the kernel to some other socket a moment later."""
 
 
 def free_port_block(n: int, kind: int = socket.SOCK_DGRAM) -> int:
-    """First of ``n`` consecutive loopback ports that are free now (UDP or TCP).
-
-    Ports are probed by binding, starting from a per-process random base so that
-    parallel pytest-xdist workers do not pick the same block. Where the test's own
-    client can bind first, use :func:`client_block` instead (no window at all).
+    """First of ``n`` consecutive loopback ports that are free now (UDP by default, or
+    TCP): :func:`gcs.launcher.free_port_block`, the product's one probe (random base per
+    process, so parallel pytest-xdist workers do not pick the same block). Where the
+    test's own client can bind first, use :func:`client_block` instead (no window at all).
     """
-    import random
-
-    rng = random.Random(os.getpid() ^ time.time_ns())
-    for _ in range(200):
-        base = rng.randrange(PORT_RANGE[0], PORT_RANGE[1] - n)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, kind)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
+    return launcher_free_port_block(n, kind)
 
 
 class SimProcess:
