@@ -18,7 +18,8 @@ Top-level keys (the example is ``examples/paper_swarm.toml``)::
     [formation] shape, offsets (custom), [formation.spacing] limits
     [gains]     lambda_x, lambda_v, kappa_per_s
     [rates]     control_hz, setpoint_hz, state_hz
-    [timeouts]  leader_s, neighbour_s, plan_s, degraded_hold_s, heartbeat_s, ack_s
+    [timeouts]  leader_s, neighbour_s, plan_s, degraded_hold_s, heartbeat_s, ack_s,
+                companion_loss_s
     [bus]       mode, listen, connect, multicast_scouting
 
 Follower i of the topology (row i of A and K, slot i of the shape) is the i-th follower in
@@ -300,6 +301,12 @@ class Timeouts(_Section, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The autopilot's HEARTBEAT is lost after this, s."""
     ack_s: Positive = 1.5
     """A MAVLink command is retried (or reported) when not acknowledged in this, s."""
+    companion_loss_s: Annotated[float, msgspec.Meta(ge=0.0, le=300.0)] = 5.0
+    """An autopilot whose guided mode never times out (ArduPlane) is set up to leave it
+    this long after the agent's HEARTBEAT stops (a crashed agent: ArduPlane's GCS failsafe
+    on the agent's system id, FS_LONG_TIMEOUT, RTL unless FS_LONG_ACTN already leaves
+    GUIDED); restored when the agent stops cleanly. 0: the autopilot's failsafe is left
+    as it is (a killed agent then leaves ArduPlane flying its last heading), s."""
 
 
 ZENOH_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
@@ -459,6 +466,10 @@ def _resolve(raw: _MissionFile) -> MissionConfig:
     if topology.size != n:
         raise ConfigError("topology.A", f"A is {topology.size} x {topology.size} but the "
                                         f"mission has {n} followers")
+    loss = raw.timeouts.companion_loss_s
+    if 0.0 < loss < 1.0:
+        raise ConfigError("timeouts.companion_loss_s", f"must be 0 (off) or 1..300 s "
+                          f"(ArduPlane's FS_LONG_TIMEOUT range), got {loss:g}")
     fm = raw.formation
     try:
         if fm.shape == "custom":

@@ -78,6 +78,16 @@ LOG = logging.getLogger("swarmlink.agent")
 FloatArray = npt.NDArray[np.float64]
 
 
+COMPANION_PARAMS_S = 10.0
+"""The companion-loss failsafe's parameters must be read and confirmed within this, s
+(:meth:`Runtime._companion_failsafe`)."""
+
+
+def _same_param(a: float, b: float) -> bool:
+    """A parameter's echo equals the value sent (REAL32 rounding allowed)."""
+    return abs(a - b) <= 1e-4 * max(1.0, abs(b))
+
+
 STREAM_GAP_S = 0.5
 """A gap between two setpoints longer than this ends a stream (the state's setpoint rate
 starts again a second after the next setpoint)."""
@@ -223,6 +233,13 @@ class Runtime:
         self.slot_error_m = math.nan
         self.failsafe_mode = ""
         """The autopilot's failsafe mode the agent is recovering from (phase ``recover``)."""
+        self.companion_wants: dict[str, tuple[float, int]] | None = None
+        """The companion-loss failsafe's parameter values (:meth:`_companion_failsafe`)."""
+        self.companion_restore: dict[str, tuple[float, int]] = {}
+        """The values they had before the agent changed them (restored on a clean stop)."""
+        self.companion_armed = False
+        self.companion_since = math.inf
+        self.companion_last_try = -math.inf
 
     # ------------------------------------------------------------------ helpers
 
@@ -422,6 +439,9 @@ class Runtime:
                                              timeout_s=self.cfg.timeouts.ack_s)
         for name in self.flavour.loss_params:  # what the autopilot does on a gap
             self.link.param_request(name)
+        if self.cfg.timeouts.companion_loss_s > 0.0:
+            for name in self.flavour.companion_params:
+                self.link.param_request(name)
         self.sink.prepare(self.link, now)
         self._enter("setup", now)
         self.pending = asked[-1] if asked else None
@@ -435,7 +455,7 @@ class Runtime:
                     self.event("streams", f"{p.describe()} (telemetry at the default rates)",
                                "warning")
                 self.pending = None
-        if own is None:
+        if own is None or not self._companion_failsafe(now):
             return
         te = self.link.telemetry
         if self.opt.takeoff_alt_m is not None and not (
@@ -443,6 +463,86 @@ class Runtime:
             self._enter("takeoff", now)
         else:
             self._enter("wait", now)
+
+    def _companion_failsafe(self, now: float) -> bool:
+        """Setup's last step: the autopilot's own failsafe on the agent's HEARTBEAT
+        (:meth:`Flavour.companion_failsafe`, ``timeouts.companion_loss_s``), each value
+        confirmed by its PARAM_VALUE echo (reads and sets re-sent each second: a lost
+        PARAM_SET must not leave it unarmed). True once armed, or when there is nothing to
+        arm; an autopilot that does not answer within ``COMPANION_PARAMS_S`` is an error
+        (no flight without it unless the config turns it off)."""
+        fl, loss = self.flavour, self.cfg.timeouts.companion_loss_s
+        if fl is None or self.companion_armed or loss == 0.0 or not fl.companion_params:
+            return True
+        params = self.link.params
+        self.companion_since = min(self.companion_since, now)
+        if self.companion_wants is None:
+            wants = fl.companion_failsafe(self.link, sysid=self.vehicle.sysid, timeout_s=loss)
+            if wants is not None:
+                self.companion_wants = wants
+                self.companion_restore = {
+                    name: (params[name][0], ptype) for name, (value, ptype) in wants.items()
+                    if name in params and not _same_param(params[name][0], value)}
+        wants = self.companion_wants
+        if wants is None:
+            missing = [n for n in fl.companion_params if n not in params]
+            what = f"parameters not read ({', '.join(missing)})"
+        else:
+            missing = [n for n, (v, _) in wants.items()
+                       if n not in params or not _same_param(params[n][0], v)]
+            what = f"parameters not confirmed ({', '.join(missing)})"
+            if not missing:
+                self.companion_armed = True
+                gcs = next(n for n in wants if n not in ("FS_GCS_ENABL", "FS_LONG_ACTN",
+                                                         "FS_LONG_TIMEOUT"))
+                act = int(wants.get("FS_LONG_ACTN", (1.0, 0))[0])
+                self.event("companion_failsafe",
+                           f"{fl.name}: leaves {fl.guided_mode} for "
+                           f"{getattr(fl, 'FS_LONG_ACTIONS', {}).get(act, act)} {loss:g} s "
+                           f"after the agent's HEARTBEAT stops ({gcs} {self.vehicle.sysid}; "
+                           f"restored on a clean stop: {sorted(self.companion_restore)})")
+                return True
+        if now - self.companion_since > COMPANION_PARAMS_S:
+            raise AgentError(f"{fl.name}: the companion-loss failsafe cannot be armed: {what} "
+                             f"within {COMPANION_PARAMS_S:g} s (timeouts.companion_loss_s = 0 "
+                             "flies without it)")
+        if now - self.companion_last_try >= 1.0:
+            self.companion_last_try = now
+            for name in missing:
+                if wants is None:
+                    self.link.param_request(name)
+                else:
+                    self.link.param_set(name, *wants[name])
+        return False
+
+    def _restore_companion_failsafe(self, deadline: float) -> None:
+        """A clean stop with the vehicle safe: the values :meth:`_companion_failsafe`
+        changed are set back (confirmed by their echoes until ``deadline``, monotonic), so
+        the loiter the agent left is not turned into the failsafe's action once its
+        HEARTBEAT stops."""
+        if not self.companion_restore:
+            return
+        params = self.link.params
+        last = -math.inf
+        deadline = max(deadline, time.monotonic() + 2.0)
+        while True:
+            self.link.poll()
+            left = [n for n, (v, _) in self.companion_restore.items()
+                    if n not in params or not _same_param(params[n][0], v)]
+            if not left:
+                self.event("companion_failsafe_off", "the autopilot's failsafe parameters "
+                           f"restored ({', '.join(sorted(self.companion_restore))})")
+                return
+            if time.monotonic() >= deadline:
+                break
+            if time.monotonic() - last >= 0.5:
+                last = time.monotonic()
+                for name in left:
+                    self.link.param_set(name, *self.companion_restore[name])
+                self.link.heartbeat()
+            time.sleep(0.02)
+        self.event("companion_failsafe_left", f"{', '.join(left)} not restored: the "
+                   "autopilot's failsafe acts once the agent's HEARTBEAT stops", "warning")
 
     def _takeoff(self, now: float, own: OwnState) -> None:
         assert self.flavour is not None and self.opt.takeoff_alt_m is not None
@@ -700,9 +800,22 @@ class Runtime:
     def shutdown(self, reason: str) -> bool:
         """Leave the vehicle safe: stop streaming, put it in its loiter mode if the agent
         had it in the guided mode (confirmed from HEARTBEAT, retried), undo the sink's
-        changes. Returns True when the vehicle is known to be safe (or was never ours).
+        changes; then, with the vehicle safe, restore the companion-loss failsafe's
+        parameters (an unsafe stop leaves it armed: the autopilot's failsafe acts).
+        Returns True when the vehicle is known to be safe (or was never ours).
         An error on the way (a sink's, the link's) is logged and the safe mode still tried:
         this runs after fatal errors too."""
+        safe = self._leave_safe(reason)
+        if safe:
+            try:
+                self._restore_companion_failsafe(
+                    time.monotonic() + self.opt.safe_mode_timeout_s)
+            except Exception as exc:
+                self.log.error("vehicle %d: failsafe parameters not restored: %s",
+                               self.vehicle.id, describe_exception(exc))
+        return safe
+
+    def _leave_safe(self, reason: str) -> bool:
         fl = self.flavour
         if fl is None or self.phase in ("connect", "setup", "wait"):
             self.event("stopped", f"{reason}; the vehicle was not under agent control")

@@ -1520,8 +1520,9 @@ class ArduPlane(Personality):
         return sysid == int(ap.values[self.gcs_sysid_param])
 
     def failsafes(self, ap: Autopilot, now_s: float, s: TrackState) -> None:
-        """``Plane::check_long_failsafe``: with FS_GCS_ENABL != 0, once a GCS heartbeat
-        has been seen, silence over FS_LONG_TIMEOUT runs ``failsafe_long_on_event``:
+        """``Plane::check_long_failsafe``: with FS_GCS_ENABL 1 or 2 (3 acts in AUTO only,
+        not simulated), once a GCS heartbeat has been seen, silence over FS_LONG_TIMEOUT
+        runs ``failsafe_long_on_event``:
 
         - GUIDED: 1 RTL, 2 Glide, 3 Parachute, 4 Auto, 5 AUTOLAND; 0 Continue (nothing);
         - MANUAL, FBW*, CRUISE, CIRCLE, LOITER, TAKEOFF (after the climb): 2 Glide,
@@ -1533,7 +1534,7 @@ class ArduPlane(Personality):
         """
         if ap.gcs_time is None or ap.link_failsafe or not ap.airborne:
             return
-        if ap.values["FS_GCS_ENABL"] == 0.0 or \
+        if ap.values["FS_GCS_ENABL"] not in (1.0, 2.0) or \
                 now_s - ap.gcs_time <= ap.values["FS_LONG_TIMEOUT"]:
             return
         b = ap.mode.behaviour

@@ -47,6 +47,9 @@ class PlaneBench:
         for v in m["vehicles"]:  # type: ignore[attr-defined]
             v["output"], v["airframe"] = "ardupilot-plane", "paper-100"
         m["formation"] = {"shape": "diamond"}
+        # the companion-loss failsafe's parameters (setup's last step) are
+        # tests/test_agent_sim.py's: this scripted autopilot answers no PARAM_* message
+        m["timeouts"] = {"companion_loss_s": 0.0}
         self.cfg = parse_config(m)
         self.t = [1.7e9]
         port = free_port_block(1)

@@ -331,11 +331,21 @@ def test_the_leader_has_no_trigger_keys() -> None:
 GUIDED, LOITER, AUTO = 15, 12, 10
 
 
+ARDUPLANE_FS_DEFAULTS = {"FS_GCS_ENABL": 0.0, "FS_LONG_ACTN": 0.0, "FS_LONG_TIMEOUT": 5.0,
+                         "MAV_GCS_SYSID": 255.0}
+"""ArduPlane 4.7's GCS failsafe parameters at their defaults (AUTOPILOT_FACTS)."""
+ARDUPLANE_FS_ARMED = {"FS_GCS_ENABL": 1.0, "FS_LONG_ACTN": 1.0, "FS_LONG_TIMEOUT": 5.0,
+                      "MAV_GCS_SYSID": 2.0}
+"""As the agent of follower 1 (system 2) arms them (``timeouts.companion_loss_s`` 5 s)."""
+
+
 class ScriptedArduPlane(threading.Thread):
     """ArduPlane as the agent's link sees it, on UDP: HEARTBEAT at 10 Hz with its mode,
     GLOBAL_POSITION_INT at 20 Hz (flying east at 24 m/s, 100 m up); DO_SET_MODE and SET_MODE
     change the mode (LOITER ignored with ``obeys_loiter=False``); every COMMAND_LONG /
-    COMMAND_INT is acknowledged as accepted."""
+    COMMAND_INT is acknowledged as accepted; PARAM_REQUEST_READ / PARAM_SET of its GCS
+    failsafe parameters (4.7 names, defaults) answered with PARAM_VALUE, unknown names not
+    at all (as ArduPilot)."""
 
     def __init__(self, *, obeys_loiter: bool = True) -> None:
         super().__init__(daemon=True)
@@ -348,6 +358,12 @@ class ScriptedArduPlane(threading.Thread):
         self.modes: list[int] = [AUTO]
         self.stop = threading.Event()
         self.t0 = time.monotonic()
+        self.params = dict(ARDUPLANE_FS_DEFAULTS)
+
+    def _param(self, name: str) -> bytes:
+        return self.mav.param_value_encode(name.encode(), self.params[name],
+                                           mav.MAV_PARAM_TYPE_REAL32, len(self.params),
+                                           0).pack(self.mav)
 
     def _set(self, mode: int) -> None:
         if mode == LOITER and not self.obeys_loiter:
@@ -367,6 +383,11 @@ class ScriptedArduPlane(threading.Thread):
                     kind = m.get_type()
                     if kind == "SET_MODE":
                         self._set(int(m.custom_mode))
+                    elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and \
+                            m.param_id in self.params:
+                        if kind == "PARAM_SET":
+                            self.params[m.param_id] = float(m.param_value)
+                        self.sock.sendto(self._param(m.param_id), peer)
                     elif kind in ("COMMAND_LONG", "COMMAND_INT"):
                         if kind == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE:
                             self._set(int(m.param2))
@@ -490,6 +511,9 @@ def test_a_fatal_error_in_the_loop_leaves_the_vehicle_in_loiter_and_exits_1(
     assert len(stopped) == 1 and "stop_unsafe" not in kinds
     assert f"fatal error: RuntimeError: injected {fault} fault" in stopped[0].text
     assert "LOITER" in stopped[0].text
+    # the vehicle confirmed safe: the companion-loss failsafe undone (armed before engaging)
+    assert kinds.index("companion_failsafe") < kinds.index("engaged"), kinds
+    assert ap.params == ARDUPLANE_FS_DEFAULTS and "companion_failsafe_off" in kinds
 
 
 def test_a_clean_stop_exits_0_in_loiter_and_a_failing_sink_undo_does_not_prevent_it(
@@ -497,6 +521,7 @@ def test_a_clean_stop_exits_0_in_loiter_and_a_failing_sink_undo_does_not_prevent
     code, ap, seen = _fly_then("stop", monkeypatch, finish_raises=True)
     assert code == 0 and ap.mode == LOITER, [(e.kind, e.text) for e in seen]
     assert [e.kind for e in seen if e.kind in ("stopped", "stop_unsafe")] == ["stopped"]
+    assert ap.params == ARDUPLANE_FS_DEFAULTS, ap.params
 
 
 def test_safe_mode_not_confirmed_is_stop_unsafe_and_exit_1(
@@ -505,6 +530,41 @@ def test_safe_mode_not_confirmed_is_stop_unsafe_and_exit_1(
     kinds = [e.kind for e in seen]
     assert code == 1 and ap.mode == GUIDED, kinds
     assert "stop_unsafe" in kinds and "stopped" not in kinds
+    # not known safe: the failsafe stays armed, the autopilot's RTL is what is left
+    assert ap.params == ARDUPLANE_FS_ARMED and "companion_failsafe_off" not in kinds, \
+        ap.params
+
+
+def test_an_autopilot_without_the_failsafe_parameters_is_refused_before_flying(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """An ArduPlane that answers no GCS failsafe parameter (renamed, or a reduced build):
+    the agent cannot arm the companion-loss failsafe, so it exits 1 before engaging
+    (``COMPANION_PARAMS_S``, shortened here) naming the parameters; the vehicle is not
+    touched (still AUTO)."""
+    monkeypatch.setattr("agent.runtime.COMPANION_PARAMS_S", 1.5)
+    monkeypatch.setattr(ScriptedArduPlane, "_param", lambda self, name: b"")
+    ap = ScriptedArduPlane()
+    ap.start()
+    swarm = f"noparams{os.getpid()}"
+    cfg = parse_config(plane_mission(swarm))
+    ep = f"tcp/127.0.0.1:{free_port_block(1, socket.SOCK_STREAM)}"
+    try:
+        with SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus:
+            bus.listen_events()
+            t0 = time.monotonic()
+            code = run_agent(cfg, RunOptions(vehicle_id=1, startup_timeout_s=20.0),
+                             mavlink_url=f"udpout:127.0.0.1:{ap.port}",
+                             bus_config=BusConfig(connect=(ep,)),
+                             should_stop=lambda: time.monotonic() - t0 > 15.0)
+            time.sleep(0.3)
+            events = bus.inbox.take_events()
+    finally:
+        ap.close()
+    assert code == 1, [(e.kind, e.text) for e in events]
+    assert time.monotonic() - t0 < 10.0
+    text = " ".join(e.text for e in events)
+    assert "companion-loss failsafe cannot be armed" in text and "FS_GCS_ENABL" in text, text
+    assert ap.modes == [AUTO] and "engaged" not in [e.kind for e in events]
 
 
 def test_the_state_reports_the_setpoints_sent_over_the_last_second(

@@ -32,6 +32,9 @@ from agent.formation import make_reference
 from tests.sim_fixtures import REPO, free_port_block, sim_process, write_init
 
 HOME = (47.397742, 8.545594, 488.0)  # the simulator's default home
+GCS_FAILSAFE_PARAMS = ("FS_GCS_ENABL", "FS_LONG_ACTN", "FS_LONG_TIMEOUT", "MAV_GCS_SYSID")
+"""ArduPlane 4.7's GCS failsafe parameters (AUTOPILOT_FACTS; the simulator's default
+firmware)."""
 
 
 def mission(tmp_path: Path, *, swarm: str, output: str, airframe: str,
@@ -92,6 +95,23 @@ class Observer:
                 self.mode_t = time.monotonic()
             if time.monotonic() >= end:
                 return
+
+    def param(self, name: str, timeout_s: float = 3.0) -> float | None:
+        """A parameter's value as the vehicle answers PARAM_REQUEST_READ (None: no answer;
+        HEARTBEATs read meanwhile still update the mode)."""
+        self.conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msg = self.conn.recv_match(type=["PARAM_VALUE", "HEARTBEAT"], blocking=True,
+                                       timeout=0.05)
+            if msg is None or msg.get_srcSystem() != 1:
+                continue
+            if msg.get_type() == "HEARTBEAT":
+                if msg.type != 18:
+                    self.custom_mode, self.mode_t = int(msg.custom_mode), time.monotonic()
+            elif msg.param_id == name:
+                return float(msg.param_value)
+        return None
 
     def close(self) -> None:
         self.conn.close()
@@ -174,13 +194,33 @@ def _leader_flight(tmp_path: Path, *, personality: str, output: str, airframe: s
                 pytest.fail(f"not on the commanded track within {budget} s: last state {st}; "
                             f"{(tmp_path / 'agent.log').read_text()[-2000:]}")
             assert st is not None and st.mode in ("GUIDED", "OFFBOARD")
+            if personality == "ardupilot-plane":
+                # the companion-loss failsafe the agent armed at setup (its GUIDED never
+                # times out): ArduPlane's GCS failsafe on the agent's system id, 5 s, RTL
+                armed = {n: obs.param(n) for n in GCS_FAILSAFE_PARAMS}
+                assert armed == {"FS_GCS_ENABL": 1.0, "FS_LONG_ACTN": 1.0,
+                                 "FS_LONG_TIMEOUT": 5.0, "MAV_GCS_SYSID": 1.0}, armed
+                assert any(e.kind == "companion_failsafe" for e in seen), \
+                    [e.kind for e in seen]
             if finish == "sigint":
                 proc.send_signal(signal.SIGINT)
                 assert proc.wait(timeout=15) == 0, (tmp_path / "agent.log").read_text()[-2000:]
                 obs.poll(2.5)
                 safe = {"ardupilot-plane": 12, "px4": (4 << 16) | (3 << 24)}[personality]
                 assert obs.custom_mode == safe, f"vehicle left in mode {obs.custom_mode}"
-                assert "left in" in (tmp_path / "agent.log").read_text()
+                log = (tmp_path / "agent.log").read_text()
+                assert "left in" in log
+                if personality == "ardupilot-plane":
+                    # a clean stop restores the values read at connect (the simulator's
+                    # defaults): the loiter it left is still a loiter past the timeout
+                    # (+ 1 s for the 1 Hz HEARTBEAT, + 1 s slack), no RTL
+                    restored = {n: obs.param(n) for n in GCS_FAILSAFE_PARAMS}
+                    assert restored == {"FS_GCS_ENABL": 0.0, "FS_LONG_ACTN": 0.0,
+                                        "FS_LONG_TIMEOUT": 5.0, "MAV_GCS_SYSID": 255.0}, \
+                        restored
+                    assert "restored" in log, log[-2000:]
+                    obs.poll(5.0 + 2.0)
+                    assert obs.custom_mode == safe, f"mode {obs.custom_mode} after the stop"
             else:
                 obs.poll(1.2)
                 assert obs.custom_mode == 6 << 16  # OFFBOARD

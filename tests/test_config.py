@@ -136,6 +136,9 @@ BAD = [
     (["rates", "max_setpoint_hz"], 15.0, "rates.max_setpoint_hz", "below setpoint_hz"),
     (["rates", "max_setpoint_hz"], 5.0, "rates.max_setpoint_hz", ">= 10"),
     (["timeouts", "leader_s"], 0.0, "timeouts.leader_s", "> 0"),
+    (["timeouts", "companion_loss_s"], 0.5, "timeouts.companion_loss_s", "0 (off) or 1..300"),
+    (["timeouts", "companion_loss_s"], 301.0, "timeouts.companion_loss_s", "<= 300"),
+    (["timeouts", "companion_loss_s"], math.inf, "timeouts.companion_loss_s", "<= 300"),
     (["bus", "connect"], ["localhost:7447"], "bus.connect", "not a Zenoh endpoint"),
     (["bus", "mode"], "client", "bus.connect", "needs connect endpoints"),
 ]

@@ -41,8 +41,10 @@ LEASE_S = 10.0
 (a SIGKILL closes its TCP links, so it normally goes at once)."""
 GAP_S = 5.0
 """The least time the swarm flies without a ground station."""
-ARDUPLANE_GUIDED = 15
-"""ArduPlane's GUIDED custom mode (AUTOPILOT_FACTS)."""
+ARDUPLANE_GUIDED, ARDUPLANE_RTL = 15, 11
+"""ArduPlane's GUIDED and RTL custom modes (AUTOPILOT_FACTS)."""
+COMPANION_LOSS_S = 5.0
+"""The agents' ``timeouts.companion_loss_s`` (the config's default)."""
 
 
 def _wait_plan_flown(sw: lch.Swarm, rec: lch.StateRecorder, timeout_s: float = 60.0) -> float:
@@ -110,16 +112,13 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
     Thresholds, a priori:
 
     - the vehicle itself (read from the simulator over its MAVLink port, as the agent was):
-      the agent could not set a safe mode, and ArduPlane's GCS failsafe is off by default
-      (FS_GCS_ENABL 0) while its heading override never times out (AUTOPILOT_FACTS), so
-      the plane stays armed in GUIDED and flies the last heading: no longer steered, its
-      course over ground settles on one heading — over the 9 s read it never turns back
-      (0.25 degrees of noise per half second) and its turn rate over the last 2 s is at
-      most that of the first 2 s (+ 0.25 deg/s) and below 3 deg/s (the formation turns
-      at up to 14 deg/s). This is the default personality's real behaviour — no failsafe
-      ever acts — not a safe mode. (The first version asked for a course straight within
-      3 degrees from 3 s on: wrong, the simulated ArduPlane heading loop was seen settling
-      from 60 to 42 degrees over those 10 s, toward the agent's last, led, heading.);
+      the agent could not set a safe mode, but it had armed ArduPlane's GCS failsafe on
+      its own HEARTBEAT at setup (``timeouts.companion_loss_s`` 5 s: FS_GCS_ENABL 1,
+      MAV_GCS_SYSID its system id, FS_LONG_ACTN RTL; ArduPlane's GUIDED heading override
+      never times out by itself, AUTOPILOT_FACTS): the plane stays armed in GUIDED until
+      the timeout after the agent's last HEARTBEAT (sent at 1 Hz: 4-5 s after the kill),
+      then switches to RTL — seen on the 1 Hz HEARTBEAT, so between 3.5 s and 5 + 1 +
+      0.5 s after the kill — and stays in RTL, armed, to the end of the 10 s read;
     - its liveliness token is gone within the Zenoh lease (+ 1 s) of the kill, and the
       ground station's record names it: a ``vehicle_lost`` event for vehicle 3 (within
       the lease + 2 s: its 0.1 s tick), never a ``vehicle_back``; no state of it is
@@ -144,7 +143,7 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
         # the vehicle as the simulator flies it
         mav = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sw.mavlink_port + victim}",
                                          source_system=254, source_component=190)
-        modes: list[tuple[int, bool]] = []
+        modes: list[tuple[float, int, bool]] = []
         courses: list[tuple[float, float]] = []
         token_gone: float | None = None
         ghost: list[tuple[float, tuple[float, float, float]]] = []
@@ -160,7 +159,7 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
                     continue
                 if m.get_type() == "HEARTBEAT":
                     armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                    modes.append((m.custom_mode, armed))
+                    modes.append((time.monotonic() - t_kill, m.custom_mode, armed))
                 elif m.get_type() == "GLOBAL_POSITION_INT":
                     courses.append((time.monotonic() - t_kill, _course_deg(m.vx, m.vy)))
                     ghost.append((time.time(), home.enu(m.lat * 1e-7, m.lon * 1e-7,
@@ -176,22 +175,14 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
         "t_kill_unix": t_kill_unix}))
     report = json.loads((setup.record / "report.json").read_text())
     assert code == 0, (report.get("failures"), sw.gcs.log_tail() if sw.gcs else "")
-    # the vehicle: still GUIDED and armed throughout (no failsafe acts)
-    assert len(modes) >= 5 and all(m == (ARDUPLANE_GUIDED, True) for m in modes), modes
-    # no longer steered: the course settles on one heading, the turn rate decays and
-    # never reverses (unwrapped course, half-second steps)
-    assert courses and courses[-1][0] >= 9.0, courses[-3:]
-    steps = [next((t, c) for t, c in courses if t >= 0.5 * k) for k in range(19)]
-    unwrapped = [steps[0][1]]
-    for (_, a), (_, b) in zip(steps, steps[1:], strict=False):
-        unwrapped.append(unwrapped[-1] + math.remainder(b - a, 360.0))
-    turn = [b - a for a, b in zip(unwrapped, unwrapped[1:], strict=False)]
-    sign = 1.0 if sum(turn) >= 0 else -1.0
-    assert all(sign * d >= -0.25 for d in turn), turn  # no reversal (0.25 deg: noise)
-    rate_first = abs(unwrapped[4] - unwrapped[0]) / 2.0
-    rate_last = abs(unwrapped[-1] - unwrapped[-5]) / 2.0
-    assert rate_last <= rate_first + 0.25 and rate_last < 3.0, (rate_first, rate_last)
-    spread = abs(unwrapped[-1] - unwrapped[0])
+    # the vehicle: GUIDED, then the companion-loss failsafe's RTL, armed throughout
+    assert len(modes) >= 8 and modes[-1][0] >= 9.0, modes
+    assert all(armed for _, _, armed in modes), modes
+    switch = next((t for t, mode, _ in modes if mode != ARDUPLANE_GUIDED), None)
+    assert switch is not None, f"still GUIDED 10 s after the kill: {modes}"
+    assert 3.5 <= switch <= COMPANION_LOSS_S + 1.5, (switch, modes)
+    assert all(mode == ARDUPLANE_GUIDED for t, mode, _ in modes if t < switch), modes
+    assert all(mode == ARDUPLANE_RTL for t, mode, _ in modes if t >= switch), modes
     # the bus and the ground station's record
     assert token_gone is not None and token_gone <= LEASE_S + 1.0, token_gone
     lost = [e for e in report["gcs_events"] if e["kind"] == "vehicle_lost"]
@@ -214,16 +205,16 @@ def test_follower_agent_killed_mid_flight_is_reported_and_the_rest_reach_the_tar
     assert_spec6(report)
     # a figure, not a bound (nobody knows where the lost vehicle is): how near it passed
     # the others while the simulator flew it on, unseen, for the 10 s read
-    near = min(_nearest_m(rec, victim, t, p) for t, p in ghost[::10])
+    near, t_near = min((_nearest_m(rec, victim, t, p), t) for t, p in ghost[::10])
     print(f"live kill: lost vehicle {victim} at least {near:.0f} m from the others in "
-          f"the 10 s after the kill, {_nearest_m(rec, victim, *ghost[-1]):.0f} m at its end; "
+          f"the 10 s after the kill ({t_near - t_kill_unix:.1f} s after it), "
+          f"{_nearest_m(rec, victim, *ghost[-1]):.0f} m at its end; "
           f"first sample {ghost[0][0] - t_kill_unix:.2f} s after the kill "
           f"{math.dist(ghost[0][1], rec.states[victim][-1].position_enu_m):.0f} m from its "
           f"last state on the bus")
     print(f"live kill: token gone after {token_gone:.2f} s, vehicle_lost after "
-          f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} course change "
-          f"{spread:.2f} deg over 9 s (turn rate {rate_first:.2f} -> {rate_last:.2f} "
-          f"deg/s) in GUIDED; separation {report['min_separation_m']:.1f} m, "
+          f"{lost[0]['time_s'] - t_kill_unix:.2f} s, vehicle {victim} in RTL (its failsafe) "
+          f"{switch:.1f} s after the kill; separation {report['min_separation_m']:.1f} m, "
           f"clearance {report['min_obstacle_clearance_m']}, link {report['link'].get(str(victim))}")
 
 

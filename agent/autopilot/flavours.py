@@ -40,6 +40,18 @@ class Flavour:
     loss_params: tuple[str, ...] = ()
     """Parameters that say what the autopilot does when the setpoint stream stops (read at
     connect, :meth:`own_failsafe`)."""
+    companion_params: tuple[str, ...] = ()
+    """Parameters of the failsafe the agent arms on its own heartbeat (read at connect,
+    :meth:`companion_failsafe`)."""
+
+    def companion_failsafe(self, link: Link, *, sysid: int,
+                           timeout_s: float) -> dict[str, tuple[float, int]] | None:
+        """The parameter values (name -> (value, MAV_PARAM_TYPE)) that make the autopilot
+        leave the guided mode by itself ``timeout_s`` after the agent's HEARTBEAT (system
+        ``sysid``) stops: for an autopilot whose guided mode never times out (ArduPlane).
+        ``{}``: nothing to arm (the autopilot has its own setpoint-loss failsafe); None:
+        not known yet (the reads of :attr:`companion_params` have not all answered)."""
+        return {}
 
     def mode_name(self, custom_mode: int) -> str:
         for name, code in self.modes.items():
@@ -173,6 +185,37 @@ class ArduPlane(_ArduPilot):
     guided_mode = "GUIDED"
     safe_mode = "LOITER"
     guided_times_out = False
+    GCS_SYSID_PARAMS = ("MAV_GCS_SYSID", "SYSID_MYGCS")
+    """The GCS system id parameter: MAV_GCS_SYSID from 4.7, SYSID_MYGCS before (only one
+    exists, and only its heartbeats feed the GCS failsafe: AUTOPILOT_FACTS)."""
+    companion_params = ("FS_GCS_ENABL", "FS_LONG_ACTN", "FS_LONG_TIMEOUT", *GCS_SYSID_PARAMS)
+    FS_LONG_ACTIONS = {1: "RTL", 2: "Glide", 3: "Parachute", 4: "AUTO", 5: "AUTOLAND"}
+    """FS_LONG_ACTN values that leave GUIDED (0 Continue does nothing in GUIDED)."""
+
+    def companion_failsafe(self, link: Link, *, sysid: int,
+                           timeout_s: float) -> dict[str, tuple[float, int]] | None:
+        """ArduPlane's GUIDED heading override never times out: a killed agent would leave
+        the plane flying its last heading for ever. The GCS failsafe (``Plane::
+        check_long_failsafe``: FS_GCS_ENABL 1, silence of the GCS system id's HEARTBEAT over
+        FS_LONG_TIMEOUT -> ``failsafe_long_on_event``, in GUIDED the FS_LONG_ACTN) is made
+        to count the agent's heartbeat: the GCS system id = the agent's (it sends as the
+        vehicle's system id, component 191), FS_GCS_ENABL 1 (2, heartbeat or REMRSSI, is
+        kept; 3 acts in AUTO only), FS_LONG_TIMEOUT ``timeout_s``, FS_LONG_ACTN kept when
+        it already leaves GUIDED, else 1 (RTL). Another GCS's heartbeats no longer count
+        meanwhile."""
+        p = link.params
+        gcs = next((n for n in self.GCS_SYSID_PARAMS if n in p), None)
+        if gcs is None or any(n not in p for n in ("FS_GCS_ENABL", "FS_LONG_ACTN",
+                                                    "FS_LONG_TIMEOUT")):
+            return None
+        enabled = p["FS_GCS_ENABL"][0]
+        action = p["FS_LONG_ACTN"][0]
+        return {gcs: (float(sysid), mav.MAV_PARAM_TYPE_INT16),
+                "FS_GCS_ENABL": (enabled if enabled in (1.0, 2.0) else 1.0,
+                                 mav.MAV_PARAM_TYPE_INT8),
+                "FS_LONG_ACTN": (action if int(action) in self.FS_LONG_ACTIONS else 1.0,
+                                 mav.MAV_PARAM_TYPE_INT8),
+                "FS_LONG_TIMEOUT": (float(timeout_s), mav.MAV_PARAM_TYPE_REAL32)}
 
     def takeoff_step(self, link: Link, te: Telemetry, *, altitude_m: float,
                      home_alt_amsl_m: float, timeout_s: float) -> PendingCommand | None:
