@@ -57,7 +57,10 @@ def register_bench_mission(bench_subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=non_negative_int, default=10,
                    help="seeds 0..N-1 per environment (default 10; 0: no missions)")
     p.add_argument("--mode", choices=("paper", "distributed"), default="distributed")
-    p.add_argument("--personality", choices=sorted(PERSONALITY_OUTPUT), default="px4")
+    p.add_argument("--personality", choices=sorted(PERSONALITY_OUTPUT),
+                   default="ardupilot-plane",
+                   help="the simulator's autopilot personality (default ardupilot-plane, as "
+                        "swarm-gcs demo: px4 cannot plan with its 60 m slot-error allowance)")
     p.add_argument("--scale", nargs="*", type=positive_int, default=[], metavar="N",
                    help="followers of each scale run (e.g. 19 49)")
     p.add_argument("--scale-seconds", type=positive_seconds, default=20.0,
@@ -73,12 +76,14 @@ def register_bench_mission(bench_subparsers: Any) -> argparse.ArgumentParser:
 def mission_run(out: Path, *, env: str, seed: int, mode: str, personality: str,
                 timeout_s: float) -> dict[str, Any]:
     """One ``swarm-gcs demo`` run; its report's figures and the wall time."""
-    from gcs.demo import run_demo
+    from gcs.demo import register, run_demo
 
-    args = argparse.Namespace(env=env, seed=seed, vehicles=5, mode=mode, speedup=1.0,
-                              out=str(out), autopilot="builtin", personality=personality,
-                              airframe=None, zenoh="peer", timeout=timeout_s, static=False,
-                              quiet=True)
+    parser = argparse.ArgumentParser(prog="swarm-gcs")
+    register(parser.add_subparsers())  # the demo's own parser: every option, its default
+    args = parser.parse_args(["demo", "--env", env, "--seed", str(seed), "--mode", mode,
+                              "--personality", personality, "--out", str(out),
+                              "--timeout", f"{timeout_s:g}"])
+    args.quiet = True
     t0 = time.monotonic()
     code = run_demo(args)
     wall = time.monotonic() - t0

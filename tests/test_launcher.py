@@ -445,3 +445,34 @@ def test_bench_mission_arguments() -> None:
     assert args.envs == ["simple"] and args.seeds == 2 and args.scale == [19, 49]
     with pytest.raises(SystemExit):
         build_parser().parse_args(["bench", "mission", "--scale", "0"])
+
+
+def test_bench_mission_runs_the_demo_with_every_demo_option(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """Each mission of the bench is ``swarm-gcs demo`` with the bench's env / seed / mode /
+    personality / timeout and the demo's own defaults for the rest (a hand-built namespace
+    once lacked ``block_every``: the bench crashed on its first run); the default
+    personality is the demo's (ardupilot-plane: px4 cannot plan with its allowance)."""
+    import argparse
+
+    import gcs.demo
+    from gcs.bench_mission import mission_run
+    from gcs.cli import build_parser
+
+    demo_defaults = vars(build_parser().parse_args(["demo"]))
+    seen: list[argparse.Namespace] = []
+    monkeypatch.setattr(gcs.demo, "run_demo", lambda a: seen.append(a) or 3)
+    row = mission_run(tmp_path / "r", env="general", seed=4, mode="paper",
+                      personality="ardupilot-plane", timeout_s=77.0)
+    assert row["exit_code"] == 3 and row["success"] is False  # no record written
+    got = vars(seen[0])
+    assert set(demo_defaults) - {"func", "command"} <= set(got)
+    assert (got["env"], got["seed"], got["mode"], got["timeout"]) == ("general", 4, "paper", 77.0)
+    assert got["out"] == str(tmp_path / "r") and got["quiet"] is True
+    same = {k: v for k, v in demo_defaults.items()
+            if k not in ("env", "seed", "mode", "timeout", "out", "personality", "func",
+                         "command")}
+    assert all(got[k] == v for k, v in same.items()), (got, same)
+    bench = build_parser().parse_args(["bench", "mission"])
+    assert bench.personality == demo_defaults["personality"] == "ardupilot-plane"
