@@ -272,14 +272,23 @@ def fly(url: str, *, sysid: int, output: str, prior: Airframe, opt: IdentifyOpti
             if not changes or changes[-1][1:] != sent:
                 changes.append((t_ap, *sent))
 
-        # engage the guided mode, flying straight and level meanwhile
+        # engage the guided mode, flying straight and level meanwhile; ArduPlane is in
+        # GUIDED from the ACCEPTED answer on, flying its entry loiter (a full-bank turn)
+        # until the first command: stream from then, not from the HEARTBEAT that confirms
+        # the mode up to a second later (as agent.runtime's engage)
         last_try = -math.inf
+        pending = None
+        streaming = False
         while not flavour.in_guided(te):
             pump()
-            if flavour.needs_setpoint_before_guided:
+            if not streaming and pending is not None and pending.accepted:
+                sink.prepare(link, clock())
+                streaming = engaged = True
+            if flavour.needs_setpoint_before_guided or streaming:
                 emit()
             if clock() - last_try >= 1.0:
-                flavour.set_mode(link, flavour.guided_mode, armed=te.armed, timeout_s=opt.ack_s)
+                pending = flavour.set_mode(link, flavour.guided_mode, armed=te.armed,
+                                           timeout_s=opt.ack_s)
                 last_try = clock()
             if clock() - start > opt.connect_timeout_s:
                 raise IdentifyError(f"{flavour.guided_mode} not confirmed within "
@@ -288,7 +297,8 @@ def fly(url: str, *, sysid: int, output: str, prior: Airframe, opt: IdentifyOpti
                 raise IdentifyError("stopped before the guided mode")
             time.sleep(0.002)
         engaged = True
-        sink.prepare(link, clock())
+        if not streaming:
+            sink.prepare(link, clock())
         t_begin = link.samples[-1].t_s
         steps = schedule(opt, output)
         steps = [(ch, d, math.copysign(min(abs(a), dv), a) if a else 0.0, b, c)

@@ -48,6 +48,7 @@ import argparse
 import os
 import sys
 import time
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +63,14 @@ PERSONALITY_OUTPUT = {"px4": ("px4-plane", "paper-100"),
                       "px4-copter": ("velocity", "copter")}
 """Simulator personality -> (the agent output that flies it, the default airframe). The
 scenes are sized for the paper's 100 m/s aircraft."""
+
+HANDOVER_APPROACH_S = 10.0
+"""The swarm boots this many seconds of flight before the launch state, on its course
+(:func:`gcs.mission_config.handover_states`): a swarm handed over on its approach. The
+agents and the ground station start within a few seconds on this machine (up to 7 s at
+load ~20), and the first plan from the launch state needs the leader not past it yet; a
+swarm booted at the launch state was 300-700 m on by then, where general 7, general 8 and
+complex 8 have no first plan at all (bench mission; README Demo status)."""
 
 START_MODE = {"px4": "POSCTL", "ardupilot-plane": "CRUISE"}
 """The planes boot straight and level on their launch course (PX4 fixed-wing POSCTL,
@@ -148,13 +157,23 @@ def run_demo(args: argparse.Namespace) -> int:
           f"{airframe}, {args.mode}), {args.env} seed {args.seed}, Zenoh {args.zenoh} "
           f"{'(TLS + ACL, MAVLink signed) ' if secure else ''}"
           f"{hub}; logs in {out}", flush=True)
+    return fly_launched(lch.launch_swarm(spec, out), record,
+                        quiet=getattr(args, "quiet", False))
+
+
+def fly_launched(launch: AbstractContextManager[lch.Swarm], record: Path, *, quiet: bool,
+                 started: str = "processes") -> int:
+    """Enter ``launch`` (the built-in simulator's or the SITL swarm), print ``swarm-gcs
+    demo: <started> <name pid, ...>`` once everything runs, follow the ground station to
+    its end and say where the record went (also after a launch failure, exit 1, or Ctrl-C:
+    everything is stopped by then). Returns the ground station's exit code."""
     try:
-        with lch.launch_swarm(spec, out) as sw:
+        with launch as sw:
             gcs = sw.gcs
             assert gcs is not None
-            print("swarm-gcs demo: processes " + ", ".join(
+            print(f"swarm-gcs demo: {started} " + ", ".join(
                 f"{p.name} {p.pid}" for p in sw.procs.procs), flush=True)
-            code = _follow(sw, gcs, echo=not getattr(args, "quiet", False))
+            code = _follow(sw, gcs, echo=not quiet)
     except lch.LaunchError as exc:
         print(f"swarm-gcs demo: failed: {exc}", file=sys.stderr)
         _where(record)
@@ -221,7 +240,7 @@ def demo_setup(args: argparse.Namespace) -> DemoSetup:
             cfg_dict, layout = sec.prepare(cfg_dict, out)
         cfg = lch.write_mission(out / "mission.json", cfg_dict)
         mission_vehicles(cfg)  # refuses what the ground station cannot plan for
-        states = handover_states(cfg)
+        states = handover_states(cfg, approach_s=HANDOVER_APPROACH_S)
         if layout is not None:
             sec.write_zenoh_keys(cfg, layout, hub=hub)
     except (ConfigError, MissionConfigError, ValueError, OSError) as exc:

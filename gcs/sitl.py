@@ -434,7 +434,7 @@ def run_sitl_demo(args: Any) -> int:
     import sys
 
     from agent.config import AIRFRAME_PRESETS, ConfigError
-    from gcs.demo import GCS_SIGINT_S, _follow, _where
+    from gcs.demo import GCS_SIGINT_S, fly_launched
     from gcs.mission_config import MissionConfigError, handover_states, mission_vehicles
     from gcs.sitl_scene import PAPER_AIRFRAME, scale_point, scaling_for
 
@@ -502,22 +502,9 @@ def run_sitl_demo(args: Any) -> int:
           f"{args.mode}), {args.env} seed {args.seed} scaled by k = {scaling.k:.3f}, "
           f"takeoff to {vehicles[0].takeoff_m:.0f} m, mission time limit {timeout:.0f} s, "
           f"Zenoh {args.zenoh} {hub}; agents {ports}; logs in {out}", flush=True)
-    try:
-        with launch_sitl_swarm(spec, out) as sw:
-            gcs = sw.gcs
-            assert gcs is not None
-            print("swarm-gcs demo: every vehicle airborne; processes " + ", ".join(
-                f"{p.name} {p.pid}" for p in sw.procs.procs), flush=True)
-            code = _follow(sw, gcs, echo=not getattr(args, "quiet", False))
-    except lch.LaunchError as exc:
-        print(f"swarm-gcs demo: failed: {exc}", file=sys.stderr)
-        _where(record)
-        return 1
-    except KeyboardInterrupt:
-        _where(record)
-        raise
-    _where(record)
-    return code
+    return fly_launched(launch_sitl_swarm(spec, out), record,
+                        quiet=getattr(args, "quiet", False),
+                        started="every vehicle airborne; processes")
 
 
 __all__ = ["OUTPUT_AIRFRAME", "Serial0Drain", "SitlError", "SitlSpec", "SitlVehicle",

@@ -107,6 +107,20 @@ async def until(gen: Any, pred: Callable[[Any], bool], timeout_s: float) -> Any:
     return await asyncio.wait_for(first(), timeout_s)
 
 
+def reap_demo(proc: subprocess.Popen[Any], pids: Sequence[int]) -> None:
+    """After a ``swarm-gcs demo`` test, pass or fail: its process group SIGKILLed if it
+    still runs, and every pid it printed (its own children's groups) that is still
+    alive."""
+    from gcs.launcher import pid_alive
+
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+    for p in pids:
+        if pid_alive(p):
+            os.kill(p, signal.SIGKILL)
+
+
 def write_init(path: Path, vehicles: list[dict[str, Any]]) -> Path:
     path.write_text(json.dumps({"vehicles": vehicles}))
     return path

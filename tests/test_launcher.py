@@ -21,6 +21,7 @@ import pytest
 from agent.config import ConfigError, parse_config
 from gcs import launcher as lch
 from gcs.launcher import Deadlines, LaunchError, ProcessSet, group_members, pid_alive
+from tests.sim_fixtures import reap_demo
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -277,12 +278,7 @@ def test_a_swarm_launch_interrupted_or_failing_leaves_no_process(tmp_path: Path,
             text = (logs / f"agent{i}.log").read_text()
             assert "left in" in text or "stopped" in text, text[-1500:]
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        for p in pids:
-            if pid_alive(p):
-                os.kill(p, signal.SIGKILL)
+        reap_demo(proc, pids)
 
 
 # ----------------------------------------------------------------------------- router
@@ -377,12 +373,7 @@ def test_demo_interrupted_by_sigint_leaves_no_process(tmp_path: Path) -> None:
         for i in range(5):  # every agent stopped by SIGINT and left its vehicle loitering
             assert "left in" in (logs / f"agent{i}.log").read_text()
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        for p in pids:
-            if pid_alive(p):
-                os.kill(p, signal.SIGKILL)
+        reap_demo(proc, pids)
 
 
 @pytest.mark.slow
@@ -397,12 +388,7 @@ def test_demo_whose_simulator_dies_fails_and_leaves_no_process(tmp_path: Path) -
         assert "sim exited with code -9 mid-mission" in err
         assert lch.missing_after_teardown(pids) == [], out[-2000:]
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        for p in pids:
-            if pid_alive(p):
-                os.kill(p, signal.SIGKILL)
+        reap_demo(proc, pids)
 
 
 # ------------------------------------------------------------------- bench mission
