@@ -295,6 +295,14 @@ class Heard:
     t: float
     """When it was valid, s (the receiver's clock)."""
     plan_id: int
+    leader_t: float | None = None
+    """The newest leader sample behind it, s (``wire.LeaderReference.leader_time_s``);
+    None: ``t`` (the leader's own rho)."""
+
+    @property
+    def info_t(self) -> float:
+        """How fresh the leader information in it is: ``leader_t``, at most ``t``."""
+        return self.t if self.leader_t is None else min(self.leader_t, self.t)
 
 
 @dataclass(frozen=True)
@@ -312,6 +320,8 @@ class FollowerOutput:
     """The slot's altitude (r^d + delta)_z, m."""
     altitude_rate_m_s: float
     """Its rate (v^d + delta')_z, m/s."""
+    leader_info_t: float
+    """The newest leader sample the command (and the estimate) is built from, s."""
 
 
 class FollowerCore:
@@ -336,6 +346,8 @@ class FollowerCore:
         self.neighbour_timeout = neighbour_timeout_s
         self.estimate: FloatArray | None = None
         self.estimate_t = 0.0
+        self.info_t = -math.inf
+        """The newest leader sample behind the estimate, s (:attr:`Heard.info_t`)."""
         self.plan_id = 0
         self._one = Topology.of([[0.0]], [1.0])
 
@@ -348,10 +360,19 @@ class FollowerCore:
         hears_leader = self.topology.K[self.i] > 0
         if hears_leader and leader_ok:
             return True, ""
-        if any(t - h.t <= self.neighbour_timeout for h in neighbours.values()):
+        if any(self._neighbour_ok(t, h) for h in neighbours.values()):
             return True, ""
         return False, ("leader and neighbour estimates stale" if hears_leader
                        else "neighbour estimates stale")
+
+    def _neighbour_ok(self, t: float, h: Heard) -> bool:
+        """A neighbour's estimate is usable when it is fresh (``neighbour_s``) and so is the
+        leader information in it (``leader_s`` + ``neighbour_s``: one relay's allowance on
+        top of the leader's own timeout). Without the second test, followers that hear each
+        other in a cycle keep a dead leader's estimate alive among themselves, each relay
+        stamped fresh (:attr:`agent.wire.LeaderReference.leader_time_s`)."""
+        return t - h.t <= self.neighbour_timeout and \
+            t - h.info_t <= self.leader_timeout + self.neighbour_timeout
 
     def step(self, own: OwnState, leader: Heard | None,
              neighbours: dict[int, Heard]) -> FollowerOutput:
@@ -369,6 +390,7 @@ class FollowerCore:
             ref = rho
             est = None
             self.plan_id = leader.plan_id
+            self.info_t = leader.t
         else:
             ref = self._estimate(t, leader, neighbours)
             out = local_law(r, v, ref[None, :], self.slot, self.gains)
@@ -377,7 +399,7 @@ class FollowerCore:
         slot = ref[R_] + out.offsets.delta[0]
         slot_err = float(np.linalg.norm(r[0] - slot))
         return FollowerOutput(cmd.vc[0], out.u[0], est, slot_err, self.plan_id, float(slot[2]),
-                              float(ref[V_][2] + out.offsets.delta_dot[0][2]))
+                              float(ref[V_][2] + out.offsets.delta_dot[0][2]), self.info_t)
 
     def _estimate(self, t: float, leader: Heard | None,
                   neighbours: dict[int, Heard]) -> FloatArray:
@@ -387,15 +409,17 @@ class FollowerCore:
         heard = np.zeros((n, REF_DIM))
         a_row = np.zeros((1, n))
         for j, h in neighbours.items():
-            if self.topology.A[self.i, j] > 0 and t - h.t <= self.neighbour_timeout:
+            if self.topology.A[self.i, j] > 0 and self._neighbour_ok(t, h):
                 heard[j] = estimator.predict(h.rho[None, :], max(t - h.t, 0.0))[0]
                 a_row[0, j] = self.topology.A[self.i, j]
                 self.plan_id = max(self.plan_id, h.plan_id)
+                self.info_t = max(self.info_t, h.info_t)
         lead = None
         if leader is not None and self.topology.K[self.i] > 0 and \
                 t - leader.t <= self.leader_timeout:
             lead = estimator.predict(leader.rho[None, :], max(t - leader.t, 0.0))[0]
             self.plan_id = max(self.plan_id, leader.plan_id)
+            self.info_t = max(self.info_t, leader.t)
         if self.estimate is None:  # first fresh input: start from it
             self.estimate = lead if lead is not None else heard[np.flatnonzero(a_row[0])[0]]
             self.estimate_t = t - self.dt

@@ -200,6 +200,8 @@ class Runtime:
         self.cmd: FloatArray | None = None
         self.accel: FloatArray | None = None
         self.rho_out: FloatArray | None = None
+        self.rho_leader_t: float | None = None
+        """The newest leader sample behind a follower's estimate (its ``leader_time_s``)."""
         self.alt_target: tuple[float, float] | None = None
         """(altitude, rate) the role wants, ENU m and m/s (the plane outputs' altitude)."""
         self.plan_id = 0
@@ -278,7 +280,8 @@ class Runtime:
     def _heard(self, msg: wire.LeaderReference | None, now: float) -> Heard | None:
         if msg is None:
             return None
-        return Heard(msg.to_array(), min(msg.time_s, now), msg.plan_id)
+        return Heard(msg.to_array(), min(msg.time_s, now), msg.plan_id,
+                     min(msg.leader_time_s, now))
 
     # ------------------------------------------------------------------ core
 
@@ -325,6 +328,7 @@ class Runtime:
                                      (read[key] for key in self.trigger_keys) if m is not None)
             self.cmd, self.accel, self.plan_id = fo.cmd, fo.u, fo.plan_id
             self.rho_out = fo.estimate
+            self.rho_leader_t = fo.leader_info_t
             self.slot_error_m = fo.slot_error_m
             self.alt_target = (fo.altitude_target_m, fo.altitude_rate_m_s)
         return fresh, reason
@@ -788,7 +792,9 @@ class Runtime:
                 self.bus.publish_rho(wire.LeaderReference.from_array(
                     self.rho_out, vehicle_id=self.vehicle.id,
                     source="leader" if self.leader is not None else "estimate",
-                    time_s=now, seq=self.seq["rho"], plan_id=max(self.plan_id, 0)))
+                    time_s=now, seq=self.seq["rho"], plan_id=max(self.plan_id, 0),
+                    leader_time_s=None if self.leader is not None else
+                    min(self.rho_leader_t if self.rho_leader_t is not None else now, now)))
                 self.seq["rho"] += 1
         except wire.WireError as exc:
             if "publish" not in self.flags:

@@ -160,7 +160,7 @@ class VehicleState(_Message, tag="swarmlink.state/2", frozen=True, kw_only=True,
 # ----------------------------------------------------------------------- leader reference
 
 
-class LeaderReference(_Message, tag="swarmlink.rho/1", frozen=True, kw_only=True,
+class LeaderReference(_Message, tag="swarmlink.rho/2", frozen=True, kw_only=True,
                       forbid_unknown_fields=True):
     """The leader reference rho (:data:`agent.formation.REF_DIM` = 15 numbers):
     ``(r, v, a, j, d, d_dot, d_ddot)`` (see :mod:`agent.formation`).
@@ -176,6 +176,14 @@ class LeaderReference(_Message, tag="swarmlink.rho/1", frozen=True, kw_only=True
     """The leader's own reference, or a follower's consensus estimate of it."""
     time_s: TimeS
     """When rho was valid, s."""
+    leader_time_s: TimeS
+    """The newest leader rho this one is built from, s: ``time_s`` for the leader's own; for
+    an estimate, the newest leader sample that reached it through the graph (directly or in
+    a neighbour's estimate). Receivers judge staleness by it, not only by ``time_s``: a
+    follower's estimate is stamped fresh at every relay, so followers that hear each other
+    in a cycle would otherwise keep a dead leader's estimate "fresh" among themselves (a
+    bench mission's followers did for 50 s, the estimate extrapolated until they flew off
+    at full speed towards the ground). Added in ``swarmlink.rho/2``."""
     seq: Seq
     """Counts up by one per message from this publisher."""
     plan_id: Seq
@@ -205,18 +213,21 @@ class LeaderReference(_Message, tag="swarmlink.rho/1", frozen=True, kw_only=True
 
     @classmethod
     def from_array(cls, rho: FloatArray, *, vehicle_id: int, source: Literal["leader", "estimate"],
-                   time_s: float, seq: int, plan_id: int) -> LeaderReference:
-        """Pack a (REF_DIM,) rho vector; raises :class:`WireError` when it is out of range."""
+                   time_s: float, seq: int, plan_id: int,
+                   leader_time_s: float | None = None) -> LeaderReference:
+        """Pack a (REF_DIM,) rho vector (``leader_time_s`` None: ``time_s``, the leader's
+        own); raises :class:`WireError` when it is out of range."""
         arr = np.asarray(rho, dtype=np.float64)
         if arr.shape != (REF_DIM,):
             raise WireError(f"rho must have shape ({REF_DIM},), got {arr.shape}",
-                            schema="swarmlink.rho/1")
+                            schema="swarmlink.rho/2")
 
         def vec(s: slice) -> tuple[float, float, float]:
             x, y, z = (float(c) for c in arr[s])
             return (x, y, z)
 
-        return build(cls, vehicle_id=vehicle_id, source=source, time_s=time_s, seq=seq,
+        return build(cls, vehicle_id=vehicle_id, source=source, time_s=time_s,
+                      leader_time_s=time_s if leader_time_s is None else leader_time_s, seq=seq,
                       plan_id=plan_id, position_enu_m=vec(R_), velocity_enu_m_s=vec(V_),
                       acceleration_enu_m_s2=vec(A_), jerk_enu_m_s3=vec(J_),
                       spacing_m=float(arr[D_]), spacing_rate_m_s=float(arr[DD_]),

@@ -286,6 +286,49 @@ def test_follower_paper_and_distributed_agree_with_exact_inputs() -> None:
     assert f1.fresh(5.0, None, {0: Heard(rho, 3.0, 7)})[0] is False
 
 
+def test_followers_in_a_cycle_do_not_keep_a_dead_leaders_estimate_alive() -> None:
+    """Followers 0 and 1 hear each other (A a cycle), only follower 0 hears the leader; the
+    leader falls silent at t = 1 s. Each follower relays its estimate every step, stamped
+    fresh, with the newest leader sample behind it (``leader_time_s``). Both must turn
+    stale once that leader information is older than leader_s + neighbour_s (2 s: at
+    t = 3 s, a step of slack), not keep each other fresh for ever — a bench mission's
+    followers did for 50 s, extrapolating the estimate until they flew into the ground.
+    Follower 0 loses the leader itself at 1 + leader_s but still takes follower 1's
+    estimate until then."""
+    af = AIRFRAME_PRESETS["paper-100"].to_params()
+    topo = Topology.of([[0, 1], [1, 0]], [1, 0])
+    slots = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    kw = dict(topology=topo, slots=slots, gains=LawGains(), estimator_gains=EstimatorGains(),
+              airframe=af, dt_control_s=0.02, leader_timeout_s=1.0, neighbour_timeout_s=1.0)
+    fs = [FollowerCore(index=i, law_mode="distributed", **kw)  # type: ignore[arg-type]
+          for i in range(2)]
+
+    def rho_at(t: float) -> np.ndarray:
+        return make_reference(np.array([100.0 * t, 0, 100]), np.array([100.0, 0, 0]),
+                              np.zeros(3), np.zeros(3), (50.0, 0.0, 0.0))
+
+    relayed: dict[int, Heard] = {}
+    stale_at: dict[int, float] = {}
+    leader = None
+    for k in range(1, 300):
+        t = 0.02 * k
+        if t <= 1.0:
+            leader = Heard(rho_at(t), t, 1)
+        for i, f in enumerate(fs):
+            nb = {1 - i: relayed[1 - i]} if 1 - i in relayed else {}
+            ok, _ = f.fresh(t, leader if i == 0 else None, nb)
+            if not ok:
+                stale_at.setdefault(i, t)
+                relayed.pop(i, None)  # an unhealthy follower stops relaying
+                continue
+            own = _own(t, [100.0 * t, -50.0 if i == 0 else 50.0, 100], [100, 0, 0])
+            out = f.step(own, leader if i == 0 else None, nb)
+            assert out.estimate is not None
+            relayed[i] = Heard(out.estimate, t, out.plan_id, out.leader_info_t)
+    assert set(stale_at) == {0, 1}, stale_at
+    assert all(2.0 < t_s <= 3.02 for t_s in stale_at.values()), stale_at
+
+
 def test_degraded_policy_hold_then_loiter_then_recover() -> None:
     pol = DegradedPolicy(hold_s=10.0)
     own = _own(0.0, [0, 0, 120], [0, 20, 0])

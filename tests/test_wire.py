@@ -30,7 +30,7 @@ def state(**kw: Any) -> wire.VehicleState:
 
 def rho(**kw: Any) -> wire.LeaderReference:
     fields: dict[str, Any] = dict(
-        vehicle_id=0, source="leader", time_s=1.0, seq=7, plan_id=2,
+        vehicle_id=0, source="leader", time_s=1.0, leader_time_s=1.0, seq=7, plan_id=2,
         position_enu_m=(50.0, 50.0, 150.0), velocity_enu_m_s=(100.0, 0.0, 0.0),
         acceleration_enu_m_s2=(0.0, 1.0, 0.0), jerk_enu_m_s3=(0.0, 0.0, 0.0),
         spacing_m=100.0, spacing_rate_m_s=0.0, spacing_accel_m_s2=0.0)
@@ -109,6 +109,18 @@ GOLDEN_STATE_JSON = (
     b'"mode":"OFFBOARD","armed":true,"health":"ok","link_quality":1.0,"setpoint_rate_hz":null}'
 )
 GOLDEN_RHO_MSGPACK_HEX = (
+    "8ea6736368656d61af737761726d6c696e6b2e72686f2f32aa76656869636c655f696400a6736f75726365a6"
+    "6c6561646572a674696d655f73cb3ff0000000000000ad6c65616465725f74696d655f73cb3ff00000000000"
+    "00a373657107a7706c616e5f696402ae706f736974696f6e5f656e755f6d93cb4049000000000000cb404900"
+    "0000000000cb4062c00000000000b076656c6f636974795f656e755f6d5f7393cb4059000000000000cb0000"
+    "000000000000cb0000000000000000b5616363656c65726174696f6e5f656e755f6d5f733293cb0000000000"
+    "000000cb3ff0000000000000cb0000000000000000ad6a65726b5f656e755f6d5f733393cb00000000000000"
+    "00cb0000000000000000cb0000000000000000a973706163696e675f6dcb4059000000000000b07370616369"
+    "6e675f726174655f6d5f73cb0000000000000000b273706163696e675f616363656c5f6d5f7332cb00000000"
+    "00000000"
+)
+"""swarmlink.rho/2 (leader_time_s added)."""
+GOLDEN_RHO1_MSGPACK_HEX = (
     "8da6736368656d61af737761726d6c696e6b2e72686f2f31aa76656869636c655f696400a6736f75726365"
     "a66c6561646572a674696d655f73cb3ff0000000000000a373657107a7706c616e5f696402ae706f736974"
     "696f6e5f656e755f6d93cb4049000000000000cb4049000000000000cb4062c00000000000b076656c6f63"
@@ -118,6 +130,7 @@ GOLDEN_RHO_MSGPACK_HEX = (
     "0000a973706163696e675f6dcb4059000000000000b073706163696e675f726174655f6d5f73cb00000000"
     "00000000b273706163696e675f616363656c5f6d5f7332cb0000000000000000"
 )
+"""swarmlink.rho/1, as agents before leader_time_s sent it: refused, not misread."""
 
 
 def test_golden_bytes() -> None:
@@ -126,6 +139,8 @@ def test_golden_bytes() -> None:
     golden = bytes.fromhex(GOLDEN_RHO_MSGPACK_HEX)
     assert wire.encode(rho()) == golden
     assert wire.decode(golden) == rho()
+    with pytest.raises(wire.WireError, match="rho/1"):
+        wire.decode(bytes.fromhex(GOLDEN_RHO1_MSGPACK_HEX))
 
 
 def test_rho_packs_the_fifteen_numbers_the_law_needs() -> None:
