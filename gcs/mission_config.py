@@ -89,14 +89,18 @@ def initial_states(slots: FloatArray, spacing_m: float) -> FloatArray:
     return out
 
 
-def handover_states(config: AgentMission) -> FloatArray:
+def handover_states(config: AgentMission, approach_s: float = 0.0) -> FloatArray:
     """(1 + N, 6) launch states of an online mission [x, y, z, v_g, gamma, chi], leader
     first: the leader's launch state (table 1's, the departure the scene keeps clear) and
     every follower on its slot at the middle of the spacing band, (d_min + d_max) / 2 (62.5
     m for 25-100 m; the first plans' d_FR measured 52-60 m, so the join starts a few metres
     off, and the departure is kept clear for d_max), in the leader's frame, at the leader's
     speed and course: the swarm handed to its companions in loose formation on a common
-    course, straight and level (the simulator boots them in a cruise mode).
+    course, straight and level (the simulator boots them in a cruise mode). With
+    ``approach_s``, all of it that many seconds of flight earlier on the leader's course: the
+    swarm handed over on its approach, so that the ground station's first plan, from the
+    launch state, is made before the leader gets there
+    (:meth:`gcs.runtime.GroundStation.launch_plan`).
 
     Not table 1's own follower states: their courses (-0.2..0.3 rad) and speeds (80-110
     m/s) cross within seconds, before every agent has engaged (measured online: 2.0 m at
@@ -107,6 +111,11 @@ def handover_states(config: AgentMission) -> FloatArray:
     lead = initial_states(slots, lim.d_max_m)[0]
     out = np.tile(lead, (slots.shape[0] + 1, 1))
     out[1:, :3] = lead[:3] + d * (slots @ leader_frame(lead).T)
+    if approach_s:
+        g, chi = float(lead[4]), float(lead[5])
+        v = float(lead[3]) * np.array([math.cos(g) * math.cos(chi),
+                                       math.cos(g) * math.sin(chi), math.sin(g)])
+        out[:, :3] -= approach_s * v
     return out
 
 

@@ -54,6 +54,7 @@ from agent import wire
 from agent.bus import BusConfig, BusError, SwarmBus, vehicle_ids
 from agent.config import MissionConfig as AgentMission
 from gcs import record as rec
+from gcs.clearance import point_clearance
 from gcs.mission_config import (
     BusMission,
     MissionConfigError,
@@ -70,6 +71,8 @@ from gcs.mission_flight import (
     MissionConfig,
     PlanRecord,
     default_plan_fn,
+    guidance_bound_m,
+    guidance_turn_radius_m,
     mission_planner_params,
     mission_report,
     plan_with_retries,
@@ -139,9 +142,17 @@ class RunOptions:
     online the leader flies on while the planner runs (:class:`BoundedPlanner`)."""
     launch_wait_s: float = 60.0
     """Launch window: how long to wait for a leader state from which a first plan can be
-    made (in the box, its lead-in clear), retrying every tick, before the supervisor's own
-    start (a fallback manoeuvre) is taken, s. Meanwhile the agents wait and every vehicle
-    flies its autopilot's loiter."""
+    made (in the box, its lead-in clear), retrying, before the supervisor's own start (a
+    fallback manoeuvre) is taken, s. Meanwhile the agents wait and every vehicle flies on
+    in its autopilot's mode (a loiter, or straight in a cruise mode: then the window also
+    ends while the room ahead still holds a fallback, :meth:`GroundStation.launch_plan`)."""
+    launch_budget_s: float = 3.0
+    """Wall time of one launch planning try, over all its rounds, s. Larger than a replan's
+    ``plan_budget_s``: the first plan has no plan in force to fall back on, and the swarm
+    flies straight meanwhile, so it is planned from the leader's state predicted
+    ``launch_budget_s`` + 0.5 s ahead along its velocity (online with the 0.8 s budget the
+    first plan failed for general 7 and 8 on every try: the swarm cruised 6 km out of the
+    box; offline the same plans take 0.3-1.5 s)."""
     plots: bool = True
     """Write fig. 14-21."""
     scene_scale: float | None = 1.0
@@ -153,10 +164,67 @@ class RunOptions:
 
     def __post_init__(self) -> None:
         for name in ("timeout_s", "wait_agents_s", "tick_hz", "stale_s", "query_s",
-                     "ack_timeout_s", "end_wait_s", "launch_wait_s", "plan_budget_s"):
+                     "ack_timeout_s", "end_wait_s", "launch_wait_s", "plan_budget_s",
+                     "launch_budget_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be finite and > 0")
+
+
+LAUNCH_PUBLISH_S = 0.5
+"""Launch plans start where the leader will be this long after the try's budget: the
+publication and the leader's switch (the ground station's 10 Hz tick, Zenoh), s."""
+
+
+def exit_distance_m(position: np.ndarray, velocity: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray) -> float:
+    """How far ``position`` (inside [lo, hi]) is from the box's side along ``velocity``, m
+    (inf when not moving)."""
+    speed = float(np.linalg.norm(velocity))
+    if speed <= 1e-9:
+        return math.inf
+    d = velocity / speed
+    with np.errstate(divide="ignore", invalid="ignore"):
+        steps = np.where(d > 1e-12, (hi - position) / d,
+                         np.where(d < -1e-12, (lo - position) / d, np.inf))
+    return float(max(np.min(steps), 0.0))
+
+
+DEPARTURE_COURSE_DEG = 5.0
+"""The leader's course may differ from the launch plan's first leg by at most this to take
+it (:meth:`GroundStation._departure_plan`), deg."""
+DEPARTURE_SLACK_M = 10.0
+"""How far past the launch plan's start the leader may be when the plan is flown, m."""
+
+
+def free_ahead_m(scene: Scene, position: np.ndarray, velocity: np.ndarray, need_m: float,
+                 reach_m: float, step_m: float = 20.0, ground_m: float = 0.0) -> float:
+    """How far the straight line from ``position`` along ``velocity`` keeps ``need_m`` from
+    every obstacle and ``ground_m`` above the ground and stays in the box, m: the first
+    sample (every ``step_m``) that does not, at most ``reach_m`` (the launch window's
+    check, :meth:`GroundStation.launch_plan`)."""
+    box = exit_distance_m(position, velocity, scene.bounds_min, scene.bounds_max) \
+        if bool(np.all(position >= scene.bounds_min) and np.all(position <= scene.bounds_max)) \
+        else 0.0
+    reach = min(reach_m, box)
+    speed = float(np.linalg.norm(velocity))
+    if speed <= 1e-9 or not math.isfinite(reach):
+        return reach
+    s = np.arange(0.0, reach + 1e-9, step_m)
+    pts = position[None, :] + s[:, None] * (velocity / speed)[None, :]
+    aloft = replace(scene.obstacles, ground_z=None)  # the ground: ground_m instead
+    bad = np.flatnonzero((point_clearance(pts, aloft) < need_m) | (pts[:, 2] < ground_m))
+    return float(s[bad[0]]) if bad.size else reach
+
+
+def launch_room_m(mission: MissionConfig, params: PlannerParams) -> float:
+    """The clear straight ahead of a launch try's start (:func:`free_ahead_m`, the
+    clearance tested at every point of it) the try needs, m: with less, the launch window
+    ends and the supervisor's fallback (a loiter circle) takes over while it still can. A
+    loiter circle begun there reaches its radius ahead (the supervisor's: 1.25 R_t, or the
+    mission's), plus the guidance's bound."""
+    r = mission.loiter_radius_m or 1.25 * guidance_turn_radius_m(mission.vehicles.guidance)
+    return r + guidance_bound_m(mission.vehicles.guidance)
 
 
 class BoundedPlanner:
@@ -397,31 +465,136 @@ class GroundStation:
         return True
 
     def launch_plan(self, scene: Scene, should_stop: Callable[[], bool]) -> PlanResult | None:
-        """The first plan from the leader's reported state, retried every tick within
+        """The first plan from the leader's reported state, retried within
         ``launch_wait_s`` until one can be made (module docstring, step 4).
 
-        Planned as a replan is (:func:`gcs.mission_flight.plan_with_retries` with the
-        planning latency in the lead-in: the leader is flying while it is made, unlike the
-        offline first plan made before take-off), on its own seeded stream ``[seed, 4]``.
-        None when the window passed (or the run was stopped)."""
+        The leader flies on while it is made (unlike the offline first plan, made before
+        take-off): each try plans (:func:`gcs.mission_flight.plan_with_retries`, its own
+        seeded stream ``[seed, 4]``) from the leader's state predicted ``launch_budget_s``
+        + :data:`LAUNCH_PUBLISH_S` ahead along its velocity, within ``launch_budget_s`` of
+        wall time, no latency part in the lead-in. None when the window passed, when the
+        predicted state leaves less than :func:`launch_room_m` ahead to the box's side
+        (after a first failed try: the supervisor's fallback needs that room), or when the
+        run was stopped."""
+        departure = self._departure_plan(scene)
+        if departure is not None:
+            return departure
+        planner = BoundedPlanner(self.opt.launch_budget_s, self.perf)
+        try:
+            return self._launch_tries(scene, should_stop, planner)
+        finally:
+            self.planner.calls += planner.calls
+            self.planner.cut += planner.cut
+
+    def _departure_plan(self, scene: Scene) -> PlanResult | None:
+        """The first plan from the mission's launch state (the leader's table-1 state,
+        whose departure the scene keeps clear: the offline first plan, sample budgets only,
+        ``INITIAL_BUDGET``), taken when the leader, after it was made, has not reached the
+        plan's start yet and approaches it along the first leg: within the guidance's bound
+        of the leg's line, its course within :data:`DEPARTURE_COURSE_DEG`, at most
+        :data:`DEPARTURE_SLACK_M` past the start when the plan is flown
+        (:data:`LAUNCH_PUBLISH_S` later). The whole lead-in is then ahead of it; the
+        guidance joins the leg where the leader is (progress by projection).
+
+        Why: first plans from further along the departure are much harder or impossible
+        (the turn room the scene keeps is behind the leader: general 7 and 8 and complex 8
+        found none from 400 m on, even with 4x the samples; from the launch state they
+        plan in 0.2-2 s), and a swarm handed over in flight is a few hundred metres on by
+        the time the agents and the ground station run; ``swarm-gcs demo`` hands it over
+        on its approach instead (``gcs.demo.HANDOVER_APPROACH_S``). None when the leader is
+        elsewhere (a SITL after its take-off, a ground-station restart, past the start)."""
+        params = self.mission.planner or mission_planner_params(self.mission.vehicles)
+        x0 = np.asarray(self.mission.vehicles.initial[0], dtype=np.float64)
+        p0 = x0[:3]
+        if not (np.all(p0 >= scene.bounds_min) and np.all(p0 <= scene.bounds_max)):
+            return None
+        self.drain()
+        lead = self.tel.latest(self.ids[0])
+        assert lead is not None
+        if not self._approaching(lead, p0, x0[5], x0[4], 0.0):
+            return None  # not worth planning: elsewhere, or already past the start
+        v0 = x0[3] * np.array([math.cos(x0[4]) * math.cos(x0[5]),
+                               math.cos(x0[4]) * math.sin(x0[5]), math.sin(x0[4])])
+        notes: list[str] = []
+        t0 = self.perf()
+        res, _ = plan_with_retries(scene, p0, v0, self.mission, params,
+                                   np.random.default_rng([self.opt.seed, 4]), None, None,
+                                   t=0.0, reason="initial", notes=notes)
+        spent = self.perf() - t0
+        if res is None:
+            self.notes.append("launch: no plan from the launch state (" + "; ".join(notes)
+                              + ")")
+            return None
+        self.drain()
+        lead = self.tel.latest(self.ids[0])
+        assert lead is not None
+        leg = res.path[1] - res.path[0]
+        chi = math.atan2(leg[1], leg[0])
+        gamma = math.atan2(leg[2], math.hypot(leg[0], leg[1]))
+        if not self._approaching(lead, p0, chi, gamma, LAUNCH_PUBLISH_S):
+            self.notes.append(f"launch: the launch state's plan ({spent:.2f} s) not taken: "
+                              "the leader is past its start or off its first leg")
+            return None
+        along = float((np.array(lead.position_enu_m) - p0) @ (leg / np.linalg.norm(leg)))
+        self.notes.append(f"launch: the plan from the launch state ({spent:.2f} s), the "
+                          f"leader {-along:.0f} m before its start")
+        return replace(res, time_s=spent)
+
+    def _approaching(self, lead: wire.VehicleState, p0: np.ndarray, chi: float,
+                     gamma: float, ahead_s: float) -> bool:
+        """Whether the leader flies towards ``p0`` on the line through it of course ``chi``
+        and climb ``gamma`` (within the guidance's bound and :data:`DEPARTURE_COURSE_DEG`)
+        and is not more than :data:`DEPARTURE_SLACK_M` past it ``ahead_s`` from now."""
+        d = np.array([math.cos(gamma) * math.cos(chi), math.cos(gamma) * math.sin(chi),
+                      math.sin(gamma)])
+        pos, vel = np.array(lead.position_enu_m), np.array(lead.velocity_enu_m_s)
+        speed = float(np.linalg.norm(vel))
+        along = float((pos - p0) @ d)
+        off = float(np.linalg.norm(pos - p0 - along * d))
+        course = math.degrees(math.acos(float(np.clip(vel @ d / max(speed, 1e-9), -1, 1))))
+        bound = guidance_bound_m(self.mission.vehicles.guidance)
+        return off <= bound and course <= DEPARTURE_COURSE_DEG and \
+            along + speed * ahead_s <= DEPARTURE_SLACK_M
+
+    def _launch_tries(self, scene: Scene, should_stop: Callable[[], bool],
+                      planner: BoundedPlanner) -> PlanResult | None:
         params = self.mission.planner or mission_planner_params(self.mission.vehicles)
         rng = np.random.default_rng([self.opt.seed, 4])
         deadline = time.monotonic() + self.opt.launch_wait_s
         period = 1.0 / self.opt.tick_hz
+        ahead_s = self.opt.launch_budget_s + LAUNCH_PUBLISH_S
+        room_m = launch_room_m(self.mission, params)
+        # the leader's clearance (r_safe + the track margin) from obstacles and ground
+        need_m = params.required_clearance_m
         tries = 0
         while not should_stop():
             self.drain()
             lead = self.tel.latest(self.ids[0])
             assert lead is not None
-            pos = np.array(lead.position_enu_m)
+            vel = np.array(lead.velocity_enu_m_s)
+            pos = np.array(lead.position_enu_m) + vel * ahead_s
             notes: list[str] = []
             res = None
-            if np.all(pos >= scene.bounds_min) and np.all(pos <= scene.bounds_max):
-                self.planner.reset()
-                res, spent = plan_with_retries(scene, pos, np.array(lead.velocity_enu_m_s),
-                                               self.mission, params, rng, self.perf,
-                                               self.planner, t=0.0, reason="launch",
-                                               notes=notes)
+            inside = bool(np.all(pos >= scene.bounds_min) and np.all(pos <= scene.bounds_max))
+            # where the try's plan would start (the leader flies there meanwhile, whatever
+            # happens): if the straight beyond it is too short for the supervisor's fallback,
+            # this try's failure would leave none
+            free = free_ahead_m(scene, pos, vel, need_m, room_m + 20.0, ground_m=need_m)
+            if inside and free < room_m:
+                self.notes.append(f"launch: no first plan in {tries} tries; the straight "
+                                  f"ahead is clear for {free:.0f} m only: the room the "
+                                  f"supervisor's fallback needs ({room_m:.0f} m) is kept")
+                self.event("launch_handover", f"no first plan in {tries} tries, {free:.0f} m "
+                           "clear ahead: the supervisor's fallback takes over", "warning")
+                return None
+            if inside:
+                planner.reset()
+                # "initial": the offline first plan's INITIAL_BUDGET times the sample budget
+                # (the online track margin makes first plans harder: general 7 and 8 ran
+                # out of samples in all three rounds of every try with the replan's)
+                res, spent = plan_with_retries(scene, pos, vel, self.mission, params, rng,
+                                               self.perf, planner, t=0.0, reason="initial",
+                                               notes=notes, latency_s=0.0)
                 if res is not None:
                     if tries:
                         self.notes.append(f"launch: a first plan after {tries} tries "

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
+import math
 import subprocess
 from pathlib import Path
 
@@ -19,8 +18,8 @@ import pytest
 from agent.config import parse_config
 from gcs import demo
 from gcs import launcher as lch
-from gcs.launcher import pid_alive
 from gcs.mission_config import handover_states, mission_vehicles, slot_error_allowance_m
+from tests.sim_fixtures import reap_demo
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -62,17 +61,24 @@ def test_handover_states_keep_the_departure_and_put_followers_on_slots(tmp_path:
     assert np.allclose(x[1:, 3:], table[0, 3:])  # the leader's speed and course: parallel
     gaps = [np.linalg.norm(x[i, :3] - x[j, :3]) for i in range(5) for j in range(i)]
     assert min(gaps) >= 10.0  # SPEC §6 separation from the first instant
+    # on the approach: the same states 10 s of flight earlier along the leader's course
+    early = handover_states(cfg, approach_s=10.0)
+    shift = 10.0 * table[0, 3] * np.array([math.cos(table[0, 5]), math.sin(table[0, 5]), 0.0])
+    assert abs(table[0, 4]) < 1e-12  # level
+    np.testing.assert_allclose(early[:, :3], x[:, :3] - shift, atol=1e-9)
+    np.testing.assert_allclose(early[:, 3:], x[:, 3:])
     init = lch.sim_init_from_states(cfg, x, mode="CRUISE")
     assert all(v["mode"] == "CRUISE" and v["preset"] == "paper" for v in init["vehicles"])
     assert "mode" not in lch.sim_init_from_states(cfg, x)["vehicles"][0]
 
 
-@pytest.mark.slow
-def test_demo_simple_seed_0_succeeds_with_the_formation_held(tmp_path: Path) -> None:
-    out = tmp_path / "demo"
+def run_demo_process(out: Path, *extra: str) -> dict[str, object]:
+    """``swarm-gcs demo --env simple --seed 0`` with ``extra`` as its own process group;
+    asserts exit code 0 and that the teardown left none of its processes (by pid); returns
+    the record's report."""
     proc = subprocess.Popen(
         lch.python_cmd("gcs", "demo", "--env", "simple", "--seed", "0", "--out", str(out),
-                       "--timeout", "90"),
+                       *extra),
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True)
     pids: list[int] = []
@@ -84,21 +90,50 @@ def test_demo_simple_seed_0_succeeds_with_the_formation_held(tmp_path: Path) -> 
                         line.removeprefix("swarm-gcs demo: processes ").split(", ")]
         assert proc.returncode == 0, (stdout[-3000:], stderr[-2000:])
         assert pids and lch.missing_after_teardown(pids) == []
-        report = json.loads((out / "record" / "report.json").read_text())
-        assert_spec6(report)
-        # the formation is held: after the 10 s join every follower stayed within the slot
-        # error the ground station's track margin allows for its output (safety depends
-        # on it), and every agent streamed at >= 10 Hz
-        cfg = parse_config(json.loads((out / "mission.json").read_text()))
-        assert report["spacing_error_max_m"] <= slot_error_allowance_m(cfg)
-        assert report["setpoint_rate_min_hz"] >= 10.0
-        # the vehicles started straight and level in their cruise mode, not loitering
-        assert "mode CRUISE" in (out / "agent0.log").read_text()
+        report: dict[str, object] = json.loads((out / "record" / "report.json").read_text())
+        return report
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        for p in pids:
-            if pid_alive(p):
-                os.kill(p, signal.SIGKILL)
+        reap_demo(proc, pids)
 
+
+@pytest.mark.slow
+def test_demo_simple_seed_0_succeeds_with_the_formation_held(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    report = run_demo_process(out, "--timeout", "90")
+    assert_spec6(report)
+    # the formation is held: after the 10 s join every follower stayed within the slot
+    # error the ground station's track margin allows for its output (safety depends
+    # on it), and every agent streamed at >= 10 Hz
+    cfg = parse_config(json.loads((out / "mission.json").read_text()))
+    assert report["spacing_error_max_m"] <= slot_error_allowance_m(cfg)  # type: ignore[operator]
+    assert report["setpoint_rate_min_hz"] >= 10.0  # type: ignore[operator]
+    # the vehicles started straight and level in their cruise mode, not loitering
+    assert "mode CRUISE" in (out / "agent0.log").read_text()
+
+
+@pytest.mark.slow
+def test_demo_with_obstacles_forced_onto_the_path_replans_and_succeeds(tmp_path: Path) -> None:
+    """Issue 10 item 4 over the real processes: ``--block-every 8`` makes the ground station
+    put an obstacle on the plan ahead of the leader every 8 s (besides SPEC §5's changes
+    every 5 s); each blocks the path in force, so the leader must be given new plans
+    (reason ``blocked``, ids above 1, flown: the leader reported them), and the mission
+    still meets SPEC §6 by the record of what the ground station received (every obstacle
+    in force at every instant). The forced changes are the record's ``obstacle_events`` at
+    multiples of 8 s that are not multiples of 5 s."""
+    out = tmp_path / "demo"
+    report = run_demo_process(out, "--timeout", "90", "--block-every", "8")
+    assert report["block_every_s"] == 8.0
+    events = [json.loads(line) for line in
+              (out / "record" / "obstacle_events.jsonl").read_text().splitlines()]
+    forced = [e for e in events if round(e["t"] / 8.0) * 8 % 5 != 0
+              and abs(e["t"] - 8.0 * round(e["t"] / 8.0)) < 0.5]
+    assert forced, events
+    plans = report["replans"]
+    assert isinstance(plans, list)
+    blocked = [p for p in plans if p["reason"] == "blocked"]
+    assert blocked and all(p["plan_id"] > 1 for p in blocked), plans
+    assert all(p.get("active_t") is not None for p in blocked), plans  # flown
+    assert_spec6(report)
+    print(f"forced blocks: {len(forced)} forced changes, plans "
+          f"{[(p['plan_id'], p['reason']) for p in plans]}, separation "
+          f"{report['min_separation_m']:.1f} m, clearance {report['min_obstacle_clearance_m']}")

@@ -32,8 +32,18 @@ from agent.bus import BusConfig, SwarmBus
 from agent.config import load_config
 from gcs import record as rec
 from gcs.mission_config import derive_mission, formation_version, mission_scene, spacing_steps
+from gcs.mission_flight import guidance_bound_m, guidance_turn_radius_m
 from gcs.offline import leader_frame
-from gcs.runtime import EXIT_FAILED, EXIT_OK, RunOptions, run_gcs
+from gcs.runtime import (
+    EXIT_FAILED,
+    EXIT_OK,
+    LAUNCH_PUBLISH_S,
+    RunOptions,
+    exit_distance_m,
+    free_ahead_m,
+    launch_room_m,
+    run_gcs,
+)
 from tests.sim_fixtures import free_port_block
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,6 +109,8 @@ class FakeSwarm:
         self.s = 0.0
         self.seq = 0
         self.taken: list[int] = []
+        self.took_at: list[np.ndarray] = []
+        """Where the leader was when it took each plan of :attr:`taken`."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -113,6 +125,7 @@ class FakeSwarm:
         plan = self.bus.inbox.latest(self.bus.keys.plan)
         if plan is not None and plan.flyable and plan.plan_id > self.plan_id:
             self.plan_id = plan.plan_id
+            self.took_at.append(self.pos.copy())
             self.poly = guidance.Polyline.of(plan.path_array())
             self.s = self.poly.project(self.pos, 0.0, self.poly.length)
             self.taken.append(plan.plan_id)
@@ -142,7 +155,8 @@ class FakeSwarm:
         if self.plan_id > 0 and IDS[0] in self.ids:
             self.bus.publish_rho(wire.build(
                 wire.LeaderReference, vehicle_id=IDS[0], source="leader", time_s=now,
-                seq=self.seq, plan_id=self.plan_id, position_enu_m=self.pos.tolist(),
+                leader_time_s=now, seq=self.seq, plan_id=self.plan_id,
+                position_enu_m=self.pos.tolist(),
                 velocity_enu_m_s=self.vel.tolist(), acceleration_enu_m_s2=[0.0, 0.0, 0.0],
                 jerk_enu_m_s3=[0.0, 0.0, 0.0], spacing_m=SPACING_M, spacing_rate_m_s=0.0,
                 spacing_accel_m_s2=0.0))
@@ -255,11 +269,15 @@ def test_a_second_ground_station_is_refused(ports: list[int], tmp_path: Path) ->
 
 def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[int],
                                                                   tmp_path: Path) -> None:
-    """The leader holds still at START heading +x until it gets a plan: plan 1 starts
-    exactly there (1e-6 m) with its first leg along the velocity (< 1 deg: the lead-in);
+    """The leader flies straight on from START (the launch state: already at it, so not
+    approaching it) along +x at cruise until it gets a plan (a plane handed over in a
+    cruise mode): plan 1 starts on its line, ahead of where the leader took it by no more
+    than a launch try's prediction (v (launch_budget_s + LAUNCH_PUBLISH_S): the swarm
+    flies on while the first plan is made; never behind it: the leader would have to turn
+    back), with its first leg along the velocity (< 1 deg: the lead-in);
     the formation for it has a version above the plan id (so the leader agent does not
     replace it) and the leader's own spacing schedule; obstacles version 0 = the scene."""
-    swarm = FakeSwarm(ports[0])
+    swarm = FakeSwarm(ports[0], hold_until_plan=False)
     mon = Monitor(ports[2], ports[0])
     gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
     try:
@@ -274,7 +292,10 @@ def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[in
     assert code == EXIT_OK, gcs.err.getvalue()
     assert plan.plan_id == 1 and plan.reason == "initial"
     path = plan.path_array()
-    np.testing.assert_allclose(path[0], START, atol=1e-6)
+    ahead_m = swarm.speed * (RunOptions(out=tmp_path).launch_budget_s + LAUNCH_PUBLISH_S)
+    took = swarm.took_at[0]
+    assert abs(path[0][1] - START[1]) < 1e-6 and abs(path[0][2] - START[2]) < 1e-6
+    assert 0.0 <= path[0][0] - took[0] <= ahead_m + 1e-6, (path[0], took)
     lead = path[1] - path[0]
     assert math.degrees(math.acos(lead[0] / np.linalg.norm(lead))) < 1.0
     assert form.spacing_plan_id == 1
@@ -291,13 +312,13 @@ def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[in
 
 def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
                                                                tmp_path: Path) -> None:
-    """The leader flies east at 100 m/s along the launch's kept-clear departure line from
-    150 m west of the box: no plan while it is outside (a ``launch_wait`` event instead),
-    then plan 1 from a state inside the box on its track (where the planner first finds a
-    clear lead-in along its velocity; with the online track margin of ``px4-plane``'s
-    measured slot error, states off the departure line find none)."""
+    """The leader flies east at 100 m/s from 500 m west of the box, 100 m above the launch
+    state's line (so not approaching the launch state: no plan from it): launch tries plan
+    from its state predicted 3.5 s ahead (``launch_budget_s`` + 0.5 s), so none while that
+    is outside (x = -150: a ``launch_wait`` event instead), then plan 1 from a predicted
+    state inside the box on its track."""
     swarm = FakeSwarm(ports[0], hold_until_plan=False)
-    swarm.pos = np.array([-150.0, 50.0, 150.0])
+    swarm.pos = np.array([-500.0, 50.0, 250.0])
     swarm.vel = np.array([100.0, 0.0, 0.0])
     mon = Monitor(ports[2], ports[0])
     events: list[wire.Event] = []
@@ -312,8 +333,63 @@ def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
     assert code == EXIT_OK, gcs.err.getvalue()
     start = mon.plans[0].path_array()[0]
     assert mon.plans[0].plan_id == 1 and 0.0 <= start[0] <= 2500.0
-    assert abs(start[1] - 50.0) < 1e-6
+    assert abs(start[1] - 50.0) < 1e-6 and abs(start[2] - 250.0) < 1e-6
     assert any(e.source == "gcs" and e.kind == "launch_wait" for e in events)
+
+
+def test_launch_room_and_exit_distance() -> None:
+    """The launch window's room test: the distance to the box's side along the velocity
+    (inf standing still, 0 on the side), and the room a fallback loiter needs."""
+    lo, hi = np.zeros(3), np.array([2500.0, 2500.0, 800.0])
+    assert exit_distance_m(np.array([50.0, 50, 150]), np.array([100.0, 0, 0]), lo, hi) == \
+        pytest.approx(2450.0)
+    assert exit_distance_m(np.array([50.0, 50, 150]), np.array([-30.0, -40, 0]), lo, hi) == \
+        pytest.approx(62.5)  # 50 m to x = 0 at 0.6 of the speed, to y = 0 at 0.8
+    assert exit_distance_m(np.array([50.0, 50, 150]), np.zeros(3), lo, hi) == math.inf
+    assert exit_distance_m(np.array([2500.0, 50, 150]), np.array([1.0, 0, 0]), lo, hi) == 0.0
+    # the straight ahead's clear length: simple 0's sphere at (200, 615, 795), r 200, seen
+    # along +y at its height keeps 50 m until y = 615 - 250 = 365 (the first 20 m sample
+    # closer: 380); the ground along a 30-degree dive from 150 m up, 50 m kept above it:
+    # 200 m of slant range (the first sample below: 200)
+    scene = mission_scene("simple", 0, derive_mission(PAPER))
+    assert free_ahead_m(scene, np.array([200.0, 0.0, 795.0]), np.array([0.0, 90.0, 0.0]),
+                        50.0, 3000.0) == pytest.approx(380.0)
+    dive = np.array([math.cos(math.radians(30)), 0.0, -0.5]) * 100.0
+    assert free_ahead_m(scene, np.array([1200.0, 50.0, 150.0]), dive, 0.0, 3000.0,
+                        ground_m=50.0) == pytest.approx(220.0)
+    assert free_ahead_m(scene, np.array([-10.0, 50.0, 150.0]), np.array([1.0, 0, 0]), 50.0,
+                        3000.0) == 0.0  # outside the box: no room
+    mission = derive_mission(PAPER)
+    params = mission.planner
+    assert params is not None
+    r = 1.25 * guidance_turn_radius_m(mission.vehicles.guidance)
+    assert launch_room_m(mission, params) == pytest.approx(
+        r + guidance_bound_m(mission.vehicles.guidance))
+
+
+def test_a_leader_approaching_the_launch_state_gets_the_plan_from_it(ports: list[int],
+                                                                     tmp_path: Path) -> None:
+    """The swarm handed over on its approach (``swarm-gcs demo``): the leader flies the
+    launch state's course towards it from 800 m before it. Plan 1 is the plan from the
+    launch state (the offline first plan: it starts exactly there, first leg along +x),
+    published before the leader gets there (it takes it still before the start), not a
+    plan from wherever the leader is; no ``launch_wait``."""
+    swarm = FakeSwarm(ports[0], hold_until_plan=False)
+    swarm.pos = START - np.array([800.0, 0.0, 0.0])
+    mon = Monitor(ports[2], ports[0])
+    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
+    try:
+        assert until(lambda: bool(mon.plans) and 1 in swarm.taken, 20.0), gcs.err.getvalue()
+        events = swarm.bus.inbox.take_events()
+    finally:
+        code = gcs.finish()
+        mon.close()
+        swarm.close()
+    assert code == EXIT_OK, gcs.err.getvalue()
+    path = mon.plans[0].path_array()
+    np.testing.assert_allclose(path[0], START, atol=1e-6)
+    assert swarm.took_at[0][0] < START[0], swarm.took_at
+    assert not any(e.kind == "launch_wait" for e in events)
 
 
 def test_obstacle_change_published_and_blocked_path_replanned(ports: list[int],
@@ -324,7 +400,10 @@ def test_obstacle_change_published_and_blocked_path_replanned(ports: list[int],
     mission time; a replan of the simple scene takes well under a second)."""
     swarm = FakeSwarm(ports[0])
     mon = Monitor(ports[2], ports[0])
-    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", block_every_s=2.0)
+    # seed 1: a block that leaves a replan (not every draw does: with seed 0 the 2 s block
+    # lands next to the target, no plan keeps the margins, and the supervisor rightly
+    # flies a fallback instead)
+    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", block_every_s=2.0, seed=1)
     try:
         assert until(lambda: any(p.plan_id >= 2 for p in mon.plans), 15.0), \
             gcs.err.getvalue()
@@ -564,6 +643,7 @@ def test_status_snapshot_line_and_screen() -> None:
             mode="OFFBOARD", health="degraded" if row == 2 else "ok"))
     states.append(None)
     rho = wire.build(wire.LeaderReference, vehicle_id=IDS[0], source="leader", time_s=now,
+                     leader_time_s=now,
                      seq=1, plan_id=3, position_enu_m=START.tolist(),
                      velocity_enu_m_s=[100.0, 0.0, 0.0], acceleration_enu_m_s2=[0.0, 0.0, 0.0],
                      jerk_enu_m_s3=[0.0, 0.0, 0.0], spacing_m=SPACING_M, spacing_rate_m_s=0.0,
