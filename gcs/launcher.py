@@ -179,6 +179,9 @@ class Proc:
     sigint_s: float | None = None
     """Its own wait after SIGINT (None: the set's :attr:`Deadlines.sigint_s`), e.g. for a
     ground station writing its record and plots on the way out."""
+    group: str | None = None
+    """Processes started one after the other with the same group are stopped together
+    (:meth:`ProcessSet.close`)."""
 
     @property
     def pid(self) -> int:
@@ -225,7 +228,7 @@ class ProcessSet:
 
     def start(self, name: str, argv: Sequence[str], *,
               env: Mapping[str, str] | None = None, sigint_s: float | None = None,
-              cwd: Path | None = None) -> Proc:
+              cwd: Path | None = None, group: str | None = None) -> Proc:
         """Start ``argv`` in a new session (its own process group), stdout and stderr to
         ``<run_dir>/<name>.log``, stdin closed, in ``cwd`` (default: the repository)."""
         if self.closed:
@@ -240,7 +243,7 @@ class ProcessSet:
                                      stdout=out, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=full_env)
         proc = Proc(name=name, argv=tuple(argv), log_path=log_path, popen=popen,
-                    sigint_s=sigint_s)
+                    sigint_s=sigint_s, group=group)
         self.procs.append(proc)
         LOG.info("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
         return proc
@@ -255,38 +258,57 @@ class ProcessSet:
     def stop(self, proc: Proc) -> int:
         """Stop one process group: SIGINT, then SIGTERM, then SIGKILL, each with its
         deadline; returns the exit code. Reaps the process and waits for its group."""
-        d = self.deadlines
-        first = d.sigint_s if proc.sigint_s is None else proc.sigint_s
-        for sig, wait_s in ((signal.SIGINT, first), (signal.SIGTERM, d.sigterm_s),
-                            (signal.SIGKILL, d.sigkill_s)):
-            if proc.popen.poll() is not None and not group_members(proc.pid):
-                break
-            if proc.popen.poll() is None:
-                proc.stopped_by = sig.name
-            try:
-                os.killpg(proc.pid, sig)
-            except (ProcessLookupError, PermissionError):
-                pass
-            end = time.monotonic() + wait_s
-            while time.monotonic() < end:
-                if proc.popen.poll() is not None and not group_members(proc.pid):
-                    break
-                time.sleep(0.02)
-        try:
-            proc.popen.wait(timeout=1.0)
-        except subprocess.TimeoutExpired:
-            LOG.error("%s (pid %d) survived SIGKILL", proc.name, proc.pid)
-        proc.exit_code = proc.popen.returncode
+        self.stop_together([proc])
         return -999 if proc.exit_code is None else proc.exit_code
 
+    def stop_together(self, procs: Sequence[Proc]) -> None:
+        """Stop several process groups at once: each signal of the escalation goes to every
+        one still there, then the longest of their deadlines is waited out (or until all
+        are gone). N agents whose vehicles cannot confirm a loiter (the simulator died)
+        each spend their safe-mode timeout: one after the other that was N times it."""
+        d = self.deadlines
+
+        def gone(p: Proc) -> bool:
+            return p.popen.poll() is not None and not group_members(p.pid)
+
+        for k, sig in enumerate((signal.SIGINT, signal.SIGTERM, signal.SIGKILL)):
+            left = [p for p in procs if not gone(p)]
+            if not left:
+                break
+            for p in left:
+                if p.popen.poll() is None:
+                    p.stopped_by = sig.name
+                try:
+                    os.killpg(p.pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    pass
+            wait_s = max((d.sigint_s if p.sigint_s is None else p.sigint_s) if k == 0 else
+                         (d.sigterm_s if k == 1 else d.sigkill_s) for p in left)
+            end = time.monotonic() + wait_s
+            while time.monotonic() < end and not all(gone(p) for p in left):
+                time.sleep(0.02)
+        for p in procs:
+            try:
+                p.popen.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                LOG.error("%s (pid %d) survived SIGKILL", p.name, p.pid)
+            p.exit_code = p.popen.returncode
+
     def close(self) -> None:
-        """Stop everything, newest first (idempotent)."""
+        """Stop everything, newest first (idempotent); consecutive processes of one
+        ``group`` (the agents) together (:meth:`stop_together`)."""
         if self.closed:
             return
         self.closed = True
         try:
+            batch: list[Proc] = []
             for proc in reversed(self.procs):
-                self.stop(proc)
+                if batch and (proc.group is None or proc.group != batch[0].group):
+                    self.stop_together(batch)
+                    batch = []
+                batch.append(proc)
+            if batch:
+                self.stop_together(batch)
         finally:
             if self._old_sigterm is not None:
                 try:
@@ -658,7 +680,7 @@ def launch_swarm(spec: SwarmSpec, run_dir: Path, *,
                           sim=sim, router=router, gcs=gcs)
             for v in cfg.vehicles:
                 swarm.agents[v.id] = procs.start(
-                    f"agent{v.id}", agent_argv(
+                    f"agent{v.id}", group="agents", argv=agent_argv(
                         spec.config_path, v.id, port, hub, *spec.agent_args,
                         *(["--zenoh-config", str(zc[f"vehicle-{v.id}"])] if zc else []),
                         log_level=spec.log_level))

@@ -392,7 +392,7 @@ def launch_sitl_swarm(spec: SitlSpec, run_dir: Path, *,
                                   sim=sitls["sitl0"], router=router, extra=dict(sitls))
                 for v in spec.vehicles:
                     swarm.agents[v.vehicle_id] = procs.start(
-                        f"agent{v.vehicle_id}", lch.python_cmd(
+                        f"agent{v.vehicle_id}", group="agents", argv=lch.python_cmd(
                             "agent", "run", "--id", str(v.vehicle_id), "--mavlink",
                             v.agent_url(spec.kind), "--config", str(spec.config_path),
                             "--zenoh-connect", hub, "--log-level", spec.log_level,

@@ -187,6 +187,53 @@ def test_teardown_escalates_sigint_sigterm_sigkill_and_leaves_no_process(
         ps.start("late", [sys.executable, "-c", "pass"])
 
 
+SLOW_ON_SIGINT = """
+    import signal, sys, time
+    def bye(*_):
+        time.sleep(1.5)  # an agent that cannot confirm its loiter: its safe-mode timeout
+        sys.exit(0)
+    signal.signal(signal.SIGINT, bye)
+    print("ready", flush=True)
+    time.sleep(600)
+"""
+
+
+def test_a_group_is_stopped_together_and_the_rest_one_by_one_newest_first(
+        tmp_path: Path) -> None:
+    """Four processes of group "agents" that each need 1.5 s after SIGINT are stopped at
+    once (about 1.5 s, not 6: stopped one after the other, N agents whose simulator died
+    cost N safe-mode timeouts); the ungrouped one started before them is stopped after
+    them (it sees none of them alive when it gets its SIGINT)."""
+    with ProcessSet(tmp_path) as ps:
+        first = ps.start("sim", _py(SLOW_ON_SIGINT))
+        agents = [ps.start(f"agent{i}", _py(SLOW_ON_SIGINT), group="agents") for i in range(4)]
+        for p in (first, *agents):
+            lch.wait_until(lambda p=p: lch.log_has(p, "ready"), 10.0, what=p.name, watch=[p])
+        t0 = time.monotonic()
+        ps.stop_together(agents)
+        together = time.monotonic() - t0
+        assert all(not p.running() and p.exit_code == 0 for p in agents)
+        assert first.running()
+    assert 1.4 <= together < 4.0, together  # one timeout, not four (6 s)
+    assert first.exit_code == 0 and first.stopped_by == "SIGINT"
+
+
+def test_close_stops_a_group_together(tmp_path: Path) -> None:
+    """``close`` batches consecutive processes of one group: 4 x 1.5 s agents and an
+    ungrouped process that needs 1.5 s too end in about 3 s (two steps), not 7.5 s."""
+    ps = ProcessSet(tmp_path)
+    with ps:
+        ps.start("sim", _py(SLOW_ON_SIGINT))
+        for i in range(4):
+            ps.start(f"agent{i}", _py(SLOW_ON_SIGINT), group="agents")
+        for p in ps.procs:
+            lch.wait_until(lambda p=p: lch.log_has(p, "ready"), 10.0, what=p.name, watch=[p])
+        t0 = time.monotonic()
+    took = time.monotonic() - t0
+    assert all(p.exit_code == 0 for p in ps.procs), [p.exit_code for p in ps.procs]
+    assert 2.9 <= took < 6.0, took
+
+
 def test_an_exception_inside_the_set_still_tears_everything_down(tmp_path: Path) -> None:
     pids: list[int] = []
     with pytest.raises(RuntimeError, match="on purpose"), ProcessSet(tmp_path) as ps:
