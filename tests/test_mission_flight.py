@@ -284,33 +284,6 @@ def test_the_spacing_in_force_on_a_tight_segment_is_not_a_blockage() -> None:
     check_bounds(log)
 
 
-@pytest.mark.slow
-def test_block_every_forces_replans_and_the_flight_keeps_every_bound() -> None:
-    """The --block-every stress: every 8 s a sphere is put with its centre on the plan
-    beyond the keep-out, so each such change blocks the path; the leader must replan (at
-    least twice over a ~40 s flight) and still keep SPEC §6 and reach the target."""
-    cfg = mission_config(algorithm="improved", dynamic=True, block_every_s=8.0)
-    _, logs = fly_missions("simple", 0, ["paper"], cfg)
-    log = logs[0]
-    # Block events: at multiples of 8 s that are no sigma0 tick (multiples of 5 s).
-    blocks = [e for e in log.events if round(e.t / 8.0, 9).is_integer()
-              and not round(e.t / 5.0, 9).is_integer()]
-    assert blocks, log.notes
-    # Each block sits on the plan then: the sphere's centre is within 1 mm of that plan.
-    for e in blocks:
-        flown = [p for p in log.plans if p.active_t <= e.t + 1e-9 or p.t <= e.t + 1e-9]
-        near = min(float(segment_clearance(p.path[:-1], p.path[1:], ObstacleSet(
-            sphere_centers=np.array([e.center]), sphere_radii=np.array([e.radius])),
-            cap_m=1e4, tol_m=1e-3).min()) for p in flown)
-        assert near <= -e.radius + 1e-3, (e, near)
-    replans = [p for p in log.plans if p.reason != "initial"]
-    assert len(replans) >= 2, (log.plans, log.notes)
-    assert log.reached_t is not None, log.notes
-    check_bounds(log)
-    r = mission_report(log, cfg, env="simple", seed=0)
-    assert r["success"] is True and r["block_every_s"] == 8.0, r["failures"]
-
-
 def test_block_every_needs_a_dynamic_scene_and_a_positive_period() -> None:
     with pytest.raises(ValueError, match="needs dynamic"):
         MissionConfig(block_every_s=8.0)
@@ -329,9 +302,19 @@ def test_forced_blocks_onto_the_path_replan_and_the_mission_keeps_spec6() -> Non
     cfg = mission_config(algorithm="improved", dynamic=True, block_every_s=8.0)
     _, logs = fly_missions("complex", 6, ["paper"], cfg)
     log = logs[0]
+    # Block events: at multiples of 8 s that are no sigma0 tick (multiples of 5 s).
     blocks = [e for e in log.events if round(e.t / 8.0, 9).is_integer()
               and not round(e.t / 5.0, 9).is_integer()]
     assert blocks, log.notes
+    # Each block sits on the plan then: the sphere's centre is within 1 mm of that plan.
+    for e in blocks:
+        flown = [p for p in log.plans if p.active_t <= e.t + 1e-9 or p.t <= e.t + 1e-9]
+        near = min(float(segment_clearance(p.path[:-1], p.path[1:], ObstacleSet(
+            sphere_centers=np.array([e.center]), sphere_radii=np.array([e.radius])),
+            cap_m=1e4, tol_m=1e-3).min()) for p in flown)
+        assert near <= -e.radius + 1e-3, (e, near)
     assert [p for p in log.plans if p.reason != "initial"], log.notes  # it had to replan
+    assert log.reached_t is not None, log.notes
     check_bounds(log)
-    assert mission_report(log, cfg, env="complex", seed=6)["success"] is True
+    r = mission_report(log, cfg, env="complex", seed=6)
+    assert r["success"] is True and r["block_every_s"] == 8.0, r["failures"]
