@@ -202,9 +202,47 @@ def bench_mission_main(args: argparse.Namespace) -> int:
         scale.append(r)
     result = {"missions": summarize(rows) if rows else {}, "runs": rows, "scale": scale,
               "mode": args.mode, "personality": args.personality}
+    sys.stdout.write(table(result))
     text = json.dumps(result, indent=1, default=str)
     if args.json:
         Path(args.json).write_text(text)
     else:
         sys.stdout.write(text + "\n")
     return 0
+
+
+def _f(value: Any, digits: int = 1) -> str:
+    return f"{value:.{digits}f}" if isinstance(value, (int, float)) else "–"
+
+
+def table(result: dict[str, Any]) -> str:
+    """The summary as Markdown tables (pure): one row per environment, one per scale run."""
+    out = []
+    missions = result.get("missions") or {}
+    if missions:
+        out += [f"missions ({result.get('mode')}, {result.get('personality')}):", "",
+                "| env | runs | success | reached | min separation m | min clearance m | "
+                "spacing RMS median m | flight median s | plans median | wall s / sim s |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        for env, m in missions.items():
+            out.append(f"| {env} | {m['runs']} | {m['success_rate']:.0%} | "
+                       f"{m['reached_rate']:.0%} | {_f(m['min_separation_m'])} | "
+                       f"{_f(m['min_obstacle_clearance_m'])} | "
+                       f"{_f(m['spacing_error_rms_m_median'], 2)} | "
+                       f"{_f(m['flight_time_s_median'])} | {_f(m['plans_median'], 0)} | "
+                       f"{_f(m['wall_s_per_sim_s_median'], 2)} |")
+        out.append("")
+    scale = result.get("scale") or []
+    if scale:
+        out += ["| 1 + N | setpoint rate min / mean Hz | converged s | steady RMS m | "
+                "min separation m | events | bounds |", "|---|---|---|---|---|---|---|"]
+        for r in scale:
+            rate = r.get("setpoint_rate_hz") or {}
+            events = ", ".join(f"{k} {v}" for k, v in (r.get("events") or {}).items()) or "–"
+            out.append(f"| 1 + {r['followers']} | {_f(rate.get('min'))} / "
+                       f"{_f(rate.get('mean'))} | {_f(r.get('converge_time_s'))} | "
+                       f"{_f(r.get('steady_rms_spacing_error_m'), 3)} | "
+                       f"{_f(r.get('min_separation_m'))} | {events} | "
+                       f"{'ok' if r.get('bounds_ok') else 'broken'} |")
+        out.append("")
+    return "\n".join(out) + ("\n" if out else "")

@@ -33,13 +33,16 @@ ARDUPILOT_REAL_FIRMWARE = os.environ.get("SWARMLINK_ARDUPILOT_FIRMWARE", "4.7")
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Deselect ``real_sitl`` tests unless the ``-m`` expression names them, also when a
-    later ``-m`` (e.g. ``make test-quick``'s ``-m "not slow"``) replaces the addopts one."""
-    if "real_sitl" in (config.getoption("markexpr", "") or ""):
-        return
-    real = [i for i in items if i.get_closest_marker("real_sitl") is not None]
-    if real:
-        config.hook.pytest_deselected(items=real)
-        items[:] = [i for i in items if i.get_closest_marker("real_sitl") is None]
+    later ``-m`` (e.g. ``make test-quick``'s ``-m "not slow"``) replaces the addopts one;
+    run the ``slow`` ones first."""
+    if "real_sitl" not in (config.getoption("markexpr", "") or ""):
+        real = [i for i in items if i.get_closest_marker("real_sitl") is not None]
+        if real:
+            config.hook.pytest_deselected(items=real)
+            items[:] = [i for i in items if i.get_closest_marker("real_sitl") is None]
+    # the long ones first (stable otherwise), so that two workers end together instead of
+    # one finishing a 60-100 s flight alone at the end (``make test``: -n 2 --dist worksteal)
+    items.sort(key=lambda i: i.get_closest_marker("slow") is None)
 
 
 def _make(autopilot: str, kind: str, **kw: Any) -> Target:

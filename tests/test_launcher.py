@@ -470,6 +470,25 @@ def test_bench_mission_summary_per_environment() -> None:
                             "plans_median": None, "wall_s_per_sim_s_median": None}
 
 
+def test_bench_mission_table_has_a_row_per_environment_and_scale_run() -> None:
+    from gcs.bench_mission import summarize, table
+
+    rows = [{"env": "complex", "seed": 0, "success": True, "reached_target": True,
+             "min_separation_m": 21.5, "min_obstacle_clearance_m": {"leader": 90.0,
+                                                                    "followers": 65.6},
+             "spacing_error_rms_m": 4.4, "flight_time_s": 43.3, "plans": 2,
+             "wall_s_per_sim_s": 1.19}]
+    scale = [{"followers": 19, "setpoint_rate_hz": {"min": 18.0, "mean": 34.8},
+              "converge_time_s": None, "steady_rms_spacing_error_m": 0.2,
+              "min_separation_m": 30.0, "events": {"loop_stalled": 2}, "bounds_ok": False}]
+    text = table({"missions": summarize(rows), "scale": scale, "mode": "distributed",
+                  "personality": "ardupilot-plane"})
+    lines = text.splitlines()
+    assert "| complex | 1 | 100% | 100% | 21.5 | 65.6 | 4.40 | 43.3 | 2 | 1.19 |" in lines
+    assert "| 1 + 19 | 18.0 / 34.8 | – | 0.200 | 30.0 | loop_stalled 2 | broken |" in lines
+    assert table({"missions": {}, "scale": []}) == ""
+
+
 def test_bench_mission_arguments() -> None:
     from gcs.cli import build_parser
 
