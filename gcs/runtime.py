@@ -193,6 +193,9 @@ def exit_distance_m(position: np.ndarray, velocity: np.ndarray, lo: np.ndarray,
 DEPARTURE_COURSE_DEG = 5.0
 """The leader's course may differ from the launch plan's first leg by at most this to take
 it (:meth:`GroundStation._departure_plan`), deg."""
+STRAIGHT_DEG_PER_S = 1.0
+"""A leader whose course changed less than this per second since the previous launch try
+flies straight: the window's room check applies to it (:meth:`GroundStation.launch_plan`)."""
 DEPARTURE_SLACK_M = 10.0
 """How far past the launch plan's start the leader may be when the plan is flown, m."""
 
@@ -473,9 +476,9 @@ class GroundStation:
         seeded stream ``[seed, 4]``) from the leader's state predicted ``launch_budget_s``
         + :data:`LAUNCH_PUBLISH_S` ahead along its velocity, within ``launch_budget_s`` of
         wall time, no latency part in the lead-in. None when the window passed, when the
-        predicted state leaves less than :func:`launch_room_m` ahead to the box's side
-        (after a first failed try: the supervisor's fallback needs that room), or when the
-        run was stopped."""
+        leader flies straight (:data:`STRAIGHT_DEG_PER_S` since the previous try) and the
+        predicted state leaves less than :func:`launch_room_m` clear ahead (the
+        supervisor's fallback needs that room), or when the run was stopped."""
         departure = self._departure_plan(scene)
         if departure is not None:
             return departure
@@ -566,6 +569,7 @@ class GroundStation:
         room_m = launch_room_m(self.mission, params)
         # the leader's clearance (r_safe + the track margin) from obstacles and ground
         need_m = params.required_clearance_m
+        prev: tuple[float, float] | None = None  # (monotonic time, course) at the last try
         tries = 0
         while not should_stop():
             self.drain()
@@ -579,8 +583,15 @@ class GroundStation:
             # where the try's plan would start (the leader flies there meanwhile, whatever
             # happens): if the straight beyond it is too short for the supervisor's fallback,
             # this try's failure would leave none
+            # only for a leader flying straight (cruise): a loitering one (a SITL after its
+            # take-off) does not fly its velocity's line, and loses nothing by waiting
+            now_s = time.monotonic()
+            chi = math.atan2(float(vel[1]), float(vel[0]))
+            straight = prev is not None and abs(math.remainder(chi - prev[1], math.tau)) <= \
+                math.radians(STRAIGHT_DEG_PER_S) * (now_s - prev[0]) + math.radians(1.0)
+            prev = (now_s, chi)
             free = free_ahead_m(scene, pos, vel, need_m, room_m + 20.0, ground_m=need_m)
-            if inside and free < room_m:
+            if inside and straight and free < room_m:
                 self.notes.append(f"launch: no first plan in {tries} tries; the straight "
                                   f"ahead is clear for {free:.0f} m only: the room the "
                                   f"supervisor's fallback needs ({room_m:.0f} m) is kept")
