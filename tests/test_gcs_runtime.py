@@ -310,6 +310,27 @@ def test_first_plan_from_the_leaders_state_and_a_higher_formation(ports: list[in
                                scene.obstacles.sphere_centers)
 
 
+def first_plan(ports: list[int], tmp_path: Path, pos: np.ndarray,
+               ) -> tuple[FakeSwarm, list[wire.Plan], list[wire.Event]]:
+    """A static mission whose leader flies east at 100 m/s from ``pos``: the ground
+    station's plans until the leader took plan 1, the events meanwhile; it exited 0."""
+    swarm = FakeSwarm(ports[0], hold_until_plan=False)
+    swarm.pos = pos.copy()
+    swarm.vel = np.array([100.0, 0.0, 0.0])
+    mon = Monitor(ports[2], ports[0])
+    events: list[wire.Event] = []
+    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
+    try:
+        assert until(lambda: bool(mon.plans) and 1 in swarm.taken, 20.0), gcs.err.getvalue()
+        events = swarm.bus.inbox.take_events()
+    finally:
+        code = gcs.finish()
+        mon.close()
+        swarm.close()
+    assert code == EXIT_OK, gcs.err.getvalue()
+    return swarm, list(mon.plans), events
+
+
 def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
                                                                tmp_path: Path) -> None:
     """The leader flies east at 100 m/s from 500 m west of the box, 100 m above the launch
@@ -317,22 +338,9 @@ def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
     from its state predicted 3.5 s ahead (``launch_budget_s`` + 0.5 s), so none while that
     is outside (x = -150: a ``launch_wait`` event instead), then plan 1 from a predicted
     state inside the box on its track."""
-    swarm = FakeSwarm(ports[0], hold_until_plan=False)
-    swarm.pos = np.array([-500.0, 50.0, 250.0])
-    swarm.vel = np.array([100.0, 0.0, 0.0])
-    mon = Monitor(ports[2], ports[0])
-    events: list[wire.Event] = []
-    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
-    try:
-        assert until(lambda: bool(mon.plans), 20.0), gcs.err.getvalue()
-        events = swarm.bus.inbox.take_events()
-    finally:
-        code = gcs.finish()
-        mon.close()
-        swarm.close()
-    assert code == EXIT_OK, gcs.err.getvalue()
-    start = mon.plans[0].path_array()[0]
-    assert mon.plans[0].plan_id == 1 and 0.0 <= start[0] <= 2500.0
+    swarm, plans, events = first_plan(ports, tmp_path, np.array([-500.0, 50.0, 250.0]))
+    start = plans[0].path_array()[0]
+    assert plans[0].plan_id == 1 and 0.0 <= start[0] <= 2500.0
     assert abs(start[1] - 50.0) < 1e-6 and abs(start[2] - 250.0) < 1e-6
     assert any(e.source == "gcs" and e.kind == "launch_wait" for e in events)
 
@@ -374,19 +382,8 @@ def test_a_leader_approaching_the_launch_state_gets_the_plan_from_it(ports: list
     launch state (the offline first plan: it starts exactly there, first leg along +x),
     published before the leader gets there (it takes it still before the start), not a
     plan from wherever the leader is; no ``launch_wait``."""
-    swarm = FakeSwarm(ports[0], hold_until_plan=False)
-    swarm.pos = START - np.array([800.0, 0.0, 0.0])
-    mon = Monitor(ports[2], ports[0])
-    gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
-    try:
-        assert until(lambda: bool(mon.plans) and 1 in swarm.taken, 20.0), gcs.err.getvalue()
-        events = swarm.bus.inbox.take_events()
-    finally:
-        code = gcs.finish()
-        mon.close()
-        swarm.close()
-    assert code == EXIT_OK, gcs.err.getvalue()
-    path = mon.plans[0].path_array()
+    swarm, plans, events = first_plan(ports, tmp_path, START - np.array([800.0, 0.0, 0.0]))
+    path = plans[0].path_array()
     np.testing.assert_allclose(path[0], START, atol=1e-6)
     assert swarm.took_at[0][0] < START[0], swarm.took_at
     assert not any(e.kind == "launch_wait" for e in events)
