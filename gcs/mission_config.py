@@ -47,7 +47,7 @@ from gcs.mission_flight import (
 from gcs.offline import OfflineScenario, leader_frame
 from gcs.planning import PlannerParams
 from gcs.scene import Scene, make_scene
-from sim_vehicle.dynamics import PAPER_TABLE1
+from sim_vehicle.dynamics import PAPER_TABLE1, velocity
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -112,10 +112,7 @@ def handover_states(config: AgentMission, approach_s: float = 0.0) -> FloatArray
     out = np.tile(lead, (slots.shape[0] + 1, 1))
     out[1:, :3] = lead[:3] + d * (slots @ leader_frame(lead).T)
     if approach_s:
-        g, chi = float(lead[4]), float(lead[5])
-        v = float(lead[3]) * np.array([math.cos(g) * math.cos(chi),
-                                       math.cos(g) * math.sin(chi), math.sin(g)])
-        out[:, :3] -= approach_s * v
+        out[:, :3] -= approach_s * velocity(lead[None, :])[0]
     return out
 
 

@@ -82,6 +82,7 @@ from gcs.scene import Scene
 from gcs.status import Status, StatusView, snapshot
 from gcs.supervisor import Decision, Observation, Supervisor
 from gcs.telemetry import Telemetry, mission_log, spacing_error_stats
+from sim_vehicle import dynamics
 
 LOG = logging.getLogger("swarmlink.gcs")
 
@@ -514,10 +515,9 @@ class GroundStation:
         self.drain()
         lead = self.tel.latest(self.ids[0])
         assert lead is not None
-        if not self._approaching(lead, p0, x0[5], x0[4], 0.0):
+        v0 = dynamics.velocity(x0[None, :])[0]
+        if not self._approaching(lead, p0, v0, 0.0):
             return None  # not worth planning: elsewhere, or already past the start
-        v0 = x0[3] * np.array([math.cos(x0[4]) * math.cos(x0[5]),
-                               math.cos(x0[4]) * math.sin(x0[5]), math.sin(x0[4])])
         notes: list[str] = []
         t0 = self.perf()
         res, _ = plan_with_retries(scene, p0, v0, self.mission, params,
@@ -532,9 +532,7 @@ class GroundStation:
         lead = self.tel.latest(self.ids[0])
         assert lead is not None
         leg = res.path[1] - res.path[0]
-        chi = math.atan2(leg[1], leg[0])
-        gamma = math.atan2(leg[2], math.hypot(leg[0], leg[1]))
-        if not self._approaching(lead, p0, chi, gamma, LAUNCH_PUBLISH_S):
+        if not self._approaching(lead, p0, leg, LAUNCH_PUBLISH_S):
             self.notes.append(f"launch: the launch state's plan ({spent:.2f} s) not taken: "
                               "the leader is past its start or off its first leg")
             return None
@@ -543,13 +541,12 @@ class GroundStation:
                           f"leader {-along:.0f} m before its start")
         return replace(res, time_s=spent)
 
-    def _approaching(self, lead: wire.VehicleState, p0: np.ndarray, chi: float,
-                     gamma: float, ahead_s: float) -> bool:
-        """Whether the leader flies towards ``p0`` on the line through it of course ``chi``
-        and climb ``gamma`` (within the guidance's bound and :data:`DEPARTURE_COURSE_DEG`)
-        and is not more than :data:`DEPARTURE_SLACK_M` past it ``ahead_s`` from now."""
-        d = np.array([math.cos(gamma) * math.cos(chi), math.cos(gamma) * math.sin(chi),
-                      math.sin(gamma)])
+    def _approaching(self, lead: wire.VehicleState, p0: np.ndarray, direction: np.ndarray,
+                     ahead_s: float) -> bool:
+        """Whether the leader flies towards ``p0`` on the line through it along ``direction``
+        (within the guidance's bound and :data:`DEPARTURE_COURSE_DEG`) and is not more than
+        :data:`DEPARTURE_SLACK_M` past it ``ahead_s`` from now."""
+        d = direction / float(np.linalg.norm(direction))
         pos, vel = np.array(lead.position_enu_m), np.array(lead.velocity_enu_m_s)
         speed = float(np.linalg.norm(vel))
         along = float((pos - p0) @ d)
