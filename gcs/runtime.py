@@ -141,6 +141,13 @@ class RunOptions:
     """Wall time the planner may spend per tick, over all its rounds, s: below the planning
     latency the plans' lead-in covers (``MissionConfig.planning_latency_s``, 1 s), because
     online the leader flies on while the planner runs (:class:`BoundedPlanner`)."""
+    replan_budget_max_s: float = 3.0
+    """Wall time a replan of a blocked plan may take at most, over all its rounds, s: it
+    models a longer planning latency while the room before the blockage allows
+    (:class:`gcs.supervisor.Supervisor`'s ``latency_max_s`` = the mission's
+    ``planning_latency_s`` + this - ``plan_budget_s``), with budgets scaled to it. Under load
+    the 0.8 s of a replan held too few samples: complex 0 with --block-every 20 failed every
+    replan for 8-10 s while two demos ran side by side."""
     launch_wait_s: float = 60.0
     """Launch window: how long to wait for a leader state from which a first plan can be
     made (in the box, its lead-in clear), retrying, before the supervisor's own start (a
@@ -166,10 +173,13 @@ class RunOptions:
     def __post_init__(self) -> None:
         for name in ("timeout_s", "wait_agents_s", "tick_hz", "stale_s", "query_s",
                      "ack_timeout_s", "end_wait_s", "launch_wait_s", "plan_budget_s",
-                     "launch_budget_s"):
+                     "launch_budget_s", "replan_budget_max_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be finite and > 0")
+        if self.replan_budget_max_s < self.plan_budget_s:
+            raise ValueError(f"replan_budget_max_s={self.replan_budget_max_s} must be >= "
+                             f"plan_budget_s={self.plan_budget_s}")
 
 
 LAUNCH_PUBLISH_S = 0.5
@@ -240,11 +250,16 @@ class BoundedPlanner:
     online the leader flies on (100 m per second at cruise), and a plan made from a state
     older than the lead-in's latency allowance starts behind the leader. The cost: online
     plans depend on the machine's speed (a loaded machine finds fewer, and falls back more
-    often); the sample budgets still apply."""
+    often); the sample budgets still apply. An ask that models a longer latency than
+    ``latency_s`` (a replan with room, :class:`gcs.supervisor.Supervisor`'s ``on_ask``) gets the
+    difference on top (:meth:`allow`)."""
 
-    def __init__(self, budget_s: float, perf: Callable[[], float]) -> None:
+    def __init__(self, budget_s: float, perf: Callable[[], float],
+                 latency_s: float = 1.0) -> None:
         self.budget_s = budget_s
+        self.latency_s = latency_s
         self.perf = perf
+        self.started = math.inf
         self.deadline = math.inf
         self.calls = 0
         """Planning rounds run."""
@@ -252,7 +267,14 @@ class BoundedPlanner:
         """Rounds that had less than their own time budget left."""
 
     def reset(self) -> None:
-        self.deadline = self.perf() + self.budget_s
+        self.started = self.perf()
+        self.deadline = self.started + self.budget_s
+
+    def allow(self, latency_s: float) -> None:
+        """The next ask models ``latency_s``: its deadline is ``budget_s`` + (latency_s -
+        ``latency_s`` of the plans) after :meth:`reset`, never earlier than ``budget_s``."""
+        extra = max(latency_s - self.latency_s, 0.0)
+        self.deadline = max(self.deadline, self.started + self.budget_s + extra)
 
     def __call__(self, scene: Scene, position: np.ndarray, velocity: np.ndarray,
                  params: PlannerParams, rng: np.random.Generator, clock: Any,
@@ -331,7 +353,7 @@ class GroundStation:
         self.present: frozenset[int] = frozenset()
         self._spacing: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._started = False
-        self.planner = BoundedPlanner(opts.plan_budget_s, perf)
+        self.planner = BoundedPlanner(opts.plan_budget_s, perf, mission.planning_latency_s)
 
     # ------------------------------------------------------------------ helpers
 
@@ -641,7 +663,11 @@ class GroundStation:
         self.sup = Supervisor(scene, self.mission, seed=self.opt.seed, clock=self.perf,
                               plan_fn=self.planner, initial=initial,
                               first_plan_id=found.next_plan_id,
-                              ack_timeout_s=self.opt.ack_timeout_s)
+                              ack_timeout_s=self.opt.ack_timeout_s,
+                              latency_max_s=(self.mission.planning_latency_s
+                                             + self.opt.replan_budget_max_s
+                                             - self.opt.plan_budget_s),
+                              on_ask=self.planner.allow)
         obs = self.observation()
         self.planner.reset()
         if found.plan is not None and found.plan.algorithm == "fallback":

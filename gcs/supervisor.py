@@ -41,6 +41,7 @@ observations give the same decisions.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -71,7 +72,7 @@ from gcs.mission_flight import (
     segment_radii,
     spacing_schedule,
 )
-from gcs.planning import PlanResult, blocked
+from gcs.planning import BlockedReport, PlanResult, blocked
 from gcs.scene import Scene, SceneConfig, SceneError
 from gcs.scene import step as scene_step
 
@@ -86,6 +87,10 @@ this many asks in a row failed; then a fallback is flown while one is clear. Fly
 towards a blockage the planner cannot get round leads into the obstacles' region, where
 no fallback manoeuvre may be clear any more (the stress bench: general 3, flown on for
 12 s before the fallback chooser found nothing clear)."""
+ROOM_SHARE = 0.5
+"""A replan with a longer planning latency (``latency_max_s``) may take this share of
+the time the leader needs to fly to HOLD_PLAN_M before the blockage, so a failed one still
+leaves room for a fallback manoeuvre."""
 PROGRESS_WINDOW_MIN_M = 200.0
 """Smallest arc-length window the leader's projected progress is searched over, m (the
 window is this or twice what the leader can fly at cruise since the last observation,
@@ -156,17 +161,37 @@ class Supervisor:
     a restarted ground station continues above the highest id seen. ``ack_timeout_s``:
     re-publish a pending plan the leader has not taken this long after its ``active_t``
     (None: never, as offline, where the leader always takes it).
+
+    ``latency_max_s`` (None: off, as offline): a replan of a blocked plan (the first ask
+    and its retries, also those from a fallback flown) may model a planning latency up to
+    this instead of ``planning_latency_s``, as far as the room before the blockage allows
+    (:meth:`_room_latency`): planned from the leader's state that much later, with the
+    sample and time budgets scaled by latency / ``planning_latency_s``, and handed out
+    (``Decision.plan``) only ``planning_latency_s`` before its activation, so the leader
+    flies the plan in force until then as the prediction assumed. ``on_ask`` is called
+    with the latency modelled before every ask (online: the wall-time deadline of the
+    planner, :class:`gcs.runtime.BoundedPlanner`). Online a loaded machine finds fewer
+    samples per second: a block far ahead then gets up to ~4 times the planning time of
+    one close by.
     """
 
     def __init__(self, scene: Scene, config: MissionConfig, *, seed: int,
                  plan_fn: PlanFn | None = None, clock: Clock | None = None,
                  initial: PlanResult | None = None, plan_first: bool = True,
-                 first_plan_id: int = 1, ack_timeout_s: float | None = None) -> None:
+                 first_plan_id: int = 1, ack_timeout_s: float | None = None,
+                 latency_max_s: float | None = None,
+                 on_ask: Callable[[float], None] | None = None) -> None:
         if first_plan_id < 1:
             raise ValueError(f"first_plan_id={first_plan_id} must be >= 1")
         if ack_timeout_s is not None and not (math.isfinite(ack_timeout_s)
                                               and ack_timeout_s > 0):
             raise ValueError(f"ack_timeout_s={ack_timeout_s} must be None or finite > 0")
+        if latency_max_s is not None and not (
+                math.isfinite(latency_max_s) and latency_max_s >= config.planning_latency_s):
+            raise ValueError(f"latency_max_s={latency_max_s} must be None or finite and >= "
+                             f"planning_latency_s={config.planning_latency_s}")
+        self._latency_max = latency_max_s
+        self._on_ask = on_ask
         self._cfg = config
         self._sc = config.vehicles
         self._params = config.planner or mission_planner_params(self._sc)
@@ -194,6 +219,8 @@ class Supervisor:
         self._notes: list[str] = []
         self._current: _Current | None = None
         self._pending: PlanRecord | None = None
+        self._held: tuple[PlanRecord, float] | None = None
+        self._decide: str | None = None
         self._republish_at: float | None = None
         self._retry_at: float | None = None
         self._changed_since: float | None = None
@@ -319,9 +346,14 @@ class Supervisor:
         pos = self._positions(obs)
         t = float(obs.t)
         republish: PlanRecord | None = None
+        new: PlanRecord | None = None
+        if self._held is not None and t >= self._held[1] - 1e-9:
+            new, self._held = self._held[0], None  # handed out now (pending since asked)
         # The leader's report: a pending plan it flies now becomes the current one.
         pend = self._pending
-        if pend is not None and obs.leader_plan_id == pend.plan_id:
+        if self._held is not None:
+            pass  # not handed out yet: nothing to take, nothing to publish again
+        elif pend is not None and obs.leader_plan_id == pend.plan_id:
             self._activate(pend, obs, pos, t)
             if self._events and self._events[-1].t > pend.t:
                 self._changed_since = t  # the scene changed while it was computed
@@ -339,21 +371,30 @@ class Supervisor:
         if self._next_block is not None and t >= self._next_block - 1e-9:
             self._next_block += cfg.block_every_s or 0.0
             self._block(t, pos)
-        new: PlanRecord | None = None
         radii: FloatArray | None = None
         cur = self._current
-        if self._changed_since is not None and self._pending is None and cur is not None:
+        if (new is None and self._decide is not None and self._pending is None
+                and cur is not None):
+            # An ask that failed at the previous step (online): the fallback or fly-on
+            # decision from the leader's state now, not from the state the ask began at.
+            reason, self._decide = self._decide, None
+            rep, ahead, runs_out = self._ahead(obs, cur)
+            if rep.blocked or runs_out:
+                new = self._no_plan(t, pos[0], self._velocity(obs), ahead, reason)
+        if (new is None and self._changed_since is not None and self._pending is None
+                and cur is not None):
             # Re-check the plan being flown against the obstacles now.
             self._changed_since = None
             rest, i0 = self._remaining(cur)
             rep = blocked(rest, self._scene, 0, self._spacing_checked(obs, cur),
                           params=self._params)
             if rep.blocked:
-                new = self._ask(t, pos[0], self._velocity(obs), "blocked")
+                ahead = self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
+                new = self._ask(t, pos[0], self._velocity(obs), "blocked",
+                                latency_s=self._room_latency(ahead))
                 if new is None:
                     self._retry_at = t + cfg.retry_period_s
-                    ahead = self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
-                    new = self._no_plan(t, pos[0], self._velocity(obs), ahead, "blocked")
+                    new = self._failed_ask(t, pos[0], self._velocity(obs), ahead, "blocked")
             else:
                 fresh = segment_radii(cur.record.path, self._scene, self._params)
                 if not np.array_equal(fresh[i0:], cur.radii[i0:]):
@@ -362,23 +403,27 @@ class Supervisor:
                     self._refreshes += 1
         if (new is None and self._retry_at is not None and self._pending is None
                 and cur is not None and t >= self._retry_at - 1e-9):
-            new = self._ask(t, pos[0], self._velocity(obs), "retry")
+            rep, ahead, runs_out = self._ahead(obs, cur)
+            new = self._ask(t, pos[0], self._velocity(obs), "retry",
+                            latency_s=self._room_latency(ahead))
             if new is None:
                 self._retry_at = t + cfg.retry_period_s
-                left = cur.poly.length - cur.progress_m
-                rest, _ = self._remaining(cur)
-                rep = blocked(rest, self._scene, 0, self._spacing_checked(obs, cur),
-                              params=self._params)
-                runs_out = left < 2.0 * cfg.retry_period_s * self._speed
                 if rep.blocked or runs_out:
-                    ahead = (self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
-                             if rep.blocked else math.inf)
-                    if runs_out:  # past its end the path is not checked
-                        ahead = min(ahead, left)
-                    new = self._no_plan(t, pos[0], self._velocity(obs), ahead, "retry")
+                    new = self._failed_ask(t, pos[0], self._velocity(obs), ahead, "retry")
             else:
                 self._retry_at = None
-        if new is not None:
+        if new is not None and new is not self._pending:
+            release = new.active_t - cfg.planning_latency_s
+            if new.reason in ("blocked", "retry") and release > t + 0.5 * self._dt:
+                self._held = (new, release)  # pending from now, handed out at release
+                self._pending = new
+                self._note(t, f"{new.reason}: plan {new.plan_id} for t={new.active_t:.2f} s "
+                              f"(room ahead: {new.active_t - t:.1f} s of latency), handed "
+                              f"out at t={release:.2f} s")
+                new = None
+            else:
+                self._publish(new, t)
+        elif new is not None:
             self._publish(new, t)
         d = self._decision(new, tuple(self._events[e0:]), pos, n0)
         return replace(d, radii=radii, republish=republish)
@@ -520,6 +565,33 @@ class Supervisor:
                 return float(cum[i] + u[bad[0]] * length)
         return float(cum[segment])
 
+    def _ahead(self, obs: Observation, cur: _Current) -> tuple[BlockedReport, float, bool]:
+        """The rest of the current plan checked: the report, how far ahead its blockage
+        (or its end, when it runs out within two retry periods) is, m, and whether it runs
+        out (past its end the path is not checked)."""
+        left = cur.poly.length - cur.progress_m
+        rest, _ = self._remaining(cur)
+        rep = blocked(rest, self._scene, 0, self._spacing_checked(obs, cur),
+                      params=self._params)
+        runs_out = left < 2.0 * self._cfg.retry_period_s * self._speed
+        ahead = (self._blockage_m(rest, rep.segment, self._spacing_checked(obs, cur))
+                 if rep.blocked else math.inf)
+        if runs_out:
+            ahead = min(ahead, left)
+        return rep, ahead, runs_out
+
+    def _failed_ask(self, t: float, position: FloatArray, velocity: FloatArray,
+                    ahead: float, reason: str) -> PlanRecord | None:
+        """After a failed ask: :meth:`_no_plan` now (offline, where time stood still while
+        it ran), or at the next step (online, ``latency_max_s`` set: the ask took wall time,
+        up to 3 s, and a fallback chosen from the state it began at starts hundreds of
+        metres behind the leader: simple 0 with --block-every 20 flew a climbing turn
+        published 2.7 s after the state it was made from into an obstacle)."""
+        if self._latency_max is None:
+            return self._no_plan(t, position, velocity, ahead, reason)
+        self._decide = reason
+        return None
+
     def _no_plan(self, t: float, position: FloatArray, velocity: FloatArray, ahead: float,
                  reason: str) -> PlanRecord | None:
         """No plan from the leader's state, and the current one is blocked (or runs out)
@@ -582,17 +654,30 @@ class Supervisor:
                                           float(o.sphere_radii[i])))
         self._changed_since = t
 
+    def _room_latency(self, ahead_m: float) -> float:
+        """The planning latency a replan models (``latency_max_s``): the share
+        ROOM_SHARE of the time to fly to HOLD_PLAN_M before a blockage ``ahead_m``
+        on (inf: none), between ``planning_latency_s`` and the maximum, s."""
+        base = self._cfg.planning_latency_s
+        top = self._latency_max
+        if top is None:
+            return base
+        room_s = ROOM_SHARE * (ahead_m - HOLD_PLAN_M) / self._speed
+        return float(min(max(room_s, base), top))
+
     def _predicted(self, position: FloatArray, velocity: FloatArray,
-                   ) -> tuple[FloatArray, FloatArray]:
+                   latency_s: float | None = None) -> tuple[FloatArray, FloatArray]:
         """The leader's state when a plan asked for now becomes active: it flies on along
         the current plan's filleted track (radius R_t, :class:`agent.guidance.Track`) for
-        ``planning_latency_s`` at its speed, its offset from the track carried along.
+        ``latency_s`` (default ``planning_latency_s``) at its speed, its offset from the
+        track carried along.
 
         Planning from the state now with a straight lead-in along the velocity (as
         before) fails when the leader is in a turn: after the latency it is off the
         lead-in and heading away from it (complex 3 with --block-every 8: 9 m and 11 deg
         at the switch, 78 m off the new plan 3 s later, within 45 m of an obstacle)."""
-        cur, lat = self._current, self._cfg.planning_latency_s
+        cur = self._current
+        lat = self._cfg.planning_latency_s if latency_s is None else latency_s
         if cur is None or lat <= 0.0:
             return position.copy(), velocity.copy()
         if self._track is None or self._track[0] != cur.record.plan_id:
@@ -606,23 +691,33 @@ class Supervisor:
         return position + (p1 - p0), d1 * speed
 
     def _ask(self, t: float, position: FloatArray, velocity: FloatArray,
-             reason: str) -> PlanRecord | None:
+             reason: str, *, latency_s: float | None = None) -> PlanRecord | None:
         """Plan from the leader's state at the plan's activation (:meth:`_predicted`), with
-        the wider-search retries; its lead-in then needs no latency part."""
+        the wider-search retries; its lead-in then needs no latency part. ``latency_s``
+        (default ``planning_latency_s``): the latency modelled; a longer one scales the
+        planner's sample and time budgets with it."""
+        base = self._cfg.planning_latency_s
+        lat = base if latency_s is None else latency_s
+        if self._on_ask is not None:
+            self._on_ask(lat)
+        params = self._params
+        if lat > base + 1e-9:
+            k = lat / base
+            params = replace(params, time_budget_s=k * params.time_budget_s,
+                             max_samples_first=math.ceil(k * params.max_samples_first))
         latency = None
         if reason != "initial" and self._current is not None:
-            position, velocity = self._predicted(position, velocity)
+            position, velocity = self._predicted(position, velocity, lat)
             latency = 0.0
         res, total = plan_with_retries(self._scene, position.copy(), velocity, self._cfg,
-                                       self._params, self._plan_rng, self._clock,
+                                       params, self._plan_rng, self._clock,
                                        self._plan_fn, t=t, reason=reason, notes=self._notes,
                                        latency_s=latency)
         if res is None:
             self._failures += 1
             return None
         self._failures = 0
-        return PlanRecord(self._take_id(), t, _after(t, self._cfg.planning_latency_s,
-                                                     self._dt),
+        return PlanRecord(self._take_id(), t, _after(t, lat, self._dt),
                           reason, res.path, segment_radii(res.path, self._scene, self._params),
                           total, self._cfg.algorithm, res.status.value)
 

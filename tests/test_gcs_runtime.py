@@ -321,7 +321,7 @@ def first_plan(ports: list[int], tmp_path: Path, pos: np.ndarray,
     events: list[wire.Event] = []
     gcs = Gcs(ports[1], [ports[0]], tmp_path / "rec", dynamic=False)
     try:
-        assert until(lambda: bool(mon.plans) and 1 in swarm.taken, 20.0), gcs.err.getvalue()
+        assert until(lambda: bool(mon.plans) and 1 in swarm.taken, 30.0), gcs.err.getvalue()
         events = swarm.bus.inbox.take_events()
     finally:
         code = gcs.finish()
@@ -333,12 +333,14 @@ def first_plan(ports: list[int], tmp_path: Path, pos: np.ndarray,
 
 def test_launch_window_waits_for_a_leader_state_inside_the_box(ports: list[int],
                                                                tmp_path: Path) -> None:
-    """The leader flies east at 100 m/s from 500 m west of the box, 100 m above the launch
+    """The leader flies east at 100 m/s from 1200 m west of the box, 100 m above the launch
     state's line (so not approaching the launch state: no plan from it): launch tries plan
     from its state predicted 3.5 s ahead (``launch_budget_s`` + 0.5 s), so none while that
-    is outside (x = -150: a ``launch_wait`` event instead), then plan 1 from a predicted
-    state inside the box on its track."""
-    swarm, plans, events = first_plan(ports, tmp_path, np.array([-500.0, 50.0, 250.0]))
+    is outside (x < 0 for the first 8.5 s, longer than the ground station's start even
+    under load: a ``launch_wait`` event instead), then plan 1 from a predicted state inside
+    the box on its track. (From 500 m west a start slowed to 3.5 s by two demos running
+    beside it missed the outside tries.)"""
+    swarm, plans, events = first_plan(ports, tmp_path, np.array([-1200.0, 50.0, 250.0]))
     start = plans[0].path_array()[0]
     assert plans[0].plan_id == 1 and 0.0 <= start[0] <= 2500.0
     assert abs(start[1] - 50.0) < 1e-6 and abs(start[2] - 250.0) < 1e-6

@@ -444,3 +444,115 @@ def test_replans_that_keep_failing_fall_back_before_the_blockage_comes_close() -
     q = rec.path
     clear = segment_clearance(q[:-1], q[1:], sup.scene.obstacles, cap_m=1e4, tol_m=0.05)
     assert clear.min() >= params.r_safe_m + params.track_margin_m
+
+
+def test_online_a_fallback_after_a_failed_ask_is_chosen_from_the_next_state() -> None:
+    """Online (``latency_max_s``) an ask takes wall time (up to 3 s), so the fallback
+    after it fails is chosen at the next step, from the leader's state then: the planner
+    down, a block 1000-2500 m ahead at 8 s; offline the fallback comes with the retry at
+    10 s, online at 10.1 s, starting where the leader is at 10.1 s (not 10 m behind)."""
+
+    def down(*_: object) -> object:
+        raise PlanningInputError("planner down (test)", field="test")
+
+    cfg = MissionConfig(dynamic=True, sigma0=0.0, block_every_s=8.0)
+    a, b = np.array([50.0, 50.0, 300.0]), np.array([2400.0, 2400.0, 300.0])
+    k = int(np.linalg.norm(b - a) // 100.0)
+    path = a + np.linspace(0.0, 1.0, k + 1)[:, None] * (b - a)
+    plan = PlanRecord(1, 0.0, 0.0, "initial", path, np.full(k, 200.0), 0.0, "improved", "ok")
+    u = (b - a) / np.linalg.norm(b - a)
+    got = {}
+    for top in (None, 3.2):
+        sup = Supervisor(one_sphere_scene(), cfg, seed=0, plan_fn=down, latency_max_s=top)
+        d0 = sup.resume(Observation(0.0, behind(a, u), V * u, 1, 0.0), plan)
+        f = Flyer(sup, replace(d0, plan=plan))
+        f.fly(0.0, 11.0)
+        fb = [(o, d.plan) for o, d in zip(f.seen, f.decisions, strict=True)
+              if d.plan is not None]
+        assert len(fb) == 1 and fb[0][1].algorithm == "fallback", sup.notes
+        got[top] = fb[0]
+    (o_off, p_off), (o_on, p_on) = got[None], got[3.2]
+    assert o_off.t == pytest.approx(10.0) and o_on.t == pytest.approx(10.1)
+    assert np.allclose(p_off.path[0], o_off.positions[0])
+    assert np.allclose(p_on.path[0], o_on.positions[0])
+    assert float(np.linalg.norm(p_on.path[0] - o_off.positions[0])) == pytest.approx(
+        0.1 * V, abs=1e-6)
+
+
+def test_a_replan_with_room_models_a_longer_latency_and_is_handed_out_before_it() -> None:
+    """Online (``latency_max_s``): a block far ahead; the ask then and its retry 2 s later
+    (the first fails) each model the longer latency the room allows (ROOM_SHARE of the time
+    to HOLD_PLAN_M before the blockage, at most the maximum): ``on_ask`` is told, the
+    budgets are scaled by latency / planning_latency_s, the retry plans from the leader's
+    state that much ahead on its path, and the plan is held (pending, not handed out) until
+    planning_latency_s before its activation, then flown. Offline (no maximum) the same
+    asks model planning_latency_s and the plan is handed out at once."""
+    from gcs.mission_flight import HOLD_PLAN_M, default_plan_fn
+    from gcs.supervisor import ROOM_SHARE
+
+    def run(top: float | None) -> tuple[Supervisor, Flyer, list[float], list[tuple]]:
+        asks: list[tuple] = []
+
+        def flaky(scene, position, velocity, params, rng, clock, algorithm):  # type: ignore[no-untyped-def]
+            asks.append((position.copy(), params))
+            if len(asks) == 1:
+                raise PlanningInputError("planner down once (test)", field="test")
+            return default_plan_fn(scene, position, velocity, params, rng, clock, algorithm)
+
+        lats: list[float] = []
+        cfg = MissionConfig(dynamic=True, sigma0=0.0, block_every_s=8.0)
+        a, b = np.array([50.0, 50.0, 300.0]), np.array([2400.0, 2400.0, 300.0])
+        k = int(np.linalg.norm(b - a) // 100.0)
+        path = a + np.linspace(0.0, 1.0, k + 1)[:, None] * (b - a)
+        plan = PlanRecord(1, 0.0, 0.0, "initial", path, np.full(k, 200.0), 0.0,
+                          "improved", "ok")
+        u = (b - a) / np.linalg.norm(b - a)
+        sup = Supervisor(one_sphere_scene(), cfg, seed=0, plan_fn=flaky,
+                         latency_max_s=top, on_ask=lats.append)
+        d0 = sup.resume(Observation(0.0, behind(a, u), V * u, 1, 0.0), plan)
+        f = Flyer(sup, replace(d0, plan=plan))
+        f.fly(0.0, 15.0)
+        return sup, f, lats, asks
+
+    base = MissionConfig().planning_latency_s
+    params0 = mission_planner_params(MissionConfig().vehicles)
+    top = 3.2
+    sup, f, lats, asks = run(top)
+    # online the fly-on decision after the failed ask is made at the next step (8.1 s)
+    assert not [n for n in sup.notes if n.startswith("t=8.00") and "flying on" in n]
+    far = [n for n in sup.notes if n.startswith("t=8.10") and "flying on" in n]
+    assert far, sup.notes
+    ahead8 = float(far[0].split("blocked ")[1].split(" m")[0]) + 0.1 * V
+
+    def want(ahead: float) -> float:
+        return min(max(ROOM_SHARE * (ahead - HOLD_PLAN_M) / V, base), top)
+
+    assert want(ahead8 - 2.0 * V) > base + 0.5  # the scene leaves room for longer ones
+    assert lats[0] == pytest.approx(want(ahead8), abs=0.01)
+    assert lats[1] == pytest.approx(want(ahead8 - 2.0 * V), abs=0.01)
+    # budgets scaled; the retry planned from where the leader will be at its activation
+    for lat, (_, p) in zip(lats, asks, strict=False):
+        assert p.max_samples_first == math.ceil(lat / base * params0.max_samples_first)
+        assert p.time_budget_s == pytest.approx(lat / base * params0.time_budget_s)
+    out = [(round(i * 0.1, 9), d.plan) for i, d in enumerate(f.decisions)
+           if d.plan is not None]
+    assert len(out) == 1, out
+    t_out, rec = out[0]
+    assert rec.reason == "retry" and rec.t == pytest.approx(10.0)
+    assert rec.active_t == pytest.approx(10.0 + lats[1], abs=0.03)  # a control step
+    at10 = f.seen[100]
+    assert at10.t == pytest.approx(10.0)
+    assert np.allclose(asks[1][0], at10.positions[0]
+                       + (rec.active_t - 10.0) * at10.leader_velocity, atol=1e-6)
+    # handed out planning_latency_s before its activation, then flown
+    assert t_out == pytest.approx(rec.active_t - base, abs=0.11)
+    assert any(n.startswith("t=10.00") and "handed out" in n for n in sup.notes), sup.notes
+    assert sup.current is not None and sup.current.plan_id == rec.plan_id
+    # offline: planning_latency_s, unscaled budgets, handed out at once
+    sup, f, lats, asks = run(None)
+    out = [(round(i * 0.1, 9), d.plan) for i, d in enumerate(f.decisions)
+           if d.plan is not None]
+    assert out and out[0][0] == pytest.approx(10.0) and out[0][1].reason == "retry"
+    assert out[0][1].active_t == pytest.approx(10.0 + base)
+    assert lats[:2] == [pytest.approx(base), pytest.approx(base)]
+    assert asks[1][1].max_samples_first == params0.max_samples_first
