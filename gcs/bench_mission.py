@@ -68,13 +68,21 @@ def register_bench_mission(bench_subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/bench_mission", metavar="DIR")
     p.add_argument("--timeout", type=positive_seconds, default=150.0,
                    help="each mission's time limit (default 150 s)")
+    p.add_argument("--block-every", type=positive_seconds, default=None, metavar="S",
+                   help="the forced-block stress of every mission (swarm-gcs demo's "
+                        "--block-every: a sphere onto the path every S s); default off")
     p.add_argument("--json", default=None, metavar="FILE")
     p.set_defaults(func=bench_mission_main)
     return p
 
 
+TO_TARGET = ("initial", "blocked", "retry", "resumed", "end loiter")
+"""Plan reasons in the record that are not fallback manoeuvres (the end loiter is the
+mission's end)."""
+
+
 def mission_run(out: Path, *, env: str, seed: int, mode: str, personality: str,
-                timeout_s: float) -> dict[str, Any]:
+                timeout_s: float, block_every_s: float | None = None) -> dict[str, Any]:
     """One ``swarm-gcs demo`` run; its report's figures and the wall time."""
     from gcs.demo import register, run_demo
 
@@ -82,7 +90,9 @@ def mission_run(out: Path, *, env: str, seed: int, mode: str, personality: str,
     register(parser.add_subparsers())  # the demo's own parser: every option, its default
     args = parser.parse_args(["demo", "--env", env, "--seed", str(seed), "--mode", mode,
                               "--personality", personality, "--out", str(out),
-                              "--timeout", f"{timeout_s:g}"])
+                              "--timeout", f"{timeout_s:g}"]
+                             + ([] if block_every_s is None
+                                else ["--block-every", f"{block_every_s:g}"]))
     args.quiet = True
     t0 = time.monotonic()
     code = run_demo(args)
@@ -97,6 +107,10 @@ def mission_run(out: Path, *, env: str, seed: int, mode: str, personality: str,
             row[key] = rep.get(key)
         plans = rep.get("replans")  # the record's list of plans (the initial one first)
         row["plans"] = len(plans) if isinstance(plans, list) else None
+        # fallback manoeuvres (loiter, turns, escape, hold) decided instead of a plan to
+        # the target; the end loiter is not one
+        row["fallbacks"] = (sum(1 for p in plans if p.get("reason") not in TO_TARGET)
+                            if isinstance(plans, list) else None)
         if rep.get("flight_time_s"):
             row["wall_s_per_sim_s"] = wall / float(rep["flight_time_s"])
     else:
@@ -136,6 +150,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "spacing_error_rms_m_median": med("spacing_error_rms_m"),
             "flight_time_s_median": med("flight_time_s"),
             "plans_median": med("plans"),
+            "fallbacks_total": sum(int(r["fallbacks"]) for r in rs
+                                   if isinstance(r.get("fallbacks"), int)),
             "wall_s_per_sim_s_median": med("wall_s_per_sim_s"),
         }
     return out
@@ -188,7 +204,8 @@ def bench_mission_main(args: argparse.Namespace) -> int:
         for seed in range(args.seeds):
             print(f"bench mission: {env} seed {seed} …", flush=True)
             row = mission_run(root / f"{env}_{seed}", env=env, seed=seed, mode=args.mode,
-                              personality=args.personality, timeout_s=args.timeout)
+                              personality=args.personality, timeout_s=args.timeout,
+                              block_every_s=args.block_every)
             print(f"  success {row.get('success')}, reached {row.get('reached_target')}, "
                   f"min separation {row.get('min_separation_m')}, wall {row['wall_s']:.0f} s",
                   flush=True)
@@ -201,7 +218,8 @@ def bench_mission_main(args: argparse.Namespace) -> int:
         print(f"  {json.dumps(r)[:400]}", flush=True)
         scale.append(r)
     result = {"missions": summarize(rows) if rows else {}, "runs": rows, "scale": scale,
-              "mode": args.mode, "personality": args.personality}
+              "mode": args.mode, "personality": args.personality,
+              "block_every_s": args.block_every}
     sys.stdout.write(table(result))
     text = json.dumps(result, indent=1, default=str)
     if args.json:
@@ -220,16 +238,20 @@ def table(result: dict[str, Any]) -> str:
     out = []
     missions = result.get("missions") or {}
     if missions:
-        out += [f"missions ({result.get('mode')}, {result.get('personality')}):", "",
+        block = result.get("block_every_s")
+        out += [f"missions ({result.get('mode')}, {result.get('personality')}"
+                + (f", a forced block every {block:g} s" if block else "") + "):", "",
                 "| env | runs | success | reached | min separation m | min clearance m | "
-                "spacing RMS median m | flight median s | plans median | wall s / sim s |",
-                "|---|---|---|---|---|---|---|---|---|---|"]
+                "spacing RMS median m | flight median s | plans median | fallbacks | "
+                "wall s / sim s |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
         for env, m in missions.items():
             out.append(f"| {env} | {m['runs']} | {m['success_rate']:.0%} | "
                        f"{m['reached_rate']:.0%} | {_f(m['min_separation_m'])} | "
                        f"{_f(m['min_obstacle_clearance_m'])} | "
                        f"{_f(m['spacing_error_rms_m_median'], 2)} | "
                        f"{_f(m['flight_time_s_median'])} | {_f(m['plans_median'], 0)} | "
+                       f"{m.get('fallbacks_total', '–')} | "
                        f"{_f(m['wall_s_per_sim_s_median'], 2)} |")
         out.append("")
     scale = result.get("scale") or []

@@ -449,11 +449,11 @@ def test_bench_mission_summary_per_environment() -> None:
          "min_separation_m": 20.0, "min_obstacle_clearance_m": {"leader": 60.0,
                                                                 "followers": 30.0},
          "spacing_error_rms_m": 1.0, "flight_time_s": 40.0, "plans": 1,
-         "wall_s_per_sim_s": 1.5},
+         "fallbacks": 0, "wall_s_per_sim_s": 1.5},
         {"env": "simple", "seed": 1, "success": False, "reached_target": True,
          "min_separation_m": 5.0, "min_obstacle_clearance_m": 55.0,
          "spacing_error_rms_m": 3.0, "flight_time_s": 50.0, "plans": 3,
-         "wall_s_per_sim_s": 1.3},
+         "fallbacks": 2, "wall_s_per_sim_s": 1.3},
         {"env": "complex", "seed": 0, "success": False, "failures": ["no record written"]},
     ]
     s = summarize(rows)
@@ -462,12 +462,13 @@ def test_bench_mission_summary_per_environment() -> None:
     assert s["simple"]["reached_rate"] == 1.0 and s["simple"]["min_separation_m"] == 5.0
     assert s["simple"]["min_obstacle_clearance_m"] == 30.0
     assert s["simple"]["spacing_error_rms_m_median"] == 2.0
-    assert s["simple"]["plans_median"] == 2.0
+    assert s["simple"]["plans_median"] == 2.0 and s["simple"]["fallbacks_total"] == 2
     assert s["simple"]["wall_s_per_sim_s_median"] == pytest.approx(1.4)
     assert s["complex"] == {"runs": 1, "success_rate": 0.0, "reached_rate": 0.0,
                             "min_separation_m": None, "min_obstacle_clearance_m": None,
                             "spacing_error_rms_m_median": None, "flight_time_s_median": None,
-                            "plans_median": None, "wall_s_per_sim_s_median": None}
+                            "plans_median": None, "fallbacks_total": 0,
+                            "wall_s_per_sim_s_median": None}
 
 
 def test_bench_mission_table_has_a_row_per_environment_and_scale_run() -> None:
@@ -477,14 +478,15 @@ def test_bench_mission_table_has_a_row_per_environment_and_scale_run() -> None:
              "min_separation_m": 21.5, "min_obstacle_clearance_m": {"leader": 90.0,
                                                                     "followers": 65.6},
              "spacing_error_rms_m": 4.4, "flight_time_s": 43.3, "plans": 2,
-             "wall_s_per_sim_s": 1.19}]
+             "fallbacks": 1, "wall_s_per_sim_s": 1.19}]
     scale = [{"followers": 19, "setpoint_rate_hz": {"min": 18.0, "mean": 34.8},
               "converge_time_s": None, "steady_rms_spacing_error_m": 0.2,
               "min_separation_m": 30.0, "events": {"loop_stalled": 2}, "bounds_ok": False}]
     text = table({"missions": summarize(rows), "scale": scale, "mode": "distributed",
-                  "personality": "ardupilot-plane"})
+                  "personality": "ardupilot-plane", "block_every_s": 20.0})
     lines = text.splitlines()
-    assert "| complex | 1 | 100% | 100% | 21.5 | 65.6 | 4.40 | 43.3 | 2 | 1.19 |" in lines
+    assert lines[0] == "missions (distributed, ardupilot-plane, a forced block every 20 s):"
+    assert "| complex | 1 | 100% | 100% | 21.5 | 65.6 | 4.40 | 43.3 | 2 | 1 | 1.19 |" in lines
     assert "| 1 + 19 | 18.0 / 34.8 | – | 0.200 | 30.0 | loop_stalled 2 | broken |" in lines
     assert table({"missions": {}, "scale": []}) == ""
 
@@ -518,6 +520,9 @@ def test_bench_mission_runs_the_demo_with_every_demo_option(tmp_path: Path,
     row = mission_run(tmp_path / "r", env="general", seed=4, mode="paper",
                       personality="ardupilot-plane", timeout_s=77.0)
     assert row["exit_code"] == 3 and row["success"] is False  # no record written
+    mission_run(tmp_path / "b", env="general", seed=4, mode="paper",
+                personality="ardupilot-plane", timeout_s=77.0, block_every_s=20.0)
+    assert seen[1].block_every == 20.0 and seen[0].block_every is None
     got = vars(seen[0])
     assert set(demo_defaults) - {"func", "command"} <= set(got)
     assert (got["env"], got["seed"], got["mode"], got["timeout"]) == ("general", 4, "paper", 77.0)
@@ -528,3 +533,6 @@ def test_bench_mission_runs_the_demo_with_every_demo_option(tmp_path: Path,
     assert all(got[k] == v for k, v in same.items()), (got, same)
     bench = build_parser().parse_args(["bench", "mission"])
     assert bench.personality == demo_defaults["personality"] == "ardupilot-plane"
+    assert bench.block_every is None
+    assert build_parser().parse_args(["bench", "mission", "--block-every", "20"]
+                                     ).block_every == 20.0
