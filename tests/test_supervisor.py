@@ -556,3 +556,46 @@ def test_a_replan_with_room_models_a_longer_latency_and_is_handed_out_before_it(
     assert out[0][1].active_t == pytest.approx(10.0 + base)
     assert lats[:2] == [pytest.approx(base), pytest.approx(base)]
     assert asks[1][1].max_samples_first == params0.max_samples_first
+
+
+def test_the_formation_turn_radius_lets_the_outer_slot_keep_up_bank_limited() -> None:
+    """formation_turn_radius_m: R_t for a formation without lateral slots and no catch-up;
+    at the radius returned a follower in the outermost slot flying catch-up times its slot
+    speed needs exactly the lateral acceleration the swarm is planned for (v^2 / R_t), and
+    less at any larger radius; online (``formation_turns``) the fallback manoeuvres turn
+    and loiter no tighter, offline they keep 1.03 R_t / 1.25 R_t."""
+    from gcs.mission_flight import guidance_turn_radius_m
+    from gcs.supervisor import formation_turn_radius_m
+
+    cfg = MissionConfig()
+    sc = cfg.vehicles
+    r_t = guidance_turn_radius_m(sc.guidance)
+    v = sc.guidance.cruise_speed_m_s
+    a = v * v / r_t
+    line = replace(sc, shape="line")
+    assert formation_turn_radius_m(replace(sc, shape="diamond")) > r_t
+    y = 2.0 * sc.spacing.d_max_m  # line abreast of 4: pairs at 1 and 2 units
+    for f in (1.0, 1.1, 1.3):
+        r = formation_turn_radius_m(line, f)
+        need = (f * v * (r + y) / r) ** 2 / (r + y)
+        assert need == pytest.approx(a, rel=1e-9)
+        r2 = 1.2 * r
+        assert (f * v * (r2 + y) / r2) ** 2 / (r2 + y) < a
+    assert formation_turn_radius_m(line, 1.3) > formation_turn_radius_m(line, 1.1)
+    # no lateral extent, no catch-up: the leader's own turn
+    sc0 = replace(sc, spacing=replace(sc.spacing, d_min_m=1e-9, d_max_m=1e-9))
+    assert formation_turn_radius_m(sc0, 1.0) == pytest.approx(r_t, rel=1e-6)
+
+    def down(*_: object) -> object:
+        raise PlanningInputError("planner down (test)", field="test")
+
+    lead, u = np.array([1250.0, 1250.0, 400.0]), np.array([1.0, 0.0, 0.0])
+    radii = {}
+    for online in (False, True):
+        sup = Supervisor(open_scene(), cfg, seed=0, plan_fn=down, formation_turns=online)
+        d = sup.start(Observation(0.0, behind(lead, u), V * u, None))
+        assert d.plan is not None and d.plan.reason == "loiter"
+        p = d.plan.path[-25:, :2]  # the terminal loop
+        radii[online] = float(np.linalg.norm(p - p[:-1].mean(axis=0), axis=1).mean())
+    assert radii[False] == pytest.approx(1.25 * r_t, rel=0.01)
+    assert radii[True] == pytest.approx(formation_turn_radius_m(sc), rel=0.01)
