@@ -80,7 +80,7 @@ from gcs.mission_flight import (
 from gcs.planning import PlannerParams, PlanResult
 from gcs.scene import Scene
 from gcs.status import Status, StatusView, snapshot
-from gcs.supervisor import Decision, Observation, Supervisor, formation_turn_radius_m
+from gcs.supervisor import Decision, Observation, Supervisor
 from gcs.telemetry import Telemetry, mission_log, spacing_error_stats
 from sim_vehicle import dynamics
 
@@ -235,11 +235,9 @@ def launch_room_m(mission: MissionConfig, params: PlannerParams) -> float:
     """The clear straight ahead of a launch try's start (:func:`free_ahead_m`, the
     clearance tested at every point of it) the try needs, m: with less, the launch window
     ends and the supervisor's fallback (a loiter circle) takes over while it still can. A
-    loiter circle begun there reaches its radius ahead (the supervisor's online: 1.25 R_t,
-    or the mission's, at least :func:`gcs.supervisor.formation_turn_radius_m`), plus the
-    guidance's bound."""
+    loiter circle begun there reaches its radius ahead (the supervisor's: 1.25 R_t, or the
+    mission's), plus the guidance's bound."""
     r = mission.loiter_radius_m or 1.25 * guidance_turn_radius_m(mission.vehicles.guidance)
-    r = max(r, formation_turn_radius_m(mission.vehicles))
     return r + guidance_bound_m(mission.vehicles.guidance)
 
 
@@ -669,7 +667,7 @@ class GroundStation:
                               latency_max_s=(self.mission.planning_latency_s
                                              + self.opt.replan_budget_max_s
                                              - self.opt.plan_budget_s),
-                              on_ask=self.planner.allow, formation_turns=True)
+                              on_ask=self.planner.allow)
         obs = self.observation()
         self.planner.reset()
         if found.plan is not None and found.plan.algorithm == "fallback":

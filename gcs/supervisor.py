@@ -77,7 +77,7 @@ from gcs.scene import Scene, SceneConfig, SceneError
 from gcs.scene import step as scene_step
 
 __all__ = ["Decision", "Observation", "Supervisor", "PROGRESS_WINDOW_MIN_M",
-           "fallback_candidates", "formation_turn_radius_m"]
+           "fallback_candidates"]
 
 BLOCKAGE_STEP_M = 10.0
 """Sampling step along a blocked segment for the distance to its blockage, m."""
@@ -87,33 +87,6 @@ this many asks in a row failed; then a fallback is flown while one is clear. Fly
 towards a blockage the planner cannot get round leads into the obstacles' region, where
 no fallback manoeuvre may be clear any more (the stress bench: general 3, flown on for
 12 s before the fallback chooser found nothing clear)."""
-FORMATION_CATCH_UP = 1.1
-"""A follower in a fallback turn may fly this many times its slot's speed (to catch up) and
-still turn as fast as the leader (:func:`formation_turn_radius_m`)."""
-
-
-def formation_turn_radius_m(vehicles: object, catch_up: float = FORMATION_CATCH_UP) -> float:
-    """The smallest sustained turn radius R of the leader at which a follower in the
-    outermost slot (lateral offset y = max |slot_y| d_max) can follow, m. The follower flies
-    radius R + y at the leader's turn rate, so at speed f v (R + y) / R with f = ``catch_up``;
-    with the lateral acceleration the swarm is planned for, a = v^2 / R_t (the leader's
-    nominal turn), a bank-limited follower needs (f v (R + y) / R)^2 / (R + y) <= a, i.e.
-    R^2 - f^2 R_t R - f^2 R_t y >= 0::
-
-        R = (k + sqrt(k^2 + 4 k y)) / 2,   k = f^2 R_t
-
-    (R_t when y = 0 and f = 1). general 1 with --block-every 20 (ArduPlane personality,
-    70 deg bank, diamond, d_max 100 m): in the 412 m fallback turns a follower in the outer
-    slot fell behind, sped up to v_max, where its turn radius is 950 m, and ran away (its
-    slot error grew 23 -> 1352 m in 35 s). Here: 569 m."""
-    sc = vehicles  # an OfflineScenario (shape, topology, spacing, guidance)
-    r_t = guidance_turn_radius_m(sc.guidance)  # type: ignore[attr-defined]
-    slots = shape_offsets(sc.shape, sc.topology.size)  # type: ignore[attr-defined]
-    y = float(np.max(np.abs(slots[:, 1]))) * float(sc.spacing.d_max_m)  # type: ignore[attr-defined]
-    k = catch_up * catch_up * r_t
-    return float((k + math.sqrt(k * k + 4.0 * k * y)) / 2.0)
-
-
 ROOM_SHARE = 0.5
 """A replan with a longer planning latency (``latency_max_s``) may take this share of
 the time the leader needs to fly to HOLD_PLAN_M before the blockage, so a failed one still
@@ -200,11 +173,6 @@ class Supervisor:
     planner, :class:`gcs.runtime.BoundedPlanner`). Online a loaded machine finds fewer
     samples per second: a block far ahead then gets up to ~4 times the planning time of
     one close by.
-
-    ``formation_turns`` (online): the fallback manoeuvres' turns and loiter circles are no
-    tighter than :func:`formation_turn_radius_m`, where the outermost slot can still be
-    held by a follower whose turn is bank-limited (ArduPlane: rate = a / v). Offline (the
-    track model turns at a rate independent of speed) the radii stay 1.03 R_t and 1.25 R_t.
     """
 
     def __init__(self, scene: Scene, config: MissionConfig, *, seed: int,
@@ -212,8 +180,7 @@ class Supervisor:
                  initial: PlanResult | None = None, plan_first: bool = True,
                  first_plan_id: int = 1, ack_timeout_s: float | None = None,
                  latency_max_s: float | None = None,
-                 on_ask: Callable[[float], None] | None = None,
-                 formation_turns: bool = False) -> None:
+                 on_ask: Callable[[float], None] | None = None) -> None:
         if first_plan_id < 1:
             raise ValueError(f"first_plan_id={first_plan_id} must be >= 1")
         if ack_timeout_s is not None and not (math.isfinite(ack_timeout_s)
@@ -246,10 +213,6 @@ class Supervisor:
         # (chord 2 R sin 7.5 deg >= 2 R_t tan 7.5 deg, i.e. R >= R_t / cos 7.5 deg).
         self._turn_r = 1.02 * guidance_turn_radius_m(self._sc.guidance) / math.cos(
             math.radians(7.5))
-        if formation_turns:
-            r_f = formation_turn_radius_m(self._sc)
-            self._turn_r = max(self._turn_r, r_f)
-            self._loiter_r = max(self._loiter_r, r_f)
         self._next_id = first_plan_id
         self._plans: list[PlanRecord] = []
         self._events: list[ObstacleEvent] = []

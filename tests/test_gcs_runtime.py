@@ -372,12 +372,7 @@ def test_launch_room_and_exit_distance() -> None:
     mission = derive_mission(PAPER)
     params = mission.planner
     assert params is not None
-    # the supervisor's loiter online: 1.25 R_t, at least the formation's turn radius
-    from gcs.supervisor import formation_turn_radius_m
-
-    r = max(1.25 * guidance_turn_radius_m(mission.vehicles.guidance),
-            formation_turn_radius_m(mission.vehicles))
-    assert r > 1.25 * guidance_turn_radius_m(mission.vehicles.guidance)  # diamond, 100 m
+    r = 1.25 * guidance_turn_radius_m(mission.vehicles.guidance)
     assert launch_room_m(mission, params) == pytest.approx(
         r + guidance_bound_m(mission.vehicles.guidance))
 
