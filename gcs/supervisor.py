@@ -350,10 +350,9 @@ class Supervisor:
         if self._held is not None and t >= self._held[1] - 1e-9:
             new, self._held = self._held[0], None  # handed out now (pending since asked)
         # The leader's report: a pending plan it flies now becomes the current one.
-        pend = self._pending
-        if self._held is not None:
-            pass  # not handed out yet: nothing to take, nothing to publish again
-        elif pend is not None and obs.leader_plan_id == pend.plan_id:
+        # (A held plan is not handed out yet: nothing to take, nothing to publish again.)
+        pend = self._pending if self._held is None else None
+        if pend is not None and obs.leader_plan_id == pend.plan_id:
             self._activate(pend, obs, pos, t)
             if self._events and self._events[-1].t > pend.t:
                 self._changed_since = t  # the scene changed while it was computed
@@ -412,9 +411,10 @@ class Supervisor:
                     new = self._failed_ask(t, pos[0], self._velocity(obs), ahead, "retry")
             else:
                 self._retry_at = None
-        if new is not None and new is not self._pending:
+        if new is not None:
             release = new.active_t - cfg.planning_latency_s
-            if new.reason in ("blocked", "retry") and release > t + 0.5 * self._dt:
+            if (new is not self._pending  # not the held one handed out now
+                    and new.reason in ("blocked", "retry") and release > t + 0.5 * self._dt):
                 self._held = (new, release)  # pending from now, handed out at release
                 self._pending = new
                 self._note(t, f"{new.reason}: plan {new.plan_id} for t={new.active_t:.2f} s "
@@ -423,8 +423,6 @@ class Supervisor:
                 new = None
             else:
                 self._publish(new, t)
-        elif new is not None:
-            self._publish(new, t)
         d = self._decision(new, tuple(self._events[e0:]), pos, n0)
         return replace(d, radii=radii, republish=republish)
 
