@@ -68,6 +68,7 @@ from gcs.mission_config import (
     spacing_steps,
 )
 from gcs.mission_flight import (
+    LEAD_IN_LATENCY_S,
     MissionConfig,
     PlanRecord,
     default_plan_fn,
@@ -255,7 +256,7 @@ class BoundedPlanner:
     difference on top (:meth:`allow`)."""
 
     def __init__(self, budget_s: float, perf: Callable[[], float],
-                 latency_s: float = 1.0) -> None:
+                 latency_s: float = LEAD_IN_LATENCY_S) -> None:
         self.budget_s = budget_s
         self.latency_s = latency_s
         self.perf = perf

@@ -347,8 +347,10 @@ class Supervisor:
         t = float(obs.t)
         republish: PlanRecord | None = None
         new: PlanRecord | None = None
-        if self._held is not None and t >= self._held[1] - 1e-9:
-            new, self._held = self._held[0], None  # handed out now (pending since asked)
+        handed_out = self._held is not None and t >= self._held[1] - 1e-9
+        if handed_out:
+            assert self._held is not None
+            new, self._held = self._held[0], None  # pending since asked, published now
         # The leader's report: a pending plan it flies now becomes the current one.
         # (A held plan is not handed out yet: nothing to take, nothing to publish again.)
         pend = self._pending if self._held is None else None
@@ -413,8 +415,8 @@ class Supervisor:
                 self._retry_at = None
         if new is not None:
             release = new.active_t - cfg.planning_latency_s
-            if (new is not self._pending  # not the held one handed out now
-                    and new.reason in ("blocked", "retry") and release > t + 0.5 * self._dt):
+            if (not handed_out and new.reason in ("blocked", "retry")
+                    and release > t + 0.5 * self._dt):
                 self._held = (new, release)  # pending from now, handed out at release
                 self._pending = new
                 self._note(t, f"{new.reason}: plan {new.plan_id} for t={new.active_t:.2f} s "
