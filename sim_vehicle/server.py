@@ -270,6 +270,9 @@ class Server:
                 continue
             if now - due > self.config.max_lag_s:
                 self.overruns += 1
+                log.warning("clock re-anchored at t=%.2f s: %.2f s of wall time behind "
+                            "(the vehicles lose that time; %d so far)", self.time_s,
+                            now - due, self.overruns)
                 wall0, sim0 = now, self.time_s
             self.tick()
 
