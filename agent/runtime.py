@@ -271,9 +271,11 @@ class Runtime:
         te = self.link.telemetry
         if te.position_t is None or now - te.position_t > self.opt.own_stale_s:
             return None
-        # the position as of now: received at position_t (<= now), carried on at its
+        # the position as of now: valid at position_sample_t (<= position_t <= now: its
+        # read delay taken out, agent.autopilot.link.SampleClock), carried on at its
         # velocity (2 m per 20 ms at 100 m/s: the state's stamp and the law's input agree)
-        age = max(now - te.position_t, 0.0)
+        valid = te.position_t if te.position_sample_t is None else te.position_sample_t
+        age = max(now - valid, 0.0)
         return OwnState(t=now, position_m=te.position_enu_m + age * te.velocity_enu_m_s,
                         velocity_m_s=te.velocity_enu_m_s.copy())
 

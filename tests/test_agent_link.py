@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from agent.autopilot.flavours import ArduCopter, ArduPlane, FlavourError, Px4, flavour_for
-from agent.autopilot.link import Link
+from agent.autopilot.link import Link, SampleClock
 from agent.config import Home
 from tests.sim_fixtures import free_port_block
 
@@ -188,7 +188,8 @@ def test_fuzzed_frames_change_nothing(pair: tuple[Link, Autopilot]) -> None:
         return (te.position_enu_m.tobytes(), te.velocity_enu_m_s.tobytes(),
                 te.acceleration_enu_m_s2.tobytes(), te.relative_alt_m, te.custom_mode,
                 te.base_mode, te.autopilot, te.mav_type, te.airspeed_m_s,
-                te.groundspeed_m_s, te.position_t, te.heartbeat_t, dict(link.params))
+                te.groundspeed_m_s, te.position_t, te.position_sample_t, te.heartbeat_t,
+                dict(link.params))
 
     before = snapshot()
     rng = random.Random(7)
@@ -257,3 +258,66 @@ def test_fuzzed_frames_change_nothing(pair: tuple[Link, Autopilot]) -> None:
     ap.send(ap.frame(position(11.0, 20.0, 100.0)))
     pump(link)
     assert te.position_enu_m[0] == pytest.approx(11.0, abs=0.02)
+
+
+def test_sample_clock_takes_the_read_delay_out_and_only_that() -> None:
+    """Positions stamped every 20 ms by the autopilot, read 0-15 ms late by a loop that
+    polls at its own pace: each is valid at its stamp on the link's clock (5 s transport
+    offset), not when read. A permanent rise of the latency is absorbed within the window;
+    a delivery far later than any read delay is corrected by at most the clamp; a stamp
+    that does not advance and a clock that runs fast leave the arrival time."""
+    sc = SampleClock(window_s=2.0, max_correction_s=0.25)
+    late = [0.0, 0.015, 0.003, 0.012, 0.007, 0.0149]
+    for k in range(60):
+        boot = 1.0 + 0.02 * k
+        assert sc.sample_time(boot, boot + 5.0 + late[k % len(late)]) == \
+            pytest.approx(boot + 5.0, abs=1e-9)
+    # the transport gets 0.1 s slower for good: corrected as read delay for at most 2 s
+    first = None
+    for k in range(60, 260):
+        boot = 1.0 + 0.02 * k
+        got = sc.sample_time(boot, boot + 5.1)
+        first = got if first is None else first
+    assert first == pytest.approx(1.0 + 0.02 * 60 + 5.0, abs=1e-9)
+    assert got == pytest.approx(boot + 5.1, abs=1e-9)
+    # one frame stuck 0.6 s: corrected by the clamp only
+    assert sc.sample_time(boot + 0.02, boot + 0.02 + 5.7) == \
+        pytest.approx(boot + 0.02 + 5.7 - 0.25, abs=1e-9)
+    # the stamp does not advance (a repeat, a reboot): valid when read
+    assert sc.sample_time(boot + 0.02, boot + 5.9) == pytest.approx(boot + 5.9)
+    assert sc.sample_time(0.5, boot + 6.0) == pytest.approx(boot + 6.0)
+    # a simulator at speed-up 5: every sample the fastest so far, valid when read
+    sc = SampleClock()
+    for k in range(50):
+        assert sc.sample_time(5 * 0.02 * k, 100.0 + 0.02 * k + (0.01 if k % 2 else 0.0)) \
+            == pytest.approx(100.0 + 0.02 * k + (0.01 if k % 2 else 0.0))
+
+
+def test_position_read_late_is_carried_on_from_its_stamp() -> None:
+    """Over a real socket: two positions 20 ms apart by the autopilot's clock, the second
+    read 150 ms after it was sent (the agent's loop starved): it is valid 20 ms after the
+    first on the link's clock, while its arrival still counts for staleness; the
+    acceleration is the velocity change over those 20 ms."""
+    port = free_port_block(1)
+    now = [10.0]
+    link = Link(f"udpin:127.0.0.1:{port}", target_system=1, home=HOME, clock=lambda: now[0])
+    ap = Autopilot(port)
+    try:
+        def at(boot_ms: int, e: float, v_e: float) -> mav.MAVLink_message:
+            msg = position(e, 0.0, 50.0, (v_e, 0.0, 0.0))
+            msg.time_boot_ms = boot_ms
+            return msg
+
+        ap.send(ap.frame(heartbeat(15)) + ap.frame(at(1000, 0.0, 100.0)))
+        pump(link)
+        ap.send(ap.frame(at(1020, 2.0, 100.2)))
+        now[0] = 10.17
+        pump(link)
+        te = link.telemetry
+        assert te.position_t == pytest.approx(10.17)
+        assert te.position_sample_t == pytest.approx(10.02, abs=1e-9)
+        # the low-pass (k = 0.02 / 0.2) of 0.2 m/s over 0.02 s: 10 m/s^2 -> 1 m/s^2
+        assert te.acceleration_enu_m_s2[0] == pytest.approx(1.0, rel=0.01)
+    finally:
+        ap.close()
+        link.close()

@@ -93,12 +93,57 @@ class PendingCommand:
         return f"{self.label}: {what}"
 
 
+class SampleClock:
+    """When a position was *valid* on the link's clock, from the autopilot's own stamp.
+
+    A message is stamped when the autopilot sends it (``time_boot_ms``) and read when the
+    agent's loop next polls the socket: 0-20 ms later at 50 Hz, more when the process was
+    starved. Taken as valid when read, every vehicle's position is late by its own read
+    delay, which differs between vehicles and between ticks: at 100 m/s each 10 ms is 1 m of
+    noise on the law's input and on the states every other vehicle uses. The sample time is
+    ``recv - (o - min o)`` with o = recv - boot over the last ``window_s``: the fastest
+    delivery of the window is taken as the transport's latency, every slower one is
+    corrected by how much later it came. The correction is at most ``max_correction_s`` (a
+    simulator lagging the wall clock by more is not a read delay). A stamp that does not
+    advance (repeated, a reboot, the wrap after 49 days) says nothing about the delay: that
+    sample counts as valid when read and the window starts afresh. An autopilot whose clock
+    runs fast (a simulator's speed-up) leaves every sample the window's fastest, so the
+    sample time is the arrival time, as without this."""
+
+    def __init__(self, window_s: float = 2.0, max_correction_s: float = 0.25) -> None:
+        self.window_s = window_s
+        self.max_correction_s = max_correction_s
+        self._offsets: deque[tuple[float, float]] = deque()
+        """(recv, offset) with increasing offsets: the sliding window's minimum first."""
+        self._last_boot: float | None = None
+
+    def sample_time(self, boot_s: float, recv_s: float) -> float:
+        """The time on the link's clock at which the sample stamped ``boot_s`` (the
+        autopilot's clock) and read at ``recv_s`` was valid (<= ``recv_s``)."""
+        if not math.isfinite(boot_s) or not math.isfinite(recv_s):
+            return recv_s
+        q = self._offsets
+        if self._last_boot is not None and boot_s <= self._last_boot:
+            q.clear()
+        self._last_boot = boot_s
+        off = recv_s - boot_s
+        while q and q[-1][1] >= off:
+            q.pop()
+        q.append((recv_s, off))
+        while q[0][0] < recv_s - self.window_s:
+            q.popleft()
+        return recv_s - min(off - q[0][1], self.max_correction_s)
+
+
 @dataclass
 class Telemetry:
     """The vehicle as its telemetry tells it (ENU m about the mission's home)."""
 
     position_t: float | None = None
-    """When the last position arrived (the link's clock), s."""
+    """When the last position arrived (the link's clock), s: what staleness is judged by."""
+    position_sample_t: float | None = None
+    """When it was valid (the link's clock, from its ``time_boot_ms``:
+    :class:`SampleClock`), s <= ``position_t``: what it is carried on from."""
     position_enu_m: FloatArray = field(default_factory=lambda: np.zeros(3))
     velocity_enu_m_s: FloatArray = field(default_factory=lambda: np.zeros(3))
     acceleration_enu_m_s2: FloatArray = field(default_factory=lambda: np.zeros(3))
@@ -157,6 +202,7 @@ class Link:
         self.clock = clock
         self.log = log
         self.telemetry = Telemetry()
+        self.sample_clock = SampleClock()
         self.params: dict[str, tuple[float, float]] = {}
         """PARAM_VALUE answers: name -> (value, time)."""
         self._pending: dict[int, PendingCommand] = {}
@@ -277,14 +323,16 @@ class Link:
         if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
             return
         te = self.telemetry
-        if te.position_t is not None and now - te.position_t > 1e-3:
-            raw = (vel - te.velocity_enu_m_s) / (now - te.position_t)
-            k = min(1.0, (now - te.position_t) / 0.2)  # 0.2 s low-pass
+        at = self.sample_clock.sample_time(msg.time_boot_ms * 1e-3, now)
+        if te.position_sample_t is not None and at - te.position_sample_t > 1e-3:
+            dt = at - te.position_sample_t
+            raw = (vel - te.velocity_enu_m_s) / dt
+            k = min(1.0, dt / 0.2)  # 0.2 s low-pass
             te.acceleration_enu_m_s2 = te.acceleration_enu_m_s2 + k * (
                 np.clip(raw, -100, 100) - te.acceleration_enu_m_s2)
         te.position_enu_m, te.velocity_enu_m_s = pos, vel
         te.relative_alt_m = msg.relative_alt * 1e-3
-        te.position_t = now
+        te.position_t, te.position_sample_t = now, at
         te.position_times.append(now)
 
     def _on_local_position(self, msg: Any, now: float) -> None:
