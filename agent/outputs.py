@@ -282,7 +282,8 @@ def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: 
                             params: ArduPlaneParams,
                             airspeed_minus_groundspeed_m_s: float = 0.0,
                             altitude_change_m: float | None = None,
-                            lateral_accel_max_m_s2: float | None = None) -> ArduPlaneTargets:
+                            lateral_accel_max_m_s2: float | None = None,
+                            speed_cap_m_s: float = math.inf) -> ArduPlaneTargets:
     """Airspeed, course, lateral-acceleration limit and altitude target::
 
         airspeed = clip(v_g^c cos gamma^c + (airspeed - groundspeed), band)
@@ -294,14 +295,18 @@ def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: 
     ``altitude_rel_m`` is the vehicle's altitude above the autopilot's home (the frame
     GLOBAL_RELATIVE_ALT the command is sent in). ``altitude_change_m``, when given,
     replaces the climb term T_alt v_g^c sin gamma^c (see :func:`altitude_change`);
-    ``lateral_accel_max_m_s2`` (None: ``params``') the autopilot's bank limit as g tan. The
+    ``lateral_accel_max_m_s2`` (None: ``params``') the autopilot's bank limit as g tan;
+    ``speed_cap_m_s`` a ground speed v_g^c is held to first (:func:`turn_speed_cap`). The
     altitude target never equals 0 or -1 (ArduPlane's "no change" values): it is kept
     >= 1 m.
     """
     check_command(cmd)
     if not math.isfinite(altitude_rel_m):
         raise ValueError(f"altitude must be finite, got {altitude_rel_m}")
+    if math.isnan(speed_cap_m_s) or speed_cap_m_s <= 0:
+        raise ValueError(f"speed cap must be > 0, got {speed_cap_m_s}")
     v, g, c = cmd
+    v = min(v, speed_cap_m_s)
     airspeed = min(max(v * math.cos(g) + airspeed_minus_groundspeed_m_s, v_min_m_s), v_max_m_s)
     climb = params.altitude_lead_s * v * math.sin(g) if altitude_change_m is None else \
         _finite(altitude_change_m, "altitude change")
@@ -337,6 +342,26 @@ def ardupilot_heading_lead(chi_rad: float, chi_c_rad: float, v_m_s: float, c3_pe
     omega = min(max(c3_per_s * err, -w_max), w_max)
     psi = chi_rad + math.atan(v * omega / G_M_S2) / params.heading_p_rad_per_rad
     return float(math.remainder(psi, 2.0 * math.pi))
+
+
+def turn_speed_cap(ground_m_s: float, turn_rate_rad_s: float, accel_max_m_s2: float) -> float:
+    """The fastest ground speed at which the curvature asked for is flown within the bank
+    limit: kappa = omega / v at the present speed, a_max = kappa v'^2, so
+
+        v' = sqrt(a_max v / |omega|)          (inf when not turning)
+
+    A follower that has fallen behind its slot in a turn is sped up by the law; on a plane
+    whose bank is limited (ArduPlane: g tan(ROLL_LIMIT_DEG)) a faster turn is a wider one,
+    so past this speed it leaves the circle outward, falls further behind and is sped up
+    again (measured: slot error 23 -> 1352 m in 35 s at v_max in a 412 m fallback turn).
+    Capped, it turns first and catches up on the straight."""
+    for x, what in ((ground_m_s, "speed"), (turn_rate_rad_s, "turn rate"),
+                    (accel_max_m_s2, "a_max")):
+        _finite(x, what)
+    w = abs(turn_rate_rad_s)
+    if w < 1e-9:
+        return math.inf
+    return float(math.sqrt(abs(accel_max_m_s2) * max(abs(ground_m_s), 1.0) / w))
 
 
 def _finite(x: float, what: str) -> float:

@@ -178,7 +178,9 @@ class Runtime:
         self.sink: SetpointSink = make_sink(
             self.vehicle.output, home=config.home, v_min_m_s=self.af_cfg.v_min_m_s,
             v_max_m_s=self.af_cfg.v_max_m_s, turn_rate_max_rad_s=self.af.chi_rate_max_rad_s,
-            ack_s=t.ack_s, c3_per_s=self.af.c3_per_s)
+            ack_s=t.ack_s, c3_per_s=self.af.c3_per_s,
+            turn_first_above_m_s=self.af_cfg.cruise_m_s if self.vehicle.role == "follower"
+            else None)
         self.hearing = hearing_of(config, options.vehicle_id)
         self.follower_ids = [v.id for v in config.followers]
         leader_id = config.leader.id

@@ -4,6 +4,7 @@ role cores and degraded policy (agent/roles.py)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -426,3 +427,71 @@ def test_ardupilot_heading_lead_turns_at_the_rate_eq3_asks_for() -> None:
     assert outputs.ardupilot_heading_lead(0.5, 0.5, 100.0, 10.0, a70, p) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="finite"):
         outputs.ardupilot_heading_lead(math.nan, 0.0, 100.0, 10.0, a70, p)
+
+
+def test_turn_speed_cap_flies_the_asked_curvature_within_the_bank_limit() -> None:
+    a70 = outputs.lateral_accel_max_for_roll_limit(70.0)
+    for v, w in ((100.0, 0.3), (160.0, 0.243), (60.0, -0.6)):
+        cap = outputs.turn_speed_cap(v, w, a70)
+        assert (abs(w) / v) * cap**2 == pytest.approx(a70, rel=1e-12)  # kappa v'^2 = a_max
+    # on a circle of radius R (omega = v / R) the cap is sqrt(a_max R) whatever the speed:
+    # the runaway's outer slot, 512 m from a 412 m turn's centre, 117 m/s at 70 deg of bank
+    # (it flew 160 m/s there: 50 m/s^2 asked, 27 flown)
+    for v in (124.0, 160.0):
+        assert outputs.turn_speed_cap(v, v / 512.0, a70) == pytest.approx(math.sqrt(a70 * 512))
+    assert outputs.turn_speed_cap(100.0, 0.0, a70) == math.inf
+    with pytest.raises(ValueError, match="finite"):
+        outputs.turn_speed_cap(100.0, math.nan, a70)
+    p = outputs.ArduPlaneParams()
+    kw = dict(altitude_rel_m=100.0, v_min_m_s=40.0, v_max_m_s=160.0, turn_rate_max_rad_s=0.6,
+              params=p)
+    cmd = TrackCmd(150.0, 0.0, 0.0)
+    assert outputs.ardupilot_plane_targets(cmd, **kw).airspeed_m_s == 150.0  # type: ignore[arg-type]
+    assert outputs.ardupilot_plane_targets(  # type: ignore[arg-type]
+        cmd, speed_cap_m_s=90.0, **kw).airspeed_m_s == pytest.approx(90.0)
+    with pytest.raises(ValueError, match="speed cap"):
+        outputs.ardupilot_plane_targets(cmd, speed_cap_m_s=0.0, **kw)  # type: ignore[arg-type]
+
+
+def test_ardupilot_plane_sink_holds_a_turning_followers_speed_not_the_leaders() -> None:
+    """A follower at 100 m/s told 160 m/s and a course 0.02 rad ahead (c3 = 10: 0.2 rad/s
+    wanted, a 500 m circle): the speed sent is the one that flies that circle at the bank
+    limit read from the autopilot (70 deg), sqrt(27 * 500) = 116 m/s; at 0.05 rad
+    (0.5 rad/s: 200 m) it would be 73 m/s, so it is its cruise, 90 m/s, never less; a
+    leader's, or a follower's on a straight course, is the speed it is told."""
+    from agent.autopilot.sinks import ArduPlaneSink, SinkInput
+
+    class _Telemetry:
+        velocity_enu_m_s = np.array([100.0, 0.0, 0.0])
+
+    class _Link:
+        params = {"ROLL_LIMIT_DEG": (70.0, 9)}
+        telemetry = _Telemetry()
+
+        def __init__(self) -> None:
+            self.sent: dict[str, float] = {}
+
+        def param_request(self, name: str) -> None:
+            pass
+
+        def command_int(self, command: int, **kw: Any) -> None:
+            self.sent[kw["label"].split()[0]] = kw.get("p2", kw.get("z"))
+
+    inp = SinkInput(now_s=1.0, position_enu_m=np.array([0.0, 0.0, 100.0]), relative_alt_m=100.0,
+                    accel_enu_m_s2=np.zeros(3), airspeed_minus_groundspeed_m_s=0.0,
+                    altitude_target_m=None, altitude_target_rate_m_s=0.0)
+    a70 = outputs.lateral_accel_max_for_roll_limit(70.0)
+    sent = {}
+    for role, chi_c in (("follower", 0.02), ("follower", 0.05), ("leader", 0.02),
+                        ("follower", 0.0)):
+        sink = ArduPlaneSink(v_min_m_s=40.0, v_max_m_s=160.0, turn_rate_max_rad_s=0.6,
+                             ack_s=1.0, c3_per_s=10.0,
+                             turn_first_above_m_s=90.0 if role == "follower" else None)
+        link = _Link()
+        sink.prepare(link, 0.0)  # type: ignore[arg-type]
+        sink.emit(link, TrackCmd(160.0, 0.0, chi_c), inp)  # type: ignore[arg-type]
+        sent[(role, chi_c)] = (link.sent["GUIDED_CHANGE_SPEED"], sink.capped)
+    assert sent[("follower", 0.02)] == (pytest.approx(math.sqrt(a70 * 500.0)), 1)
+    assert sent[("follower", 0.05)] == (pytest.approx(90.0), 1)
+    assert sent[("leader", 0.02)] == (160.0, 0)
+    assert sent[("follower", 0.0)] == (160.0, 0)

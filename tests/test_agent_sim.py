@@ -656,3 +656,93 @@ def test_px4_own_failsafe_after_a_stall_recovers_but_an_override_is_not_fought(
             assert proc.poll() is None
         finally:
             obs.close()
+
+
+def _circling_leader_rho(t: float, centre: np.ndarray, radius: float, omega: float,
+                         theta0: float, t0: float, d: float, seq: int) -> wire.LeaderReference:
+    """A leader flying a horizontal circle anticlockwise (position, velocity, acceleration
+    and jerk of the circle at ``t``)."""
+    th = theta0 + omega * (t - t0)
+    c, s = math.cos(th), math.sin(th)
+    r = centre + radius * np.array([c, s, 0.0])
+    v = omega * radius * np.array([-s, c, 0.0])
+    a = -omega**2 * radius * np.array([c, s, 0.0])
+    j = -omega**3 * radius * np.array([-s, c, 0.0])
+    rho = make_reference(r, v, a, j, (d, 0.0, 0.0))
+    return wire.LeaderReference.from_array(rho, vehicle_id=0, source="leader", time_s=t,
+                                           seq=seq, plan_id=1)
+
+
+@pytest.mark.slow
+def test_bank_limited_follower_in_too_tight_an_outer_slot_turns_first_not_wide(
+        tmp_path: Path) -> None:
+    """The paper's 100 m/s aircraft on ArduPlane (ROLL_LIMIT_DEG 70: 26.9 m/s^2) as the
+    follower in the outer slot (wedge, d = 100 m: 71 m behind, 71 m out) of a leader circling
+    at 100 m/s on 412 m, the fallback loiter of the online mission: the slot flies a 488 m
+    circle at 118 m/s, 28.7 m/s^2, more than the bank gives, so the follower falls behind
+    whatever it does. The law then asks for more speed; flown, a faster plane turns wider
+    at the bank limit (160 m/s: 950 m), falls further behind and is sped up again: a
+    follower ran away so in a forced-block mission (slot error 23 -> 1352 m in 35 s). Its
+    sink holds a follower's speed above cruise to what flies the turn asked for
+    (:func:`agent.outputs.turn_speed_cap`), so it stays on a circle near its slot's, at
+    most at the speed that flies it, while it falls behind."""
+    swarm = f"turn{os.getpid()}"
+    d = 100.0
+    cfg = mission(tmp_path, swarm=swarm, output="ardupilot-plane", airframe="paper-100",
+                  leader_sysid=2, follower_sysid=1,
+                  formation={"shape": "wedge", "spacing": {"d_min_m": 25.0, "d_max_m": 100.0,
+                                                           "rate_max_m_s": 20.0,
+                                                           "accel_max_m_s2": 8.0}})
+    init = write_init(tmp_path / "init.json", [
+        {"position_m": [0.0, 0.0, 200.0], "speed_m_s": 100.0, "gamma_rad": 0.0,
+         "chi_rad": 0.0, "airborne": True}])
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    radius, omega = 412.0, 100.0 / 412.0
+    h = math.sqrt(0.5)
+    slot_radius = math.hypot(radius + d * h, d * h)
+    a70 = 9.80665 * math.tan(math.radians(70.0))
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "ardupilot-plane", "--airframe", "paper",
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
+        bus.listen_events()
+        bus.listen_all_vehicles()
+        first = bus.inbox.wait(bus.keys.state(1), lambda st: st.mode != "", timeout=30.0)
+        assert first is not None, (tmp_path / "agent.log").read_text()[-2000:]
+        # the circle on which the follower is on its slot now: the leader 71 m ahead and
+        # 71 m to the left (inside), the centre 412 m further left
+        psi = first.chi_rad
+        fwd = np.array([math.cos(psi), math.sin(psi), 0.0])
+        left = np.array([-math.sin(psi), math.cos(psi), 0.0])
+        lead0 = np.array(first.position_enu_m) + d * h * fwd + d * h * left
+        centre = lead0 + radius * left
+        theta0 = math.atan2(lead0[1] - centre[1], lead0[0] - centre[0])
+        t0, seq = first.time_s, 0
+        out: list[tuple[float, float, float]] = []  # (t, distance from the centre, speed)
+        end = time.monotonic() + 50.0
+        while time.monotonic() < end:
+            now = time.time()
+            bus.publish_rho(_circling_leader_rho(now, centre, radius, omega, theta0, t0, d,
+                                                 seq))
+            seq += 1
+            st = bus.inbox.latest(bus.keys.state(1))
+            if st is not None and now - st.time_s < 0.5:
+                p = np.array(st.position_enu_m)
+                out.append((st.time_s - t0, float(np.hypot(*(p - centre)[:2])), st.v_g_m_s))
+            time.sleep(0.05)
+    log = (tmp_path / "agent.log").read_text()
+    arr = np.array(out)
+    later = arr[arr[:, 0] > 15.0]  # after the engagement and the first correction
+    summary = (f"distance from the centre {later[:, 1].min():.0f}-{later[:, 1].max():.0f} m "
+               f"(slot {slot_radius:.0f} m), speed {later[:, 2].min():.0f}-"
+               f"{later[:, 2].max():.0f} m/s; {log[-1500:]}")
+    print(summary[:summary.index(";")])
+    assert later.shape[0] > 300, summary
+    # on a circle near its slot's: never more than d outside it (at 160 m/s, 950 m)
+    assert later[:, 1].max() < slot_radius + d, summary
+    # never faster than the speed that flies its slot's circle at the bank limit (+5 %:
+    # the speed loop's overshoot), which is what it would need to keep up
+    assert later[:, 2].max() < 1.05 * math.sqrt(a70 * (slot_radius + d)), summary

@@ -225,13 +225,24 @@ class ArduPlaneSink:
     def __init__(self, *, v_min_m_s: float, v_max_m_s: float, turn_rate_max_rad_s: float,
                  ack_s: float, keepalive_s: float = 2.0,
                  params: outputs.ArduPlaneParams | None = None,
-                 c3_per_s: float | None = None) -> None:
+                 c3_per_s: float | None = None,
+                 turn_first_above_m_s: float | None = None) -> None:
         self.v_min, self.v_max = v_min_m_s, v_max_m_s
         self.turn_rate = turn_rate_max_rad_s
         self.c3 = c3_per_s
         """The airframe's course bandwidth: the course sent leads ArduPlane's heading loop
         so it turns at c3 (chi^c - chi) (:func:`agent.outputs.ardupilot_heading_lead`);
         None: chi^c is sent as it is."""
+        self.turn_first_above = turn_first_above_m_s
+        """A follower's cruise speed: a speed above it is held to what flies the turn asked
+        for within the bank limit (:func:`agent.outputs.turn_speed_cap`; needs
+        ``c3_per_s``); None: never. Never below cruise: a cap from a saturated turn (the
+        law asks chi_rate_max whatever the speed, so the curvature it implies grows as the
+        plane slows) spiralled two followers down to 43-54 m/s in a fallback turn, where
+        the leader at cruise ran into one (0.7 m). The leader's is None: its guidance flies
+        turns its plan was made for, and slowing it would tighten them off the track."""
+        self.capped = 0
+        """Setpoints whose speed the cap lowered."""
         self.ack_s = ack_s
         self.params = params or outputs.ArduPlaneParams()
         self.rules = {
@@ -283,11 +294,17 @@ class ArduPlaneSink:
         a_max = self.lateral_accel_max(link)
         vel = link.telemetry.velocity_enu_m_s
         ground = math.hypot(float(vel[0]), float(vel[1]))
+        cap = math.inf
         if self.c3 is not None and ground > 1.0:
             chi = math.atan2(float(vel[1]), float(vel[0]))
-            lead = outputs.ardupilot_heading_lead(
-                chi, cmd[2], ground, self.c3,
-                self.params.lateral_accel_max_m_s2 if a_max is None else a_max, self.params)
+            a_lim = self.params.lateral_accel_max_m_s2 if a_max is None else a_max
+            if self.turn_first_above is not None:
+                want = self.c3 * math.remainder(cmd[2] - chi, 2.0 * math.pi)
+                cap = max(outputs.turn_speed_cap(ground, want, a_lim), self.turn_first_above)
+                if cap < cmd[0] * math.cos(cmd[1]):
+                    self.capped += 1
+            lead = outputs.ardupilot_heading_lead(chi, cmd[2], ground, self.c3, a_lim,
+                                                  self.params)
             cmd = TrackCmd(cmd[0], cmd[1], lead)
         dz = None if inp.altitude_target_m is None else outputs.altitude_change(
             inp.altitude_target_m, inp.altitude_target_rate_m_s, float(inp.position_enu_m[2]),
@@ -296,7 +313,8 @@ class ArduPlaneSink:
             cmd, altitude_rel_m=inp.relative_alt_m, v_min_m_s=v_min,
             v_max_m_s=v_max, turn_rate_max_rad_s=self.turn_rate, params=self.params,
             airspeed_minus_groundspeed_m_s=inp.airspeed_minus_groundspeed_m_s,
-            altitude_change_m=dz, lateral_accel_max_m_s2=a_max)
+            altitude_change_m=dz, lateral_accel_max_m_s2=a_max,
+            speed_cap_m_s=max(cap, v_min))
         now = inp.now_s
         values = {"speed": tg.airspeed_m_s, "heading": tg.heading_deg,
                   "altitude": tg.altitude_rel_m}
@@ -338,9 +356,12 @@ class ArduPlaneSink:
 
 def make_sink(kind: str, *, home: Home, v_min_m_s: float, v_max_m_s: float,
               turn_rate_max_rad_s: float, ack_s: float,
-              c3_per_s: float | None = None) -> SetpointSink:
+              c3_per_s: float | None = None,
+              turn_first_above_m_s: float | None = None) -> SetpointSink:
     """The sink of an output kind (the mission config's ``output``); ``c3_per_s`` the
-    airframe's course bandwidth (``ardupilot-plane``: the heading lead; None: none)."""
+    airframe's course bandwidth (``ardupilot-plane``: the heading lead; None: none);
+    ``turn_first_above_m_s`` (``ardupilot-plane``, a follower's cruise speed) a speed
+    above it held to what flies the turn within the bank limit."""
     if kind == "velocity":
         return VelocitySink()
     if kind == "px4-plane":
@@ -348,7 +369,7 @@ def make_sink(kind: str, *, home: Home, v_min_m_s: float, v_max_m_s: float,
     if kind == "ardupilot-plane":
         return ArduPlaneSink(v_min_m_s=v_min_m_s, v_max_m_s=v_max_m_s,
                              turn_rate_max_rad_s=turn_rate_max_rad_s, ack_s=ack_s,
-                             c3_per_s=c3_per_s)
+                             c3_per_s=c3_per_s, turn_first_above_m_s=turn_first_above_m_s)
     raise ValueError(f"unknown output kind {kind!r}")
 
 
