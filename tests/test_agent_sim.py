@@ -722,7 +722,7 @@ def test_bank_limited_follower_in_too_tight_an_outer_slot_turns_first_not_wide(
         theta0 = math.atan2(lead0[1] - centre[1], lead0[0] - centre[0])
         t0, seq = first.time_s, 0
         out: list[tuple[float, float, float]] = []  # (t, distance from the centre, speed)
-        end = time.monotonic() + 50.0
+        end = time.monotonic() + 35.0  # 1.35 circles; without the cap 800 m out by 15 s
         while time.monotonic() < end:
             now = time.time()
             bus.publish_rho(_circling_leader_rho(now, centre, radius, omega, theta0, t0, d,
@@ -740,7 +740,7 @@ def test_bank_limited_follower_in_too_tight_an_outer_slot_turns_first_not_wide(
                f"(slot {slot_radius:.0f} m), speed {later[:, 2].min():.0f}-"
                f"{later[:, 2].max():.0f} m/s; {log[-1500:]}")
     print(summary[:summary.index(";")])
-    assert later.shape[0] > 300, summary
+    assert later.shape[0] > 200, summary
     # on a circle near its slot's: never more than d outside it (at 160 m/s, 950 m)
     assert later[:, 1].max() < slot_radius + d, summary
     # never faster than the speed that flies its slot's circle at the bank limit (+5 %:
