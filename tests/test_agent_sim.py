@@ -264,6 +264,25 @@ def first_state_on_course(bus: SwarmBus, vehicle_id: int, chi_rad: float, tol_ra
     return bus.inbox.wait(bus.keys.state(vehicle_id), near, timeout=timeout_s)
 
 
+@contextmanager
+def one_arduplane_follower(tmp_path: Path, swarm: str, cfg: Path, init: Path,
+                           airframe: str) -> Iterator[SwarmBus]:
+    """The simulator with one ArduPlane (``airframe`` preset, system 1) and its follower
+    agent (mission id 1, log ``agent.log``) as separate processes, and this test a Zenoh peer
+    hearing the events and states: the bus."""
+    port, zport = tcp_port(), tcp_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                      "--personality", "ardupilot-plane", "--airframe", airframe,
+                      "--init", str(init)]), \
+            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
+            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
+                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
+        bus.listen_events()
+        bus.listen_all_vehicles()
+        yield bus
+
+
 def _virtual_leader_rho(t: float, t0: float, r0: np.ndarray, v: np.ndarray, d: float,
                         seq: int) -> wire.LeaderReference:
     rho = make_reference(r0 + v * (t - t0), v, np.zeros(3), np.zeros(3), (d, 0.0, 0.0))
@@ -284,19 +303,10 @@ def test_follower_holds_its_slot_behind_a_scripted_leader_and_degrades_on_stale_
     init = write_init(tmp_path / "init.json", [
         {"position_m": [-60.0, -60.0, 110.0], "speed_m_s": 24.0, "gamma_rad": 0.0,
          "chi_rad": 0.0, "airborne": True}])
-    port, zport = tcp_port(), tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
     d = 50.0
     slot = d * np.array([-math.sqrt(0.5), -math.sqrt(0.5), 0.0])  # behind, right (south)
     v = np.array([24.0, 0.0, 0.0])
-    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
-                      "--personality", "ardupilot-plane", "--airframe", "arduplane-sitl",
-                      "--init", str(init)]), \
-            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
-            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
-                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
-        bus.listen_events()
-        bus.listen_all_vehicles()
+    with one_arduplane_follower(tmp_path, swarm, cfg, init, "arduplane-sitl") as bus:
         # the virtual leader (flying east) starts where the follower, circling in LOITER,
         # is on its slot and within 30 deg of the leader's course
         first = first_state_on_course(bus, 1, 0.0, math.radians(30.0), 45.0)
@@ -696,20 +706,11 @@ def test_bank_limited_follower_in_too_tight_an_outer_slot_turns_first_not_wide(
     init = write_init(tmp_path / "init.json", [
         {"position_m": [0.0, 0.0, 200.0], "speed_m_s": 100.0, "gamma_rad": 0.0,
          "chi_rad": 0.0, "airborne": True}])
-    port, zport = tcp_port(), tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
     radius, omega = 412.0, 100.0 / 412.0
     h = math.sqrt(0.5)
     slot_radius = math.hypot(radius + d * h, d * h)
     a70 = 9.80665 * math.tan(math.radians(70.0))
-    with sim_process(["--vehicles", "1", "--mavlink", f"tcpin:127.0.0.1:{port}",
-                      "--personality", "ardupilot-plane", "--airframe", "paper",
-                      "--init", str(init)]), \
-            SwarmBus.open(BusConfig(listen=(ep,)), swarm) as bus, \
-            agent_process(["--id", "1", "--mavlink", f"tcp:127.0.0.1:{port}", "--config",
-                           str(cfg), "--zenoh-connect", ep], tmp_path / "agent.log"):
-        bus.listen_events()
-        bus.listen_all_vehicles()
+    with one_arduplane_follower(tmp_path, swarm, cfg, init, "paper") as bus:
         first = bus.inbox.wait(bus.keys.state(1), lambda st: st.mode != "", timeout=30.0)
         assert first is not None, (tmp_path / "agent.log").read_text()[-2000:]
         # the circle on which the follower is on its slot now: the leader 71 m ahead and
