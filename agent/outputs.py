@@ -318,6 +318,11 @@ def ardupilot_plane_targets(cmd: TrackCmd, *, altitude_rel_m: float, v_min_m_s: 
     return ArduPlaneTargets(float(airspeed), heading_deg_from_chi(c), a_lat, float(alt))
 
 
+def wanted_turn_rate(chi_rad: float, chi_c_rad: float, c3_per_s: float) -> float:
+    """omega = c3 wrap(chi^c - chi): the turn rate eq. (3) asks for, rad/s."""
+    return float(c3_per_s * math.remainder(chi_c_rad - chi_rad, 2.0 * math.pi))
+
+
 def ardupilot_heading_lead(chi_rad: float, chi_c_rad: float, v_m_s: float, c3_per_s: float,
                            accel_max_m_s2: float, params: ArduPlaneParams) -> float:
     """The course to send so ArduPlane's GUIDED heading loop turns at the model's rate.
@@ -337,9 +342,8 @@ def ardupilot_heading_lead(chi_rad: float, chi_c_rad: float, v_m_s: float, c3_pe
                     (v_m_s, "speed"), (c3_per_s, "c3"), (accel_max_m_s2, "a_max")):
         _finite(x, what)
     v = max(abs(v_m_s), 1.0)
-    err = math.remainder(chi_c_rad - chi_rad, 2.0 * math.pi)
     w_max = abs(accel_max_m_s2) / v
-    omega = min(max(c3_per_s * err, -w_max), w_max)
+    omega = min(max(wanted_turn_rate(chi_rad, chi_c_rad, c3_per_s), -w_max), w_max)
     psi = chi_rad + math.atan(v * omega / G_M_S2) / params.heading_p_rad_per_rad
     return float(math.remainder(psi, 2.0 * math.pi))
 

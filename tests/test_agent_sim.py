@@ -29,6 +29,7 @@ from pymavlink import mavutil
 from agent import wire
 from agent.bus import BusConfig, SwarmBus
 from agent.formation import make_reference
+from agent.outputs import lateral_accel_max_for_roll_limit
 from tests.sim_fixtures import REPO, free_port_block, sim_process, write_init
 
 HOME = (47.397742, 8.545594, 488.0)  # the simulator's default home
@@ -709,7 +710,7 @@ def test_bank_limited_follower_in_too_tight_an_outer_slot_turns_first_not_wide(
     radius, omega = 412.0, 100.0 / 412.0
     h = math.sqrt(0.5)
     slot_radius = math.hypot(radius + d * h, d * h)
-    a70 = 9.80665 * math.tan(math.radians(70.0))
+    a70 = lateral_accel_max_for_roll_limit(70.0)
     with one_arduplane_follower(tmp_path, swarm, cfg, init, "paper") as bus:
         first = bus.inbox.wait(bus.keys.state(1), lambda st: st.mode != "", timeout=30.0)
         assert first is not None, (tmp_path / "agent.log").read_text()[-2000:]

@@ -42,13 +42,13 @@ CONVERGE_S = 10.0
 RMS_BOUND_M = {"paper": 0.2, "distributed": 0.3}
 
 
-def diagnosis(log: Any, run_dir: Path, events: list[Any]) -> dict[str, Any]:
+def diagnosis(log: Any, phases: list[Any], run_dir: Path, events: list[Any]) -> dict[str, Any]:
     """What a failure needs to be understood without the run: per phase the last sample
     at or above the threshold (time from the phase start, follower, error), the agents'
     event kinds, the simulator's clock re-anchorings and the agents' warnings."""
     worst = log.spacing_error.max(axis=1)
     last = []
-    for ph in converge_phases(log, THRESHOLD_M):
+    for ph in phases:
         idx = np.flatnonzero((log.t >= ph.start_s) & (log.t < ph.end_s))
         above = idx[worst[idx] >= THRESHOLD_M]
         if above.size:
@@ -92,7 +92,7 @@ def test_1_plus_4_copters_converge_to_the_diamond_and_follow_the_spacing_changes
     phases = converge_phases(log, THRESHOLD_M)
     summary = {k: m[k] for k in ("converge_time_s", "steady_rms_spacing_error_m",
                                  "min_separation_m", "phases")}
-    summary["diagnosis"] = diagnosis(log, tmp_path, events)
+    summary["diagnosis"] = diagnosis(log, phases, tmp_path, events)
     # the start and the narrowing, asked for by the leader
     print(f"{law_mode}: leader on its plan {join_s:.1f} s after the last engagement; {summary}")
     assert [round(p.d_fr_m) for p in phases] == [40, 25], summary

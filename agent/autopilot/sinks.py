@@ -299,7 +299,7 @@ class ArduPlaneSink:
             chi = math.atan2(float(vel[1]), float(vel[0]))
             a_lim = self.params.lateral_accel_max_m_s2 if a_max is None else a_max
             if self.turn_first_above is not None:
-                want = self.c3 * math.remainder(cmd[2] - chi, 2.0 * math.pi)
+                want = outputs.wanted_turn_rate(chi, cmd[2], self.c3)
                 cap = max(outputs.turn_speed_cap(ground, want, a_lim), self.turn_first_above)
                 if cap < cmd[0] * math.cos(cmd[1]):
                     self.capped += 1
